@@ -1,0 +1,71 @@
+"""`prior-slam`: the command-line front door for offline work.
+
+Each sub-command lives in its own module of this package with two functions,
+``add_arguments(parser)`` and ``run(args) -> int``; it is imported only when used. A
+PriorSlamError (or a file the OS cannot open) becomes one line on stderr and exit code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from prior_slam.errors import PriorSlamError
+
+# command name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    'walls': ('walls', 'extract the walls of a floor plan (walls.png + preview)'),
+    'prior': ('prior', 'build the informative prior grid of a floor plan (nav2 map + .npy)'),
+    'convert-depth': ('convert_depth', 'add a LaserScan topic computed from a depth topic to a copy of a bag'),
+    'simulate': ('simulate', 'drive a simulated TurtleBot + Kinect through a plan, record a bag'),
+    'play': ('play', 'replay a bag over DDS with /clock'),
+    'import-carmen': ('import_carmen', 'turn a CARMEN laser log into a bag with /scan and /odom'),
+    'bringup': ('bringup', 'start the prior_slam nodes (and a bag player) without ros2 launch'),
+    'slam': ('slam', 'run FastSLAM over a bag offline, write the map and trajectory'),
+    'evaluate': ('evaluate', 'score a map (F2) or a trajectory (ATE, relations error)'),
+    'discrepancy': ('discrepancy', 'find where the building differs from its drawing'),
+    'experiments': ('experiments', "reproduce the thesis's experiments"),
+    'demo': ('demo', 'replay the bundled arena bag with both priors and report'),
+}
+
+
+def _load(name: str):  # noqa: ANN202
+    return importlib.import_module(f'prior_slam.cli.{COMMANDS[name][0]}')
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog='prior-slam', description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+    for name, (_module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if only is None or only == name:
+            try:
+                _load(name).add_arguments(p)
+            except ModuleNotFoundError:
+                p.set_defaults(_missing=True)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    only = next((a for a in argv if a in COMMANDS), None)
+    args = build_parser(only).parse_args(argv)
+    if getattr(args, '_missing', False):
+        print(f'prior-slam {args.command}: error: this command is not available in this build',
+              file=sys.stderr)
+        return 2
+    try:
+        return int(_load(args.command).run(args) or 0)
+    except PriorSlamError as err:
+        print(f'prior-slam {args.command}: error: {err}', file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f'prior-slam {args.command}: error: {err}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

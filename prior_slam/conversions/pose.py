@@ -1,0 +1,45 @@
+"""Planar poses: quaternions, Pose / Odometry / TransformStamped <-> (x, y, yaw)."""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from prior_slam.errors import PoseError
+
+
+def yaw_from_quaternion(q: Any, tolerance: float = 0.05) -> float:
+    """Yaw of a quaternion message; raises PoseError if it is NaN or far from unit length.
+
+    Quaternions within ``tolerance`` of unit length are normalised (drivers send slightly
+    off-unit ones); all-zero, NaN and clearly non-unit ones are refused.
+    """
+    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(n) or abs(n - 1.0) > tolerance:
+        msg = f'orientation quaternion must be unit length, got norm {n!r}'
+        raise PoseError(msg)
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def quaternion_from_yaw(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by ``yaw`` about z."""
+    return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
+
+
+def pose2d_from_pose(pose: Any) -> tuple[float, float, float]:
+    """(x, y, yaw) of a geometry_msgs/Pose; raises PoseError on NaN/inf position."""
+    x, y = float(pose.position.x), float(pose.position.y)
+    if not (math.isfinite(x) and math.isfinite(y)):
+        msg = f'pose position must be finite, got ({x!r}, {y!r})'
+        raise PoseError(msg)
+    return x, y, yaw_from_quaternion(pose.orientation)
+
+
+def fill_pose(pose: Any, x: float, y: float, yaw: float) -> Any:
+    """Write (x, y, yaw) into a geometry_msgs/Pose message in place and return it."""
+    pose.position.x, pose.position.y, pose.position.z = float(x), float(y), 0.0
+    qx, qy, qz, qw = quaternion_from_yaw(yaw)
+    pose.orientation.x, pose.orientation.y = qx, qy
+    pose.orientation.z, pose.orientation.w = qz, qw
+    return pose

@@ -1,0 +1,1 @@
+"""File formats: map YAML + image, floor-plan YAML, bags, trajectories, CARMEN logs."""

@@ -1,0 +1,209 @@
+"""nav2 map_server map files: YAML + image, read and written with nav2's semantics.
+
+Reading follows nav2_map_server's map_io: the pixel shade (mean of the colour channels) gives
+occ = (255 - shade) / 255 (or shade / 255 with ``negate``); ``trinary`` maps occ >
+occupied_thresh to 100, occ < free_thresh to 0 and the rest to -1; ``scale`` maps the middle
+linearly and treats transparent pixels as unknown; ``raw`` keeps the pixel value. Image row 0
+is the top of the picture; grid row 0 is the bottom (the flip happens here and only here).
+"""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+
+from prior_slam.core.grid import GridSpec, trinary_values
+from prior_slam.errors import MapFileError
+from prior_slam.io.atomic import atomic_path, write_text_atomic
+
+MODES = ('trinary', 'scale', 'raw')
+
+
+def read_yaml_mapping(path: str | os.PathLike[str], what: str = 'map YAML') -> dict[str, Any]:
+    """Load a YAML file that must hold a mapping; errors name the file."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding='utf-8')
+    except FileNotFoundError as err:
+        msg = f'{what} {str(p)!r} does not exist'
+        raise MapFileError(msg) from err
+    except (OSError, UnicodeDecodeError) as err:
+        msg = f'{what} {str(p)!r} cannot be read: {err}'
+        raise MapFileError(msg) from err
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        msg = f'{what} {str(p)!r} is not valid YAML: {str(err).splitlines()[0]}'
+        raise MapFileError(msg) from err
+    if not isinstance(doc, dict):
+        msg = f'{what} {str(p)!r} must hold a mapping of fields, got {type(doc).__name__}'
+        raise MapFileError(msg)
+    return doc
+
+
+def parse_positive(value: Any, name: str, source: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        msg = f'{source}: field {name!r} must be a number, got {value!r}'
+        raise MapFileError(msg) from err
+    if not (math.isfinite(v) and v > 0):
+        msg = f'{source}: field {name!r} must be > 0, got {value!r}'
+        raise MapFileError(msg)
+    return v
+
+
+def parse_origin(value: Any, source: str, name: str = 'origin') -> tuple[float, float, float]:
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        msg = f'{source}: field {name!r} must be three numbers [x, y, yaw], got {value!r}'
+        raise MapFileError(msg)
+    try:
+        out = tuple(float(v) for v in value)
+    except (TypeError, ValueError) as err:
+        msg = f'{source}: field {name!r} must be three numbers [x, y, yaw], got {value!r}'
+        raise MapFileError(msg) from err
+    if not all(math.isfinite(v) for v in out):
+        msg = f'{source}: field {name!r} must be finite, got {value!r}'
+        raise MapFileError(msg)
+    return out  # type: ignore[return-value]
+
+
+def read_image(path: str | os.PathLike[str], source: str) -> np.ndarray:
+    """Read an image file unchanged (8/16 bit, grey/RGB/RGBA); errors name the file."""
+    p = Path(path)
+    if not p.is_file():
+        msg = f'{source}: image {str(p)!r} does not exist'
+        raise MapFileError(msg)
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None or img.size == 0:
+        msg = f'{source}: image {str(p)!r} cannot be decoded (empty, truncated or not an image)'
+        raise MapFileError(msg)
+    return img
+
+
+def image_shade_and_alpha(img: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Shade in [0, 255] (float, mean of colour channels) and alpha in [0, 1] (or None)."""
+    scale = 257.0 if img.dtype == np.uint16 else 1.0
+    data = img.astype(np.float64) / scale
+    if data.ndim == 2:
+        return data, None
+    channels = data.shape[2]
+    if channels == 4:
+        return data[:, :, :3].mean(axis=2), data[:, :, 3] / 255.0
+    if channels == 2:  # grey + alpha
+        return data[:, :, 0], data[:, :, 1] / 255.0
+    return data[:, :, :3].mean(axis=2), None
+
+
+@dataclass
+class MapFile:
+    """A loaded nav2 map: OccupancyGrid data and the continuous P(occupied), bottom row first."""
+
+    spec: GridSpec
+    data: np.ndarray          # int8 (height, width): 0..100, -1 unknown, nav2 semantics
+    p_occ: np.ndarray         # float64 (height, width): occupancy probability from the shade
+    unknown: np.ndarray       # bool (height, width): cells nav2 would call unknown
+    origin_yaw: float = 0.0
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def load_map(yaml_path: str | os.PathLike[str]) -> MapFile:
+    """Load a nav2 map_server YAML and its image."""
+    src = str(yaml_path)
+    doc = read_yaml_mapping(yaml_path)
+    for key in ('image', 'resolution', 'origin'):
+        if key not in doc:
+            msg = f'map YAML {src!r}: missing field {key!r}'
+            raise MapFileError(msg)
+    res = parse_positive(doc['resolution'], 'resolution', f'map YAML {src!r}')
+    ox, oy, oyaw = parse_origin(doc['origin'], f'map YAML {src!r}')
+    mode = str(doc.get('mode', 'trinary'))
+    if mode not in MODES:
+        msg = f'map YAML {src!r}: field \'mode\' must be one of {MODES}, got {mode!r}'
+        raise MapFileError(msg)
+    negate = int(doc.get('negate', 0))
+    occ_th = float(doc.get('occupied_thresh', 0.65))
+    free_th = float(doc.get('free_thresh', 0.196))
+    img_path = Path(str(doc['image']))
+    if not img_path.is_absolute():
+        img_path = Path(yaml_path).parent / img_path
+    img = read_image(img_path, f'map YAML {src!r}')
+    shade, alpha = image_shade_and_alpha(img)
+    shade = np.flipud(shade)
+    alpha = None if alpha is None else np.flipud(alpha)
+    p_occ = shade / 255.0 if negate else (255.0 - shade) / 255.0
+    if mode == 'raw':
+        raw = np.flipud(img if img.ndim == 2 else img[:, :, 0]).astype(np.int64)
+        data = np.clip(raw, -1, 100).astype(np.int8)
+        unknown = data < 0
+    elif mode == 'trinary':
+        data = trinary_values(p_occ, occ_th, free_th)
+        unknown = data == -1
+    else:
+        data = np.full(p_occ.shape, -1, dtype=np.int8)
+        mid = (p_occ >= free_th) & (p_occ <= occ_th)
+        span = occ_th - free_th
+        if span > 0:
+            data[mid] = np.rint((p_occ[mid] - free_th) / span * 100.0).astype(np.int8)
+        data[p_occ > occ_th] = 100
+        data[p_occ < free_th] = 0
+        unknown = np.zeros(p_occ.shape, dtype=bool)
+        if alpha is not None:
+            unknown = alpha < 1.0
+            data[unknown] = -1
+    h, w = p_occ.shape
+    spec = GridSpec(resolution=res, width=w, height=h, origin_x=ox, origin_y=oy)
+    return MapFile(spec=spec, data=data, p_occ=np.ascontiguousarray(p_occ),
+                   unknown=np.ascontiguousarray(unknown), origin_yaw=oyaw, meta=doc)
+
+
+def save_map(yaml_path: str | os.PathLike[str], p_occ: np.ndarray, spec: GridSpec,
+             mode: str = 'trinary', unknown: np.ndarray | None = None,
+             occupied_thresh: float = 0.65, free_thresh: float = 0.25,
+             origin_yaw: float = 0.0) -> tuple[Path, Path]:
+    """Write ``p_occ`` (bottom row first) as a nav2 map: YAML + PGM beside it, atomically.
+
+    ``trinary``: map_saver's picture (0 occupied, 254 free, 205 unknown) with the given
+    thresholds. ``scale``: the graded probability as shade 255 * (1 - p_occ), thresholds 1.0 /
+    0.0 so nav2 loads data = round(100 * p_occ); unknown cells are written as 0.5.
+    """
+    if p_occ.shape != spec.shape:
+        msg = f'map shape {p_occ.shape} does not match grid {spec.shape}'
+        raise MapFileError(msg)
+    yaml_path = Path(yaml_path)
+    pgm_path = yaml_path.with_suffix('.pgm')
+    if mode == 'trinary':
+        data = trinary_values(p_occ, occupied_thresh, free_thresh, unknown)
+        img = np.full(p_occ.shape, 205, dtype=np.uint8)
+        img[data == 0] = 254
+        img[data == 100] = 0
+        # The YAML's thresholds only steer loading: 0 -> occ 1.0, 254 -> 0.004, 205 -> 0.196.
+        # free_thresh 0.196 (map_server's classic value) keeps 205 unknown on load; nav2's
+        # saver default 0.25 would turn every unknown cell free.
+        doc_th = (0.65, 0.196)
+    elif mode == 'scale':
+        p = np.where(unknown, 0.5, p_occ) if unknown is not None else p_occ
+        img = np.rint(255.0 * (1.0 - np.clip(p, 0.0, 1.0))).astype(np.uint8)
+        doc_th = (1.0, 0.0)
+    else:
+        msg = f"map mode must be 'trinary' or 'scale' for writing, got {mode!r}"
+        raise MapFileError(msg)
+    with atomic_path(pgm_path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(np.flipud(img))):
+            msg = f'cannot write map image {str(pgm_path)!r}'
+            raise MapFileError(msg)
+    doc = (f'image: {pgm_path.name}\n'
+           f'mode: {mode}\n'
+           f'resolution: {spec.resolution!r}\n'
+           f'origin: [{spec.origin_x!r}, {spec.origin_y!r}, {origin_yaw!r}]\n'
+           f'negate: 0\n'
+           f'occupied_thresh: {doc_th[0]!r}\n'
+           f'free_thresh: {doc_th[1]!r}\n')
+    write_text_atomic(yaml_path, doc)
+    return yaml_path, pgm_path

@@ -1,0 +1,129 @@
+"""What every prior_slam node shares: the main() shape, declared parameters, fault logging."""
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from prior_slam.rosenv import ensure_localhost_discovery
+
+
+class FaultLog:
+    """Logs each kind of fault at most once per ``interval`` seconds, with a count of repeats."""
+
+    def __init__(self, logger: Any, interval: float = 5.0) -> None:
+        self._logger = logger
+        self._interval = interval
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+
+    def report(self, kind: str, message: str, level: str = 'error') -> None:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        now = time.monotonic()
+        last = self._last.get(kind)
+        if last is not None and now - last < self._interval:
+            self._suppressed[kind] = self._suppressed.get(kind, 0) + 1
+            return
+        repeats = self._suppressed.pop(kind, 0)
+        suffix = f' ({repeats} more since last report)' if repeats else ''
+        self._last[kind] = now
+        getattr(self._logger, level)(f'{message}{suffix}')
+
+
+def declare(node: Any, name: str, default: Any, description: str,
+            lo: float | None = None, hi: float | None = None,
+            choices: Sequence[str] | None = None, read_only: bool = False) -> Any:
+    """Declare a parameter with a description and, for numbers, an inclusive range.
+
+    A value outside the range is refused by rclpy: at declaration (start-up) it raises
+    InvalidParameterValueException, on a live set the result is unsuccessful and the old value
+    stays. ``choices`` are enforced by :func:`add_choice_validator`.
+    """
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    desc = ParameterDescriptor(description=description, read_only=read_only)
+    if choices:
+        desc.additional_constraints = f'one of: {", ".join(choices)}'
+    if lo is not None and hi is not None:
+        if isinstance(default, bool):
+            pass
+        elif isinstance(default, int):
+            desc.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        elif isinstance(default, float):
+            desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                            to_value=float(hi), step=0.0)]
+    return node.declare_parameter(name, default, desc).value
+
+
+def add_choice_validator(node: Any, choices: dict[str, Sequence[str]],
+                         extra: Callable[[dict[str, Any]], str | None] | None = None) -> None:
+    """Refuse live sets of string parameters outside their choices (and any ``extra`` check).
+
+    ``extra`` receives {name: new value} for the parameters being set and returns an error
+    string to refuse them, or None.
+    """
+    from rcl_interfaces.msg import SetParametersResult
+
+    def _check(params: list[Any]) -> Any:
+        new = {p.name: p.value for p in params}
+        for name, allowed in choices.items():
+            if name in new and new[name] not in allowed:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'parameter {name!r} must be one of {list(allowed)}, got {new[name]!r}')
+        if extra is not None:
+            reason = extra(new)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(_check)
+
+
+def check_choice(name: str, value: str, allowed: Sequence[str]) -> None:
+    from prior_slam.errors import ConfigError
+
+    if value not in allowed:
+        msg = f'parameter {name!r} must be one of {list(allowed)}, got {value!r}'
+        raise ConfigError(msg)
+
+
+def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> int:
+    """init, build the node, spin until Ctrl-C / SIGTERM / shutdown, clean up; exit code.
+
+    A node that cannot start (bad parameter, unreadable file) prints one line and returns 2.
+    A node may define ``on_shutdown()`` (save the map, ...); it runs before the node is destroyed.
+    """
+    import rclpy
+    from rclpy.exceptions import InvalidParameterValueException, ParameterException
+    from rclpy.executors import ExternalShutdownException
+
+    from prior_slam.errors import PriorSlamError
+
+    ensure_localhost_discovery()
+    rclpy.init(args=list(sys.argv if args is None else args))
+    node = None
+    code = 0
+    try:
+        node = factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (PriorSlamError, InvalidParameterValueException, ParameterException, OSError) as err:
+        name = getattr(node, 'get_name', lambda: sys.argv[0].rsplit('/', 1)[-1])()
+        print(f'{name}: error: {err}', file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            hook = getattr(node, 'on_shutdown', None)
+            if hook is not None:
+                try:
+                    hook()
+                except Exception as err:  # noqa: BLE001 (shutdown must finish)
+                    print(f'{node.get_name()}: error during shutdown: {err}', file=sys.stderr)
+                    code = code or 1
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,64 @@
+"""Trajectories in TUM format (``t x y z qx qy qz qw``) and Kümmerle relations files."""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from prior_slam.conversions.pose import quaternion_from_yaw
+from prior_slam.errors import TrajectoryError
+from prior_slam.io.atomic import write_text_atomic
+
+
+def _read_rows(path: str | os.PathLike[str], columns: int, what: str) -> np.ndarray:
+    p = Path(path)
+    if not p.is_file():
+        msg = f'{what} {str(p)!r} does not exist'
+        raise TrajectoryError(msg)
+    rows = []
+    with open(p, encoding='utf-8') as handle:
+        for lineno, line in enumerate(handle, 1):
+            text = line.strip()
+            if not text or text.startswith('#'):
+                continue
+            parts = text.replace(',', ' ').split()
+            if len(parts) != columns:
+                msg = f'{what} {str(p)!r} line {lineno}: expected {columns} numbers, got {len(parts)}'
+                raise TrajectoryError(msg)
+            try:
+                rows.append([float(v) for v in parts])
+            except ValueError as err:
+                msg = f'{what} {str(p)!r} line {lineno}: not a number ({err})'
+                raise TrajectoryError(msg) from err
+    if not rows:
+        msg = f'{what} {str(p)!r} holds no rows'
+        raise TrajectoryError(msg)
+    return np.asarray(rows, dtype=np.float64)
+
+
+def read_tum(path: str | os.PathLike[str]) -> np.ndarray:
+    """(n, 4) array of t, x, y, yaw from a TUM trajectory file (planar yaw from the quaternion)."""
+    a = _read_rows(path, 8, 'trajectory')
+    qx, qy, qz, qw = a[:, 4], a[:, 5], a[:, 6], a[:, 7]
+    yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    return np.column_stack([a[:, 0], a[:, 1], a[:, 2], yaw])
+
+
+def write_tum(path: str | os.PathLike[str], poses: np.ndarray) -> Path:
+    """Write (n, 4) t, x, y, yaw rows as TUM lines, atomically."""
+    lines = []
+    for t, x, y, yaw in np.asarray(poses, dtype=np.float64):
+        if not all(math.isfinite(v) for v in (t, x, y, yaw)):
+            msg = f'trajectory pose at t={t!r} is not finite'
+            raise TrajectoryError(msg)
+        qx, qy, qz, qw = quaternion_from_yaw(yaw)
+        lines.append(f'{t:.9f} {x:.6f} {y:.6f} 0.000000 {qx:.9f} {qy:.9f} {qz:.9f} {qw:.9f}\n')
+    return write_text_atomic(path, ''.join(lines))
+
+
+def read_relations(path: str | os.PathLike[str]) -> np.ndarray:
+    """(n, 5) array of t1, t2, dx, dy, dyaw from a relations file (``t1 t2 x y z r p y``)."""
+    a = _read_rows(path, 8, 'relations file')
+    return np.column_stack([a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 7]])

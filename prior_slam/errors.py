@@ -46,3 +46,7 @@ class TrajectoryError(PriorSlamError):
 
 class OutputExistsError(PriorSlamError):
     """An output exists and the user did not allow overwriting it."""
+
+
+class LogFileError(PriorSlamError):
+    """A sensor log (CARMEN .clf / .log) cannot be read: missing, truncated or malformed."""

@@ -1,0 +1,263 @@
+"""Where the building differs from its drawing: the prior-versus-posterior discrepancy map.
+
+Input: the prior log-odds ``l0`` (logit of the floor-plan prior, 0 where the plan says
+nothing), the posterior log-odds ``logodds`` of the SLAM map and ``counts``, how many scans
+observed each cell (``OccupancyGridMap.l0 / .logodds / .counts``, all on one grid).
+
+The EVIDENCE of a cell is what the observations added to the prior, ``e = logodds - l0``; with
+the Bayes update rule it is the sum of the inverse sensor model's log-odds over every reading of
+the cell (METHOD section 3), so thresholds on it count agreeing readings, not single ones:
+
+  class        rule                                                              grid value
+  unobserved   fewer than ``min_observations`` readings                          -1
+  no_prior     observed, the plan makes no claim (``|l0| <= prior_margin``)      1
+  agrees       observed, and neither of the two below                            0
+  missing      drawn as wall (l0 > margin), posterior free (l < 0),              50
+               evidence e <= -evidence_threshold
+  obstruction  drawn as free (l0 < -margin), posterior occupied (l > 0),         100
+               evidence e >= evidence_threshold
+
+``grid value`` is the nav_msgs/OccupancyGrid coding of the ``prior_discrepancy`` topic (RViz's
+"costmap" colour scheme draws 100 magenta, 50 mid-spectrum, 0 and -1 transparent or grey).
+
+A drawn wall that is really there a little off its drawn place (a drawing inaccuracy, or the
+sub-cell pose noise of the map) is not a change: a ``missing`` cell with an observed-occupied
+cell within ``tolerance`` metres is demoted to ``agrees``, and so is an ``obstruction`` cell
+within ``tolerance`` of a drawn wall. Cells of one kind are grouped into regions (connected
+components, 8-neighbour, bridging gaps up to ``merge_distance``); regions smaller than
+``min_region_area`` square metres are dropped and their cells demoted to ``agrees``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from prior_slam.core.grid import GridSpec, expit
+from prior_slam.errors import ConfigError
+
+UNOBSERVED = 0
+AGREES = 1
+MISSING = 2
+OBSTRUCTION = 3
+NO_PRIOR = 4
+
+CLASS_NAMES = {UNOBSERVED: 'unobserved', AGREES: 'agrees', MISSING: 'missing',
+               OBSTRUCTION: 'obstruction', NO_PRIOR: 'no_prior'}
+KINDS = ('missing', 'obstruction')
+
+# OccupancyGrid coding of the published discrepancy grid (documented in the module docstring).
+GRID_VALUES = {UNOBSERVED: -1, AGREES: 0, MISSING: 50, OBSTRUCTION: 100, NO_PRIOR: 1}
+
+
+@dataclass(frozen=True)
+class DiscrepancyConfig:
+    """Thresholds of the discrepancy analysis (log-odds units unless stated)."""
+
+    min_observations: int = 3        # readings a cell needs before it is judged at all
+    evidence_threshold: float = 3.0  # |logodds - l0| a change needs (about 1.4 accurate
+    #                                  readings' worth beyond the prior, 2.2 weak ones)
+    prior_margin: float = 0.1        # |l0| at or below this: the plan makes no claim
+    tolerance: float = 0.1           # m: a wall within this of its drawn place is not a change
+    merge_distance: float = 0.1      # m: cells of one kind this close form one region
+    min_region_area: float = 0.03    # m^2: smaller regions are dropped
+
+    def __post_init__(self) -> None:
+        checks = (('min_observations', self.min_observations >= 1),
+                  ('evidence_threshold', self.evidence_threshold > 0),
+                  ('prior_margin', self.prior_margin >= 0),
+                  ('tolerance', self.tolerance >= 0),
+                  ('merge_distance', self.merge_distance >= 0),
+                  ('min_region_area', self.min_region_area >= 0))
+        for name, ok in checks:
+            value = getattr(self, name)
+            if not ok or not math.isfinite(float(value)):
+                msg = f'discrepancy parameter {name!r} out of range, got {value!r}'
+                raise ConfigError(msg)
+
+    @classmethod
+    def from_mapping(cls, values: dict[str, Any]) -> DiscrepancyConfig:
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(values) - known)
+        if unknown:
+            msg = f'unknown discrepancy parameter {unknown[0]!r} (known: {sorted(known)})'
+            raise ConfigError(msg)
+        out: dict[str, Any] = {}
+        for name, value in values.items():
+            kind = int if name == 'min_observations' else float
+            try:
+                out[name] = kind(value)
+            except (TypeError, ValueError) as err:
+                msg = f'discrepancy parameter {name!r} must be a number, got {value!r}'
+                raise ConfigError(msg) from err
+        return cls(**out)
+
+
+@dataclass
+class Region:
+    """A connected group of changed cells."""
+
+    id: int                                # 1-based, largest first
+    kind: str                              # 'missing' | 'obstruction'
+    cells: int
+    area: float                            # m^2
+    centroid: tuple[float, float]          # m, map frame
+    bbox: tuple[float, float, float, float]  # x_min, y_min, x_max, y_max (cell edges), m
+    evidence: float                        # mean |logodds - l0| over the cells (log-odds)
+    observations: float                    # mean readings per cell
+    confidence: float                      # mean posterior probability of the observed state
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d['centroid'] = list(self.centroid)
+        d['bbox'] = list(self.bbox)
+        return d
+
+
+@dataclass
+class Discrepancy:
+    """Per-cell classes (the constants above), the evidence and the regions."""
+
+    spec: GridSpec
+    classes: np.ndarray            # uint8 (H, W)
+    evidence: np.ndarray           # float (H, W): logodds - l0
+    labels: np.ndarray             # int32 (H, W): region id, 0 = none
+    regions: list[Region] = field(default_factory=list)
+    config: DiscrepancyConfig = field(default_factory=DiscrepancyConfig)
+
+    def grid_values(self) -> np.ndarray:
+        """int8 OccupancyGrid data of the classes (coding in the module docstring)."""
+        lut = np.zeros(max(GRID_VALUES) + 1, dtype=np.int8)
+        for cls, value in GRID_VALUES.items():
+            lut[cls] = value
+        return lut[self.classes]
+
+    def summary(self) -> dict[str, int]:
+        out = {name: int((self.classes == cls).sum()) for cls, name in CLASS_NAMES.items()}
+        for kind in KINDS:
+            out[f'{kind}_regions'] = sum(1 for r in self.regions if r.kind == kind)
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        s = self.spec
+        return {'resolution': s.resolution, 'width': s.width, 'height': s.height,
+                'origin': [s.origin_x, s.origin_y, 0.0], 'config': asdict(self.config),
+                'cells': self.summary(), 'regions': [r.to_dict() for r in self.regions]}
+
+
+def _disk(radius_cells: int) -> np.ndarray:
+    size = 2 * radius_cells + 1
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+
+
+def _near(mask: np.ndarray, radius_cells: int) -> np.ndarray:
+    """Cells within ``radius_cells`` of a True cell of ``mask`` (the mask itself included)."""
+    if radius_cells <= 0 or not mask.any():
+        return mask.copy()
+    return cv2.dilate(mask.astype(np.uint8), _disk(radius_cells)).astype(bool)
+
+
+def _cells(metres: float, resolution: float) -> int:
+    return int(math.floor(metres / resolution + 1e-9))
+
+
+def classify(l0: np.ndarray, logodds: np.ndarray, counts: np.ndarray,
+             config: DiscrepancyConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-cell classes (before tolerance and region filtering) and the evidence."""
+    cfg = config or DiscrepancyConfig()
+    l0 = np.asarray(l0, dtype=np.float64)
+    post = np.asarray(logodds, dtype=np.float64)
+    counts = np.asarray(counts)
+    if not (l0.shape == post.shape == counts.shape) or l0.ndim != 2:
+        msg = (f'prior, posterior and counts must be 2-D grids of one shape, got {l0.shape}, '
+               f'{post.shape}, {counts.shape}')
+        raise ConfigError(msg)
+    for name, arr in (('prior log-odds', l0), ('posterior log-odds', post)):
+        if not np.isfinite(arr).all():
+            msg = f'{name} hold {int((~np.isfinite(arr)).sum())} non-finite cells'
+            raise ConfigError(msg)
+    evidence = post - l0
+    observed = counts >= cfg.min_observations
+    drawn_wall = l0 > cfg.prior_margin
+    drawn_free = l0 < -cfg.prior_margin
+    classes = np.full(l0.shape, UNOBSERVED, dtype=np.uint8)
+    classes[observed] = AGREES
+    classes[observed & ~drawn_wall & ~drawn_free] = NO_PRIOR
+    classes[observed & drawn_wall & (post < 0) & (evidence <= -cfg.evidence_threshold)] = MISSING
+    classes[observed & drawn_free & (post > 0) & (evidence >= cfg.evidence_threshold)] = OBSTRUCTION
+    return classes, evidence
+
+
+def analyse(l0: np.ndarray, logodds: np.ndarray, counts: np.ndarray, spec: GridSpec,
+            config: DiscrepancyConfig | None = None) -> Discrepancy:
+    """Classify every cell, group the changes into regions and drop the small ones."""
+    cfg = config or DiscrepancyConfig()
+    if tuple(np.shape(l0)) != spec.shape:
+        msg = f'prior grid shape {np.shape(l0)} does not match grid spec {spec.shape}'
+        raise ConfigError(msg)
+    classes, evidence = classify(l0, logodds, counts, cfg)
+    post = np.asarray(logodds, dtype=np.float64)
+    counts = np.asarray(counts)
+    res = spec.resolution
+    tol = _cells(cfg.tolerance, res)
+    observed = counts >= cfg.min_observations
+    seen_occupied = observed & (post > 0)
+    drawn_wall = np.asarray(l0) > cfg.prior_margin
+    # A drawn wall observed slightly off its drawn place is the same wall, not a change.
+    missing = classes == MISSING
+    obstruction = classes == OBSTRUCTION
+    if tol > 0:
+        missing &= ~_near(seen_occupied, tol)
+        obstruction &= ~_near(drawn_wall, tol)
+    classes[(classes == MISSING) & ~missing] = AGREES
+    classes[(classes == OBSTRUCTION) & ~obstruction] = AGREES
+
+    labels = np.zeros(spec.shape, dtype=np.int32)
+    regions: list[Region] = []
+    cell_area = res * res
+    merge = _cells(cfg.merge_distance, res)
+    found: list[tuple[str, np.ndarray]] = []
+    for kind, mask in (('missing', missing), ('obstruction', obstruction)):
+        if not mask.any():
+            continue
+        # Label the mask dilated by the merge radius, then keep the labels on the mask's cells,
+        # so cells of one change split by a gap of noise stay one region.
+        grown = _near(mask, merge // 2 + merge % 2) if merge > 0 else mask
+        n, lab = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)
+        lab = np.where(mask, lab, 0)
+        for k in range(1, n):
+            cells = lab == k
+            if cells.any():
+                found.append((kind, cells))
+    found.sort(key=lambda item: -int(item[1].sum()))
+    for kind, cells in found:
+        n_cells = int(cells.sum())
+        area = n_cells * cell_area
+        if area < cfg.min_region_area:
+            classes[cells] = AGREES
+            continue
+        rows, cols = np.nonzero(cells)
+        xs, ys = spec.cell_to_world(rows, cols)
+        p_occ = expit(post[cells])
+        p_state = (1.0 - p_occ) if kind == 'missing' else p_occ
+        region = Region(
+            id=len(regions) + 1, kind=kind, cells=n_cells, area=float(area),
+            centroid=(float(xs.mean()), float(ys.mean())),
+            bbox=(float(spec.origin_x + cols.min() * res), float(spec.origin_y + rows.min() * res),
+                  float(spec.origin_x + (cols.max() + 1) * res),
+                  float(spec.origin_y + (rows.max() + 1) * res)),
+            evidence=float(np.abs(evidence[cells]).mean()),
+            observations=float(counts[cells].mean()),
+            confidence=float(np.mean(p_state)))
+        labels[cells] = region.id
+        regions.append(region)
+    return Discrepancy(spec=spec, classes=classes, evidence=evidence, labels=labels,
+                       regions=regions, config=cfg)
+
+
+def analyse_map(grid_map: Any, config: DiscrepancyConfig | None = None) -> Discrepancy:
+    """:func:`analyse` of an ``OccupancyGridMap`` (its ``l0``, ``logodds``, ``counts``, ``spec``)."""
+    return analyse(grid_map.l0, grid_map.logodds, grid_map.counts, grid_map.spec, config)

@@ -1,0 +1,208 @@
+"""The discrepancy map: per-cell classes, region grouping, the CLI over a run directory."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from prior_slam.core.discrepancy import (AGREES, GRID_VALUES, MISSING, NO_PRIOR, OBSTRUCTION,
+                                         UNOBSERVED, DiscrepancyConfig, analyse, classify)
+from prior_slam.core.grid import GridSpec, logit
+from prior_slam.errors import ConfigError
+
+HIT = float(logit(0.9))     # one reading of the accurate sensor model, occupied
+FREE = float(logit(0.1))    # one reading, free
+L_WALL = float(logit(0.8))  # thesis prior p_wall 0.2 (P(empty)) -> p_occ 0.8
+L_SPACE = float(logit(0.1))  # p_space 0.9 -> p_occ 0.1
+
+
+def _room(spec: GridSpec) -> np.ndarray:
+    """Prior log-odds of a room: walls on the border rows / columns (2 cells thick), free inside."""
+    l0 = np.full(spec.shape, L_SPACE)
+    l0[:2, :] = l0[-2:, :] = l0[:, :2] = l0[:, -2:] = L_WALL
+    return l0
+
+
+def _observe(l0: np.ndarray, readings: dict[str, tuple[np.ndarray, int]]) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior and counts: each named mask read ``n`` times free or hit."""
+    post = l0.copy()
+    counts = np.zeros(l0.shape, dtype=np.int32)
+    for kind, (mask, n) in readings.items():
+        post[mask] += n * (HIT if kind.startswith('hit') else FREE)
+        counts[mask] += n
+    return post, counts
+
+
+def test_classify_gives_each_cell_class_on_a_hand_made_grid() -> None:
+    l0 = np.array([[L_WALL, L_WALL, L_SPACE, L_SPACE, 0.0, L_WALL]])
+    post = l0 + np.array([[3 * FREE, 3 * HIT, 3 * HIT, 3 * FREE, 3 * HIT, 0.0]])
+    counts = np.array([[3, 3, 3, 3, 3, 0]])
+    classes, evidence = classify(l0, post, counts)
+    assert classes.tolist() == [[MISSING, AGREES, OBSTRUCTION, AGREES, NO_PRIOR, UNOBSERVED]]
+    np.testing.assert_allclose(evidence, post - l0)
+
+
+def test_classify_ignores_a_single_contradicting_reading() -> None:
+    l0 = np.array([[L_WALL, L_SPACE]])
+    post = l0 + np.array([[FREE, HIT]])
+    # Seen often enough, but only one reading contradicts the plan (the rest agree with it).
+    post_mixed = l0 + np.array([[FREE + 2 * HIT, HIT + 2 * FREE]])
+    for counts, p in ((np.array([[1, 1]]), post), (np.array([[3, 3]]), post_mixed)):
+        classes, _ = classify(l0, p, counts)
+        assert (classes == AGREES).all() or (classes == UNOBSERVED).all()
+
+
+def test_classify_needs_the_minimum_number_of_observations() -> None:
+    l0 = np.array([[L_WALL]])
+    post = l0 + 5 * FREE
+    cfg = DiscrepancyConfig(min_observations=6)
+    assert classify(l0, post, np.array([[5]]), cfg)[0][0, 0] == UNOBSERVED
+    assert classify(l0, post, np.array([[6]]), cfg)[0][0, 0] == MISSING
+
+
+def test_classify_thresholds_the_evidence_not_the_posterior() -> None:
+    l0 = np.array([[L_WALL]])
+    post = l0 + 2 * FREE  # posterior free after two readings: evidence 4.39
+    counts = np.array([[3]])
+    assert classify(l0, post, counts, DiscrepancyConfig(evidence_threshold=4.0))[0][0, 0] == MISSING
+    assert classify(l0, post, counts, DiscrepancyConfig(evidence_threshold=5.0))[0][0, 0] == AGREES
+
+
+def test_analyse_finds_a_removed_wall_segment_as_one_missing_region() -> None:
+    spec = GridSpec(0.05, 80, 60, origin_x=-1.0, origin_y=2.0)
+    l0 = _room(spec)
+    l0[28:31, 10:70] = L_WALL          # an interior wall, 3 cells thick
+    removed = np.zeros(spec.shape, bool)
+    removed[28:31, 30:50] = True        # a 1 m stretch of it is gone: seen free through
+    surface = np.zeros(spec.shape, bool)
+    surface[28, 10:30] = surface[28, 50:70] = True  # the rest is seen where it is drawn
+    interior = np.zeros(spec.shape, bool)
+    interior[2:-2, 2:-2] = True
+    interior &= ~removed & ~surface & (l0 < 0)
+    post, counts = _observe(l0, {'free_room': (interior, 4), 'free_gap': (removed, 4),
+                                 'hit_wall': (surface, 4)})
+    d = analyse(l0, post, counts, spec)
+    assert [r.kind for r in d.regions] == ['missing']
+    region = d.regions[0]
+    # The corners within the tolerance (0.1 m) of the remaining wall's ends are not counted.
+    assert 52 <= region.cells <= 60
+    assert region.area == pytest.approx(region.cells * 0.05 ** 2)
+    assert region.centroid[0] == pytest.approx(-1.0 + 40 * 0.05)
+    assert region.centroid[1] == pytest.approx(2.0 + 29.5 * 0.05, abs=0.05)
+    assert region.bbox == pytest.approx((0.5, 3.4, 1.5, 3.55))
+    assert region.evidence == pytest.approx(-4 * FREE)
+    assert region.observations == pytest.approx(4.0)
+    assert 0.99 < region.confidence < 1.0
+    assert (d.labels == 1).sum() == region.cells
+    assert (d.classes[28:31, 33:47] == MISSING).all() and (d.labels[28:31, 33:47] == 1).all()
+    assert not (d.labels[~removed]).any()
+
+
+def test_analyse_finds_a_box_as_an_obstruction_region_and_reports_its_geometry() -> None:
+    spec = GridSpec(0.05, 80, 60)
+    l0 = _room(spec)
+    box = np.zeros(spec.shape, bool)
+    box[20:22, 30:40] = True           # the visible face of a box, 0.5 m wide
+    box[20:28, 30:32] = True           # and its side
+    free = (l0 < 0) & ~box
+    post, counts = _observe(l0, {'free': (free, 3), 'hit_box': (box, 3)})
+    d = analyse(l0, post, counts, spec)
+    assert [r.kind for r in d.regions] == ['obstruction']
+    r = d.regions[0]
+    assert r.cells == int(box.sum())
+    assert r.bbox == pytest.approx((1.5, 1.0, 2.0, 1.4))
+    assert d.grid_values()[box].tolist() == [GRID_VALUES[OBSTRUCTION]] * int(box.sum())
+
+
+def test_analyse_drops_regions_smaller_than_the_minimum_area() -> None:
+    spec = GridSpec(0.05, 60, 60)
+    l0 = _room(spec)
+    speck = np.zeros(spec.shape, bool)
+    speck[30:32, 30:32] = True         # 0.01 m^2 of clutter
+    big = np.zeros(spec.shape, bool)
+    big[10:14, 10:20] = True           # 0.1 m^2
+    free = (l0 < 0) & ~speck & ~big
+    post, counts = _observe(l0, {'free': (free, 3), 'hit_a': (speck, 3), 'hit_b': (big, 3)})
+    d = analyse(l0, post, counts, spec, DiscrepancyConfig(min_region_area=0.02))
+    assert len(d.regions) == 1 and d.regions[0].cells == 40
+    assert (d.classes[speck] == AGREES).all()
+    d_all = analyse(l0, post, counts, spec, DiscrepancyConfig(min_region_area=0.0))
+    assert len(d_all.regions) == 2
+    assert [r.id for r in d_all.regions] == [1, 2] and d_all.regions[0].cells == 40
+
+
+def test_analyse_keeps_separate_changes_apart_and_merges_a_split_one() -> None:
+    spec = GridSpec(0.05, 80, 40)
+    l0 = _room(spec)
+    a = np.zeros(spec.shape, bool)
+    a[15:20, 10:20] = True
+    a[15:20, 21:30] = True             # one change with a one-cell crack of noise
+    b = np.zeros(spec.shape, bool)
+    b[15:20, 50:60] = True             # another, 1 m away
+    free = (l0 < 0) & ~a & ~b
+    post, counts = _observe(l0, {'free': (free, 3), 'hit_a': (a, 3), 'hit_b': (b, 3)})
+    d = analyse(l0, post, counts, spec, DiscrepancyConfig(merge_distance=0.1))
+    assert sorted(r.cells for r in d.regions) == [50, 95]
+    d_strict = analyse(l0, post, counts, spec, DiscrepancyConfig(merge_distance=0.0,
+                                                                   min_region_area=0.0))
+    assert len(d_strict.regions) == 3
+
+
+def test_analyse_does_not_flag_a_wall_seen_one_cell_off_its_drawn_place() -> None:
+    spec = GridSpec(0.05, 60, 60)
+    l0 = np.full(spec.shape, L_SPACE)
+    l0[30, 5:55] = L_WALL              # a drawn wall, one cell thick
+    seen = np.zeros(spec.shape, bool)
+    seen[31, 5:55] = True              # the real wall is one cell (5 cm) north of it
+    free = np.zeros(spec.shape, bool)
+    free[10:30, 5:55] = True
+    free[30, 5:55] = True              # so the drawn cells are seen free
+    post, counts = _observe(l0, {'free': (free, 4), 'hit': (seen, 4)})
+    assert analyse(l0, post, counts, spec).regions == []
+    # Without the tolerance both lines are changes.
+    d = analyse(l0, post, counts, spec, DiscrepancyConfig(tolerance=0.0))
+    assert sorted(r.kind for r in d.regions) == ['missing', 'obstruction']
+
+
+def test_analyse_of_an_exact_plan_seen_with_noise_has_no_region() -> None:
+    rng = np.random.default_rng(7)
+    spec = GridSpec(0.05, 100, 80)
+    l0 = _room(spec)
+    l0[40:42, 2:60] = L_WALL
+    wall = l0 > 0
+    counts = rng.integers(0, 8, spec.shape)
+    # Each reading agrees with the plan with probability 0.85 (sensor and pose noise).
+    agree = rng.binomial(counts, 0.85)
+    n_hit = np.where(wall, agree, counts - agree)
+    post = l0 + n_hit * HIT + (counts - n_hit) * FREE
+    d = analyse(l0, post, counts, spec)
+    assert d.regions == []
+
+
+def test_analyse_raises_naming_the_mismatched_shapes() -> None:
+    spec = GridSpec(0.05, 4, 3)
+    with pytest.raises(ConfigError, match='shape'):
+        analyse(np.zeros((3, 4)), np.zeros((3, 5)), np.zeros((3, 4)), spec)
+    with pytest.raises(ConfigError, match='non-finite'):
+        analyse(np.zeros((3, 4)), np.full((3, 4), np.nan), np.zeros((3, 4)), spec)
+
+
+def test_discrepancy_config_raises_on_out_of_range_and_unknown_fields() -> None:
+    with pytest.raises(ConfigError, match="'evidence_threshold'"):
+        DiscrepancyConfig(evidence_threshold=-1.0)
+    with pytest.raises(ConfigError, match="'min_area'"):
+        DiscrepancyConfig.from_mapping({'min_area': 1.0})
+    cfg = DiscrepancyConfig.from_mapping({'min_observations': '4', 'tolerance': 0.2})
+    assert cfg.min_observations == 4 and cfg.tolerance == 0.2
+
+
+def test_discrepancy_to_dict_is_json_ready() -> None:
+    spec = GridSpec(0.05, 40, 40)
+    l0 = _room(spec)
+    box = np.zeros(spec.shape, bool)
+    box[15:20, 15:25] = True
+    post, counts = _observe(l0, {'free': ((l0 < 0) & ~box, 3), 'hit': (box, 3)})
+    doc = json.loads(json.dumps(analyse(l0, post, counts, spec).to_dict()))
+    assert doc['cells']['obstruction'] == 50 and doc['cells']['obstruction_regions'] == 1
+    assert doc['regions'][0]['kind'] == 'obstruction' and len(doc['regions'][0]['bbox']) == 4

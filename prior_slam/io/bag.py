@@ -67,6 +67,21 @@ class BagReader:
         return {c.topic: c.msgtype for c in self._reader.connections}
 
     @property
+    def connections(self) -> list[Any]:
+        """The bag's rosbags connections (topic, msgtype, msgcount, recorded QoS in ``ext``)."""
+        return list(self._reader.connections)
+
+    @property
+    def is_ros1(self) -> bool:
+        """True for a ROS 1 bag, whose raw bytes are ROS 1 serialised, not CDR."""
+        return not self._reader.is2
+
+    @property
+    def source_typestore(self) -> Any:
+        """The typestore built from the bag's own message definitions (decodes its raw bytes)."""
+        return self._reader.typestore
+
+    @property
     def counts(self) -> dict[str, int]:
         out: dict[str, int] = {}
         for c in self._reader.connections:

@@ -1,0 +1,313 @@
+"""Map F2 and trajectory metrics against hand-computed cases, and `prior-slam evaluate`."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from prior_slam.cli import main as cli_main
+from prior_slam.core.grid import GridSpec
+from prior_slam.core.trajectory_metrics import relative_motion
+from prior_slam.errors import MapFileError, TrajectoryError
+from prior_slam.evaluation import (Grid, Truth, evaluate_map, evaluate_trajectory, load_grid,
+                                   load_truth, resample_to, score_on_truth, time_average)
+from prior_slam.io.mapio import save_map
+from prior_slam.io.trajectory import write_tum
+
+from conftest import dataset_file
+
+
+def room_walls() -> np.ndarray:
+    """6 x 8 cells: a closed box of 24 wall cells (bottom 8, top 8, left 4, right 4)."""
+    walls = np.zeros((6, 8), dtype=bool)
+    walls[0, :] = walls[5, :] = True
+    walls[:, 0] = walls[:, 7] = True
+    return walls
+
+
+def as_grid(p: np.ndarray, spec: GridSpec, unknown: np.ndarray | None = None) -> Grid:
+    unknown = np.zeros(p.shape, dtype=bool) if unknown is None else unknown
+    return Grid(np.where(unknown, 0.5, p).astype(np.float64), unknown, spec)
+
+
+SPEC = GridSpec(resolution=0.1, width=8, height=6, origin_x=-0.4, origin_y=0.2)
+TRUTH = Truth(room_walls(), np.zeros((6, 8), dtype=bool), SPEC)
+
+
+# ------------------------------------------------------------------------------------- maps
+
+def test_f2_of_a_perfect_map_is_one() -> None:
+    p = np.where(room_walls(), 0.9, 0.1)
+    s = score_on_truth(as_grid(p, SPEC), TRUTH)
+    assert (s.f2, s.precision, s.recall, s.tp, s.fp, s.fn) == (1.0, 1.0, 1.0, 24, 0, 0)
+
+
+def test_f2_of_an_empty_map_is_zero() -> None:
+    unknown = np.ones((6, 8), dtype=bool)
+    s = score_on_truth(as_grid(np.full((6, 8), 0.5), SPEC, unknown), TRUTH)
+    assert (s.f2, s.tp, s.fn, s.fp) == (0.0, 0, 24, 0)
+
+
+def test_f2_with_one_wall_missing_matches_the_hand_computed_value() -> None:
+    walls = room_walls()
+    walls[1:5, 7] = False           # the right wall (4 cells) is missing
+    s = score_on_truth(as_grid(np.where(walls, 0.9, 0.1), SPEC), TRUTH)
+    # TP 20, FN 4, FP 0: F2 = 5*20 / (5*20 + 4*4 + 0)
+    assert (s.tp, s.fn, s.fp) == (20, 4, 0)
+    assert s.f2 == pytest.approx(100 / 116)
+    assert s.recall == pytest.approx(20 / 24)
+
+
+def test_f2_counts_an_extra_wall_as_false_positives() -> None:
+    walls = room_walls()
+    walls[3, 1:7] = True            # an extra interior wall of 6 cells
+    s = score_on_truth(as_grid(np.where(walls, 0.9, 0.1), SPEC), TRUTH)
+    assert (s.tp, s.fp, s.fn) == (24, 6, 0)
+    assert s.f2 == pytest.approx(120 / 126)
+    assert s.precision == pytest.approx(24 / 30)
+
+
+def test_unknown_cells_count_as_negative_or_are_left_out() -> None:
+    p = np.where(room_walls(), 0.9, 0.1)
+    unknown = np.zeros((6, 8), dtype=bool)
+    unknown[:, 6:] = True           # right two columns unexplored: 6 wall + 2 border cells
+    g = as_grid(p, SPEC, unknown)
+    neg = score_on_truth(g, TRUTH, unknown='negative')
+    ign = score_on_truth(g, TRUTH, unknown='ignore')
+    # right column (6 walls) + column 6 (top and bottom walls) are unknown: 8 wall cells
+    assert (neg.tp, neg.fn) == (16, 8)
+    assert neg.f2 == pytest.approx(80 / 112)
+    assert (ign.tp, ign.fn, ign.f2) == (16, 0, 1.0)
+
+
+def test_positive_class_free_scores_free_cells() -> None:
+    walls = room_walls()
+    p = np.where(walls, 0.9, 0.1)
+    p[2, 2] = 0.9                   # one free cell wrongly occupied
+    s = score_on_truth(as_grid(p, SPEC), TRUTH, positive='free')
+    assert (s.tp, s.fn, s.fp) == (23, 1, 0)
+
+
+def test_a_finer_map_is_scored_on_the_truth_grid_by_world_coordinates() -> None:
+    # the same room at 0.05 m: each truth cell is 2 x 2 map cells; only ONE of the four holds
+    # the wall, which is enough (a cell is a wall if any part of it is)
+    fine = GridSpec(resolution=0.05, width=16, height=12, origin_x=-0.4, origin_y=0.2)
+    p = np.full((12, 16), 0.1)
+    rows, cols = np.nonzero(room_walls())
+    p[rows * 2 + 1, cols * 2] = 0.9
+    s = score_on_truth(as_grid(p, fine), TRUTH)
+    assert (s.tp, s.fp, s.fn) == (24, 0, 0)
+
+
+def test_a_coarser_shifted_map_takes_the_cell_under_each_truth_cell() -> None:
+    # truth 4 x 4 cells of 0.1 m at origin 0; map 2 x 2 cells of 0.2 m, its left column a wall
+    spec = GridSpec(resolution=0.1, width=4, height=4)
+    walls = np.zeros((4, 4), dtype=bool)
+    walls[:, :2] = True
+    truth = Truth(walls, np.zeros((4, 4), dtype=bool), spec)
+    coarse = GridSpec(resolution=0.2, width=2, height=2)
+    g = as_grid(np.array([[0.9, 0.1], [0.9, 0.1]]), coarse)
+    r = resample_to(g, spec)
+    assert np.array_equal(r.p_occ > 0.5, walls)
+    # shifted by one coarse cell to the right, the map no longer covers the truth's left half
+    moved = GridSpec(resolution=0.2, width=2, height=2, origin_x=0.2)
+    r = resample_to(as_grid(np.array([[0.9, 0.1], [0.9, 0.1]]), moved), spec)
+    assert r.unknown[:, :2].all() and (r.p_occ[:, 2:] > 0.5).all()
+
+
+def test_a_rotated_map_is_placed_by_its_yaw() -> None:
+    spec = GridSpec(resolution=1.0, width=3, height=3, origin_x=-1.5, origin_y=-1.5)
+    walls = np.zeros((3, 3), dtype=bool)
+    walls[2, 1] = True              # cell north of the centre
+    truth = Truth(walls, np.zeros((3, 3), dtype=bool), spec)
+    p = np.full((3, 3), 0.1)
+    p[1, 2] = 0.9                   # cell east of the centre in the map's own frame
+    # the map's frame is turned +90 deg about the world origin: its east is the world's north
+    spec_r = GridSpec(resolution=1.0, width=3, height=3, origin_x=1.5, origin_y=-1.5)
+    g = Grid(p, np.zeros((3, 3), dtype=bool), spec_r, yaw=math.pi / 2)
+    assert score_on_truth(g, truth).f2 == 1.0
+
+
+def test_evaluate_map_reads_nav2_files_and_snapshots(tmp_path) -> None:
+    walls = room_walls()
+    save_map(tmp_path / 'truth.yaml', np.where(walls, 1.0, 0.0), SPEC)
+    part = walls.copy()
+    part[1:5, 7] = False
+    save_map(tmp_path / 'map.yaml', np.where(part, 0.9, 0.1), SPEC, mode='scale')
+    snaps = tmp_path / 'run' / 'snapshots'
+    snaps.mkdir(parents=True)
+    stages = [np.zeros_like(walls), walls & (np.arange(8) < 4)[None, :], part]
+    for update, stage in zip((0, 5, 10), stages, strict=True):
+        np.savez(snaps / f'map_{update:06d}.npz', p_occ=np.where(stage, 0.9, 0.5),
+                 resolution=SPEC.resolution, origin_x=SPEC.origin_x, origin_y=SPEC.origin_y,
+                 stamp_ns=update * 10**8, update=update)
+    r = evaluate_map(tmp_path / 'map.yaml', tmp_path / 'truth.yaml',
+                     snapshots=tmp_path / 'run')
+    assert r['f2'] == pytest.approx(100 / 116)
+    series = r['snapshots']['series']
+    assert [e['update'] for e in series] == [0, 5, 10]
+    # stage 1: left half = bottom 4 + top 4 + left 4 = 12 TP, 12 FN -> 60 / 108
+    assert [e['f2'] for e in series] == pytest.approx([0.0, 60 / 108, 100 / 116])
+    assert r['snapshots']['final_f2'] == pytest.approx(100 / 116)
+    # step average over updates 0..10: 0 for 5 updates, 60/108 for 5, the last for 1
+    assert r['snapshots']['mean_f2'] == pytest.approx((5 * 60 / 108 + 100 / 116) / 11)
+
+
+def test_npy_grids_take_their_placement_from_the_yaml_beside_them(tmp_path) -> None:
+    save_map(tmp_path / 'truth.yaml', np.where(room_walls(), 1.0, 0.0), SPEC)
+    np.save(tmp_path / 'truth.npy', room_walls())
+    t = load_truth(tmp_path / 'truth.npy')
+    assert np.array_equal(t.occupied, room_walls()) and t.spec == SPEC
+    np.save(tmp_path / 'alone.npy', room_walls())
+    with pytest.raises(MapFileError, match='alone.yaml'):
+        load_grid(tmp_path / 'alone.npy')
+
+
+def test_time_average_is_the_plain_mean_when_every_update_is_sampled() -> None:
+    assert time_average(np.array([0.2, 0.4, 0.6]), np.array([1, 2, 3])) == pytest.approx(0.4)
+
+
+# ------------------------------------------------------------------------------ trajectories
+
+def straight_line() -> np.ndarray:
+    t = np.arange(4.0)
+    return np.column_stack([t, t, np.zeros(4), np.zeros(4)])
+
+
+def test_ate_of_a_rotated_and_shifted_trajectory_is_zero_after_alignment() -> None:
+    ref = straight_line()
+    # estimate: the reference turned +90 deg about the origin, then moved by (1, 0)
+    est = np.column_stack([ref[:, 0], 1.0 - ref[:, 2], ref[:, 1], ref[:, 3] + math.pi / 2])
+    r = evaluate_trajectory(est, reference=ref)
+    assert r['ate']['rmse'] == pytest.approx(0.0, abs=1e-12)
+    assert r['ate']['rot_rmse_deg'] == pytest.approx(0.0, abs=1e-9)
+    assert r['ate']['align_yaw_deg'] == pytest.approx(-90.0)
+    # unaligned errors 1, 1, sqrt(5), sqrt(13): RMSE = sqrt(20 / 4)
+    assert r['ate_unaligned']['rmse'] == pytest.approx(math.sqrt(5.0))
+    assert r['ate_unaligned']['rot_rmse_deg'] == pytest.approx(90.0)
+    assert evaluate_trajectory(est, reference=ref, align=False)['ate']['rmse'] == \
+        pytest.approx(math.sqrt(5.0))
+
+
+def loop_trajectory() -> np.ndarray:
+    t = np.linspace(0.0, 20.0, 81)
+    a = t / 20.0 * 2 * math.pi
+    return np.column_stack([t, 3 * np.cos(a), 2 * np.sin(a), a + math.pi / 2])
+
+
+def relations_of(traj: np.ndarray, step: int = 4) -> np.ndarray:
+    i = np.arange(0, len(traj) - step, step)
+    rel = relative_motion(traj[i, 1:], traj[i + step, 1:])
+    return np.column_stack([traj[i, 0], traj[i + step, 0], rel])
+
+
+def test_relations_built_from_the_trajectory_give_zero_error() -> None:
+    traj = loop_trajectory()
+    rel = relations_of(traj)
+    e = evaluate_trajectory(traj, relations=rel)['relations']
+    assert e['used'] == e['total'] == len(rel)
+    assert e['trans_mean'] == pytest.approx(0.0, abs=1e-9)
+    assert e['rot_max_deg'] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_known_relation_perturbation_gives_the_known_error() -> None:
+    traj = loop_trajectory()
+    rel = relations_of(traj)
+    rel[3, 2] += 0.1                # one relation 10 cm longer
+    rel[7, 4] += math.radians(2.0)  # another turned by 2 deg
+    e = evaluate_trajectory(traj, relations=rel)['relations']
+    n = len(rel)
+    assert e['trans_max'] == pytest.approx(0.1)
+    assert e['trans_mean'] == pytest.approx(0.1 / n)
+    assert e['rot_max_deg'] == pytest.approx(2.0)
+    assert e['rot_mean_deg'] == pytest.approx(2.0 / n)
+
+
+def test_relations_interpolate_between_poses_and_honour_the_tolerance_at_the_ends() -> None:
+    est = np.array([[0.0, 0.0, 0.0, 0.0], [1.0, 1.0, 0.0, 0.0], [2.0, 2.0, 0.0, 0.0]])
+    rel = np.array([[0.5, 1.5, 1.0, 0.0, 0.0],      # between poses: exact by interpolation
+                    [1.0, 2.03, 1.0, 0.0, 0.0],     # 0.03 s after the end: end pose used
+                    [1.0, 2.2, 1.2, 0.0, 0.0],      # 0.2 s after the end: left out
+                    [-0.04, 1.0, 1.0, 0.0, 0.0]])   # 0.04 s before the start: start pose used
+    e = evaluate_trajectory(est, relations=rel, tolerance=0.05)['relations']
+    assert (e['used'], e['total']) == (3, 4)
+    assert e['trans_max'] == pytest.approx(0.0, abs=1e-12)
+    e0 = evaluate_trajectory(est, relations=rel, tolerance=0.0)['relations']
+    assert e0['used'] == 1
+    with pytest.raises(TrajectoryError, match='no relation'):
+        evaluate_trajectory(est, relations=rel[2:3], tolerance=0.05)
+
+
+# -------------------------------------------------------------------------------------- CLI
+
+def test_cli_evaluate_map_prints_one_json_object(tmp_path, capsys) -> None:
+    save_map(tmp_path / 'truth.yaml', np.where(room_walls(), 1.0, 0.0), SPEC)
+    walls = room_walls()
+    walls[1:5, 7] = False
+    save_map(tmp_path / 'map.yaml', np.where(walls, 1.0, 0.0), SPEC)
+    code = cli_main(['evaluate', 'map', str(tmp_path / 'map.yaml'), '--truth',
+                     str(tmp_path / 'truth.yaml'), '--json'])
+    out = capsys.readouterr().out
+    assert code == 0
+    doc = json.loads(out)
+    assert doc['f2'] == pytest.approx(100 / 116) and doc['fn'] == 4
+    assert cli_main(['evaluate', 'map', str(tmp_path / 'map.yaml'), '--truth',
+                     str(tmp_path / 'truth.yaml')]) == 0
+    assert 'F2' in capsys.readouterr().out
+
+
+def test_cli_evaluate_trajectory_reports_ate_and_relations(tmp_path, capsys) -> None:
+    traj = loop_trajectory()
+    write_tum(tmp_path / 'est.tum', traj)
+    moved = traj.copy()
+    moved[:, 1] += 0.3
+    write_tum(tmp_path / 'ref.tum', moved)
+    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'est.tum'), '--reference',
+                     str(tmp_path / 'ref.tum'), '--json']) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc['ate']['rmse'] == pytest.approx(0.0, abs=1e-5)
+    assert doc['ate_unaligned']['rmse'] == pytest.approx(0.3, abs=1e-5)
+    rel = relations_of(traj)
+    (tmp_path / 'rel').write_text(''.join(
+        f'{a:.9f} {b:.9f} {x:.9f} {y:.9f} 0 0 0 {w:.9f}\n' for a, b, x, y, w in rel))
+    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'est.tum'), '--relations',
+                     str(tmp_path / 'rel')]) == 0
+    assert 'relations used' in capsys.readouterr().out
+
+
+def test_cli_evaluate_bad_input_is_one_line_and_exit_2(tmp_path, capsys) -> None:
+    save_map(tmp_path / 'truth.yaml', np.where(room_walls(), 1.0, 0.0), SPEC)
+    code = cli_main(['evaluate', 'map', str(tmp_path / 'missing.yaml'), '--truth',
+                     str(tmp_path / 'truth.yaml'), '--json'])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and 'missing.yaml' in err
+    (tmp_path / 'bad.tum').write_text('1 2 3\n')
+    code = cli_main(['evaluate', 'trajectory', str(tmp_path / 'bad.tum'), '--reference',
+                     str(tmp_path / 'bad.tum')])
+    err = capsys.readouterr().err
+    assert code == 2 and 'line 1' in err and len(err.strip().splitlines()) == 1
+
+
+def test_intel_gmapping_poses_score_the_published_relations_error(datasets) -> None:
+    import gzip
+
+    corrected = dataset_file(datasets, 'carmen_intel_910scan_odom_and_corrected_json/'
+                                       'intel_corrected_log.json.gz')
+    rel_path = dataset_file(datasets, 'carmen_slam_benchmark_relations/intel.relations')
+    from prior_slam.io.trajectory import read_relations
+
+    doc = json.loads(gzip.decompress(corrected.read_bytes()))['map']
+    est = np.array(sorted([float(k), v['x'], v['y'], v['theta']] for k, v in doc.items()))
+    rel = read_relations(rel_path)
+    times = est[:, 0]
+    near = lambda t: np.min(np.abs(times - t[:, None]), axis=1) < 1e-6  # noqa: E731
+    inside = rel[near(rel[:, 0]) & near(rel[:, 1])]
+    e = evaluate_trajectory(est, relations=inside, tolerance=0.0)['relations']
+    # the 90 relations with both stamps among the scans; GMapping's published poses score
+    # about 0.037 +- 0.027 m and under 1 deg on them, raw odometry metres
+    assert e['used'] == 90
+    assert e['trans_mean'] == pytest.approx(0.037, abs=0.005)
+    assert e['trans_std'] == pytest.approx(0.027, abs=0.005)
+    assert e['rot_mean_deg'] < 1.0

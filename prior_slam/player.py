@@ -292,6 +292,8 @@ class BagPlayer:
         if not wanted:
             return
         pubs = {tr.out_topic: tr.publisher for tr in self.tracks.values()}
+        if self._clock_pub is not None:
+            pubs['/clock'] = self._clock_pub
         missing = [t for t in wanted if t not in pubs]
         if missing:
             self.node.get_logger().warning(

@@ -1,0 +1,112 @@
+"""Wall extraction accuracy on real floor plans with metric wall ground truth.
+
+Reads the MLSTRUCT-FP test floors (../shared/datasets/floorplans_mlstruct_fp: wall rectangles
+in metres, px/m scale per floor), rasterises the rectangles as the truth, runs both extraction
+modes and prints wall-pixel IoU, precision and recall per floor.
+
+    .venv/bin/python benchmarks/walls_accuracy.py [--datasets DIR] [--floors 302 748]
+        [--pictures DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from prior_slam.core.walls import WallConfig, extract_walls
+from prior_slam.io.plan import FloorPlan, image_to_ink
+from prior_slam.io.mapio import read_image
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_DATASETS = Path(os.environ.get('PRIOR_SLAM_DATASETS', REPO.parent / 'shared' / 'datasets'))
+FOLDER = 'floorplans_mlstruct_fp'
+
+
+def load_floors(root: Path) -> tuple[dict, dict]:
+    doc = json.loads((root / FOLDER / 'fp.json').read_text())
+    return doc['floor'], doc['rect']
+
+
+def floor_plan(root: Path, floor: dict) -> FloorPlan:
+    """A FloorPlan for one floor: 1 / scale metres per pixel, rows from the top = -y * scale."""
+    path = root / FOLDER / floor['image']
+    rgb, ink = image_to_ink(read_image(path, str(path)))
+    res = 1.0 / float(floor['scale'])
+    h = ink.shape[0]
+    return FloorPlan(path=path, image_path=path, rgb=rgb, ink=ink, resolution=res,
+                     origin=(0.0, -h * res, 0.0))
+
+
+def truth_mask(shape: tuple[int, int], rects: dict, floor_id: str, scale: float) -> np.ndarray:
+    """Rasterise the floor's wall rectangles (metres) onto the drawing's pixels."""
+    out = np.zeros(shape, dtype=np.uint8)
+    shift = 4
+    for r in rects.values():
+        if str(r['floorID']) != str(floor_id):
+            continue
+        pts = np.stack([np.asarray(r['x']) * scale, -np.asarray(r['y']) * scale], axis=1)
+        cv2.fillPoly(out, [np.rint(pts * (1 << shift)).astype(np.int32)], 1, cv2.LINE_8, shift)
+    return out.astype(bool)
+
+
+def scores(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
+    tp = float(np.count_nonzero(pred & truth))
+    fp = float(np.count_nonzero(pred & ~truth))
+    fn = float(np.count_nonzero(~pred & truth))
+    iou = tp / (tp + fp + fn) if tp + fp + fn else 0.0
+    precision = tp / (tp + fp) if tp + fp else 0.0
+    recall = tp / (tp + fn) if tp + fn else 0.0
+    return iou, precision, recall
+
+
+def evaluate(root: Path, floor_id: str, mode: str, config: WallConfig | None = None
+             ) -> tuple[float, float, float, float]:
+    floors, rects = load_floors(root)
+    plan = floor_plan(root, floors[floor_id])
+    truth = truth_mask(plan.shape, rects, floor_id, float(floors[floor_id]['scale']))
+    t0 = time.perf_counter()
+    pred = extract_walls(plan, mode, config)
+    dt = time.perf_counter() - t0
+    return (*scores(pred, truth), dt)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--datasets', type=Path, default=DEFAULT_DATASETS)
+    ap.add_argument('--floors', nargs='*', default=None)
+    ap.add_argument('--pictures', type=Path, default=None,
+                    help='write truth/prediction overlays (green truth, red extra, blue missed)')
+    args = ap.parse_args(argv)
+    if not (args.datasets / FOLDER / 'fp.json').is_file():
+        print(f'no {FOLDER}/fp.json under {args.datasets}', file=sys.stderr)
+        return 2
+    floors, rects = load_floors(args.datasets)
+    ids = args.floors or sorted(floors, key=int)
+    print(f'{"floor":>6} {"mode":>10} {"IoU":>6} {"prec":>6} {"recall":>6} {"time s":>7}')
+    for fid in ids:
+        plan = floor_plan(args.datasets, floors[fid])
+        truth = truth_mask(plan.shape, rects, fid, float(floors[fid]['scale']))
+        for mode in ('extracted', 'as_is'):
+            t0 = time.perf_counter()
+            pred = extract_walls(plan, mode)
+            dt = time.perf_counter() - t0
+            iou, p, r = scores(pred, truth)
+            print(f'{fid:>6} {mode:>10} {iou:6.3f} {p:6.3f} {r:6.3f} {dt:7.2f}', flush=True)
+            if args.pictures is not None and mode == 'extracted':
+                args.pictures.mkdir(parents=True, exist_ok=True)
+                pic = np.full((*plan.shape, 3), 255, np.uint8)
+                pic[pred & truth] = (0, 160, 0)
+                pic[pred & ~truth] = (0, 0, 255)
+                pic[~pred & truth] = (255, 0, 0)
+                cv2.imwrite(str(args.pictures / f'walls_eval_{fid}.png'), pic)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

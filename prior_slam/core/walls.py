@@ -1,0 +1,266 @@
+"""Walls out of a floor-plan drawing (../shared/METHOD.md section 2, thesis chapter 3).
+
+Two modes:
+
+``as_is``
+    Every inked pixel is a wall, as in the thesis's comparison: text, door arcs, furniture and
+    dimension lines all count.
+``extracted``
+    Keep the walls and drop the annotation:
+
+    1. binarise the line work: ink strength is the darkest colour channel (so pale and
+       coloured strokes on white or transparent paper count), normalised by a high percentile
+       of the drawing's own ink, then a fixed fraction (default) or Otsu threshold;
+    2. fill walls drawn as outlines: paper regions enclosed by strokes (the gap between two
+       parallel outline strokes, the cells of a hatching) are filled when no point of them lies
+       farther than half the maximum wall thickness from a stroke, and axis-parallel stroke
+       pairs whose distance fits a wall thickness are filled over their common length even
+       when the outline is not closed; fills that merge into areas wider than any wall (tiled
+       floors, packed furniture) are rejected;
+    3. morphological opening with a square kernel thinner than the thinnest wall and thicker
+       than annotation strokes removes text, arcs, door leaves, dimension lines and furniture
+       outlines;
+    4. geodesic reconstruction (dilation masked by the solid drawing, for a distance of about
+       one kernel) recovers the exact wall outline the opening shaved off, without leaking far
+       along strokes attached to a wall;
+    5. leftovers shorter than ``min_wall_length`` are dropped.
+
+All sizes are metres in :class:`WallConfig`, converted through the plan's resolution. Large
+drawings are processed at ``work_resolution`` metres per pixel (never finer than the drawing)
+and the result is scaled back to the drawing's size; walls are far thicker than that step.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import cv2
+import numpy as np
+
+from prior_slam.errors import ConfigError
+from prior_slam.io.plan import FloorPlan
+
+MODES = ('extracted', 'as_is')
+BINARISATIONS = ('fraction', 'otsu')
+
+
+@dataclass
+class WallConfig:
+    """Wall extraction settings; every length is in metres."""
+
+    min_wall_thickness: float = 0.08   # thinnest wall drawn (interior partitions)
+    max_wall_thickness: float = 0.5    # thickest wall: widest gap between outline strokes filled
+    min_wall_length: float = 0.3       # shorter leftovers are dropped (text blobs, symbols)
+    max_text_size: float = 0.25        # ink components whose box fits inside this are annotation
+    opening_fraction: float = 0.6      # opening kernel side = this * min_wall_thickness
+    work_resolution: float = 0.01      # metres per pixel the extraction runs at (at most)
+    binarisation: str = 'fraction'     # 'fraction' of the ink's 99th percentile, or 'otsu'
+    ink_fraction: float = 0.35         # threshold for 'fraction'
+    min_ink: float = 0.04              # ink strength below this is paper (scanner noise, grid)
+    fill_outlines: bool = True         # fill walls drawn as two parallel strokes or hatched
+
+    def validate(self) -> None:
+        for name in ('min_wall_thickness', 'max_wall_thickness', 'min_wall_length',
+                     'max_text_size', 'opening_fraction', 'work_resolution', 'ink_fraction'):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                msg = f'wall config field {name!r} must be a positive number, got {v!r}'
+                raise ConfigError(msg)
+        if self.max_wall_thickness < self.min_wall_thickness:
+            msg = (f"wall config field 'max_wall_thickness' ({self.max_wall_thickness!r}) must be "
+                   f">= 'min_wall_thickness' ({self.min_wall_thickness!r})")
+            raise ConfigError(msg)
+        if not self.ink_fraction < 1.0:
+            msg = f"wall config field 'ink_fraction' must be < 1, got {self.ink_fraction!r}"
+            raise ConfigError(msg)
+        if not (0.0 <= self.min_ink < 1.0):
+            msg = f"wall config field 'min_ink' must be in [0, 1), got {self.min_ink!r}"
+            raise ConfigError(msg)
+        if self.binarisation not in BINARISATIONS:
+            msg = (f"wall config field 'binarisation' must be one of {list(BINARISATIONS)}, "
+                   f'got {self.binarisation!r}')
+            raise ConfigError(msg)
+
+    @classmethod
+    def from_mapping(cls, values: dict[str, object]) -> WallConfig:
+        """A config from a mapping (a plan YAML's ``walls:`` section); unknown keys raise."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            msg = f'unknown wall config field {unknown[0]!r} (known: {sorted(known)})'
+            raise ConfigError(msg)
+        cfg = cls(**values)  # type: ignore[arg-type]
+        cfg.validate()
+        return cfg
+
+
+def ink_strength(rgb: np.ndarray) -> np.ndarray:
+    """Ink strength in [0, 1] per pixel: 1 - the darkest colour channel / 255.
+
+    Unlike the grey level this makes saturated colours (a cyan or green wall line) as strong as
+    black, and pale lines stay pale but above paper.
+    """
+    if rgb.ndim == 2:
+        return 1.0 - rgb.astype(np.float32) / 255.0
+    return 1.0 - rgb.min(axis=2).astype(np.float32) / 255.0
+
+
+def binarise(rgb: np.ndarray, config: WallConfig) -> np.ndarray:
+    """Bool mask of inked pixels (True = line work), robust to pale and coloured drawings."""
+    s = ink_strength(rgb)
+    inked = s[s > config.min_ink]
+    if inked.size == 0:
+        return np.zeros(s.shape, dtype=bool)
+    if config.binarisation == 'otsu':
+        u8 = np.clip(np.rint(inked * 255.0), 0, 255).astype(np.uint8).reshape(-1, 1)
+        t, _ = cv2.threshold(u8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        thresh = max(float(t) / 255.0, config.min_ink)
+    else:
+        # Normalise by the drawing's own strong ink, so a pale plan binarises like a dark one.
+        top = float(np.percentile(inked, 99.0))
+        thresh = max(config.ink_fraction * top, config.min_ink)
+    return s >= thresh
+
+
+def _px(metres: float, res: float, minimum: int = 1) -> int:
+    return max(minimum, int(round(metres / res)))
+
+
+def _square(n: int) -> np.ndarray:
+    return np.ones((max(1, n), max(1, n)), dtype=np.uint8)
+
+
+def _fill_enclosed_thin(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
+    """Paper regions enclosed by ink and nowhere wider than the thickest wall."""
+    paper = (~ink).astype(np.uint8)
+    n, labels = cv2.connectedComponents(paper, connectivity=4)
+    if n <= 1:
+        return np.zeros(ink.shape, dtype=bool)
+    # Paper farther than half a max wall thickness from every stroke is not inside a wall.
+    dist = cv2.distanceTransform(paper, cv2.DIST_L2, 3)
+    wide = dist > 0.5 * cfg.max_wall_thickness / res + 1.0
+    bad = np.zeros(n, dtype=bool)
+    bad[0] = True                                     # label 0 is ink
+    bad[np.unique(labels[wide])] = True
+    border = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+    bad[np.unique(border)] = True                     # the paper around the drawing
+    return ~bad[labels]
+
+
+def _fill_parallel_pairs(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
+    """Paper between two axis-parallel strokes a wall thickness apart, over a wall's length.
+
+    For every paper pixel the distances to the nearest ink up and down (and left and right) are
+    found with a running index; a gap that fits a wall thickness is kept where it runs on for at
+    least ``min_wall_length`` along the strokes (an opening with a line kernel).
+    """
+    lo = max(1, int(math.floor(cfg.min_wall_thickness * 0.5 / res)))
+    hi = int(math.ceil(cfg.max_wall_thickness / res))
+    run = _px(cfg.min_wall_length, res, 3)
+    out = np.zeros(ink.shape, dtype=bool)
+    for axis in (0, 1):
+        a = ink if axis == 0 else ink.T
+        h = a.shape[0]
+        idx = np.arange(h, dtype=np.int32)[:, None]
+        last = np.where(a, idx, -10 * h).astype(np.int32)
+        np.maximum.accumulate(last, axis=0, out=last)
+        nxt = np.where(a, idx, 10 * h).astype(np.int32)
+        nxt = np.minimum.accumulate(nxt[::-1], axis=0)[::-1]
+        gap = nxt - last - 1
+        cand = (~a) & (gap >= lo) & (gap <= hi)
+        del last, nxt, gap
+        # Both passes look along the array's rows (the second on the transpose).
+        k = cv2.getStructuringElement(cv2.MORPH_RECT, (run, 1))
+        cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, k).astype(bool)
+        out |= cand if axis == 0 else cand.T
+    return out
+
+
+def _reject_wide(fill: np.ndarray, ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
+    """Drop filled regions that, with the strokes, make areas wider than any wall."""
+    if not fill.any():
+        return fill
+    solid = (fill | ink).astype(np.uint8)
+    k = _px(1.4 * cfg.max_wall_thickness, res, 3)
+    core = cv2.erode(solid, _square(k))
+    if not core.any():
+        return fill
+    n, labels = cv2.connectedComponents(fill.astype(np.uint8), connectivity=8)
+    near_core = cv2.dilate(core, _square(3)).astype(bool)
+    bad = np.zeros(n, dtype=bool)
+    bad[np.unique(labels[near_core & fill])] = True
+    bad[0] = True
+    return ~bad[labels]
+
+
+def _drop_text(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
+    """Remove small isolated ink components (letters, digits, symbols), keep solid ones."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(ink.astype(np.uint8), connectivity=8)
+    size = cfg.max_text_size / res
+    w, h, area = stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT], stats[:, cv2.CC_STAT_AREA]
+    small = (np.maximum(w, h) <= size)
+    solid = (area >= 0.7 * w * h) & (np.minimum(w, h) >= cfg.min_wall_thickness / res)
+    drop = small & ~solid
+    drop[0] = False
+    return ink & ~drop[labels]
+
+
+def _reconstruct(seed: np.ndarray, mask: np.ndarray, steps: int) -> np.ndarray:
+    """Geodesic reconstruction of ``seed`` inside ``mask`` for at most ``steps`` pixels."""
+    cur = (seed & mask).astype(np.uint8)
+    m = mask.astype(np.uint8)
+    k = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    for _ in range(steps):
+        nxt = cv2.bitwise_and(cv2.dilate(cur, k), m)
+        if np.array_equal(nxt, cur):
+            break
+        cur = nxt
+    return cur.astype(bool)
+
+
+def _drop_short(mask: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    longest = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
+    keep = longest >= cfg.min_wall_length / res
+    keep[0] = False
+    return keep[labels]
+
+
+def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> np.ndarray:
+    """The ``extracted`` pipeline on a binary drawing at ``res`` metres per pixel."""
+    ink = _drop_text(ink, res, config)
+    solid = ink.copy()
+    if config.fill_outlines:
+        fill = _fill_enclosed_thin(ink, res, config) | _fill_parallel_pairs(ink, res, config)
+        solid |= _reject_wide(fill & ~ink, ink, res, config)
+    k = _px(config.opening_fraction * config.min_wall_thickness, res, 2)
+    seeds = cv2.morphologyEx(solid.astype(np.uint8), cv2.MORPH_OPEN, _square(k)).astype(bool)
+    walls = _reconstruct(seeds, solid, k)
+    return _drop_short(walls, res, config)
+
+
+def extract_walls(plan: FloorPlan, mode: str = 'extracted',
+                  config: WallConfig | None = None) -> np.ndarray:
+    """Bool (h, w) wall mask of ``plan`` in the image's row order (top first); True = wall."""
+    if mode not in MODES:
+        msg = f'wall extraction mode must be one of {list(MODES)}, got {mode!r}'
+        raise ConfigError(msg)
+    cfg = WallConfig() if config is None else config
+    cfg.validate()
+    if mode == 'as_is':
+        return binarise(plan.rgb, cfg)
+    h, w = plan.shape
+    res = plan.resolution
+    factor = min(1.0, res / cfg.work_resolution)
+    if factor < 0.999:
+        sw, sh = max(1, round(w * factor)), max(1, round(h * factor))
+        small_rgb = cv2.resize(plan.rgb, (sw, sh), interpolation=cv2.INTER_AREA)
+        # Thin strokes fade when shrunk: binarise the shrunk picture, then keep any pixel that
+        # holds some ink from the full-size binary as well, so no stroke breaks.
+        full = binarise(plan.rgb, cfg).astype(np.float32)
+        cover = cv2.resize(full, (sw, sh), interpolation=cv2.INTER_AREA)
+        ink = (cover > 0.2) | binarise(small_rgb, cfg)
+        walls = extract_walls_from_ink(ink, res * w / sw, cfg)
+        return cv2.resize(walls.astype(np.uint8), (w, h),
+                          interpolation=cv2.INTER_NEAREST).astype(bool)
+    return extract_walls_from_ink(binarise(plan.rgb, cfg), res, cfg)

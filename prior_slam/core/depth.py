@@ -265,18 +265,22 @@ class DepthToScan:
     def __init__(self, config: DepthScanConfig, intrinsics: Intrinsics) -> None:
         self.config = config.validate()
         self.intrinsics = intrinsics
+        if intrinsics.width < 2:
+            msg = f'depth image width must be at least 2 columns for a scan, got {intrinsics.width}'
+            raise DepthImageError(msg)
         self.r0, self.r1 = strip_rows(config, intrinsics)
         _, self.angle_min, self.angle_increment = beam_geometry(intrinsics)
         u = np.arange(intrinsics.width, dtype=np.float64)
         self._ray = np.sqrt(1.0 + ((u - intrinsics.cx) / intrinsics.fx) ** 2).astype(np.float32)
         self._cols, self._starts = beam_columns(intrinsics)
         self._k = int(config.height)
+        self._u = np.arange(intrinsics.width)
 
     def reduce_strip(self, depth: np.ndarray) -> np.ndarray:
         """Per-column reduced depth (float32 metres): NaN = no data, +inf = nothing in range."""
         cfg = self.config
         strip = depth[self.r0:self.r1]
-        far_count = None
+        is_float = False
         if strip.dtype == np.uint16:
             valid = strip != 0
             scale = np.float32(cfg.depth_scale)
@@ -286,7 +290,7 @@ class DepthToScan:
                 strip = strip.astype(np.float32)
             with np.errstate(invalid='ignore'):
                 valid = (strip > 0.0) & (strip < np.inf)  # False for NaN, +-inf, <= 0
-            far_count = np.count_nonzero(strip == np.inf, axis=0)
+            is_float = True
             scale = np.float32(1.0)
             big = np.float32(np.inf)
         count = np.count_nonzero(valid, axis=0)
@@ -303,17 +307,17 @@ class DepthToScan:
             srt = np.sort(np.where(valid, strip, big), axis=0)
             lo = np.maximum(count - 1, 0) // 2
             hi = np.minimum(count // 2, self._k - 1)
-            a = np.take_along_axis(srt, lo[None, :], axis=0)[0].astype(np.float32)
-            b = np.take_along_axis(srt, hi[None, :], axis=0)[0].astype(np.float32)
+            a = srt[lo, self._u].astype(np.float32)
+            b = srt[hi, self._u].astype(np.float32)
             z = (a + b) * np.float32(0.5)
         if scale != 1.0:
             z = z * scale
         few = count < cfg.min_valid
-        if far_count is not None:
-            z = np.where(few, np.where(far_count >= cfg.min_valid, np.float32(np.inf),
-                                       np.float32(np.nan)), z)
-        else:
-            z = np.where(few, np.float32(np.nan), z)
+        if few.any():
+            z[few] = np.nan
+            if is_float:  # 32FC1 can say "nothing within range" with +inf
+                far = few & (np.count_nonzero(strip == np.inf, axis=0) >= cfg.min_valid)
+                z[far] = np.inf
         return z.astype(np.float32, copy=False)
 
     def column_ranges(self, depth: np.ndarray) -> np.ndarray:

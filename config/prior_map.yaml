@@ -1,0 +1,21 @@
+# prior_map_node: publishes the floor plan's informative prior as a latched OccupancyGrid.
+# Paths are relative to the working directory the node starts in (the repository root for
+# `make demo`); give an absolute path on a robot. Set exactly one of `plan` or `prior`.
+prior_map_node:
+  ros__parameters:
+    # --- input
+    plan: config/plans/arena/plan.yaml   # floor-plan YAML: image, resolution, origin [x, y, yaw]
+    prior: ''                            # or a saved prior / nav2 map YAML, published as it is
+    # --- prior (p_wall, p_space: probability the cell is EMPTY, as in the thesis)
+    mode: informative                    # informative | uninformative (0.5 everywhere)
+    extraction: extracted                # extracted (walls only) | as_is (every dark pixel)
+    p_wall: 0.2
+    p_space: 0.9
+    resolution: 0.05                     # metres per cell
+    wall_fraction: 0.0                   # wall cell if this fraction of it is wall; 0: any pixel
+    outside: unknown                     # outside the building outline: unknown (-1) | space
+    keep_away: clamp                     # clamp to [0.1, 0.9] | multiply by 0.9
+    allow_unusual: false
+    # --- output
+    frame_id: map
+    topic: prior_map

@@ -1,0 +1,218 @@
+"""`prior-slam convert-depth IN_BAG -o OUT_BAG`: add a LaserScan topic computed from depth images.
+
+Writes a copy of a rosbag2 bag in which every message is copied raw with its timestamp, and
+each depth image (sensor_msgs/Image, or CompressedImage in the compressedDepth / 16-bit PNG
+formats) is followed by its scan at the same timestamp, stamped with the image's header stamp.
+The conversion is :class:`prior_slam.core.depth.DepthToScan`, the same as depth_to_scan_node's.
+
+The intrinsics come from the camera info topic: the first camera info in the bag serves the
+images recorded before it (a camera's intrinsics do not change), later ones replace it. A bag
+without camera info is converted with a centred pinhole of ``--fallback-fov`` degrees.
+The output is written beside OUT_BAG and renamed into place when complete.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from prior_slam.conversions.family import ROSBAGS
+from prior_slam.conversions.image import (
+    depth_raw_from_compressed_msg,
+    depth_raw_from_image_msg,
+    intrinsics_from_camera_info,
+)
+from prior_slam.conversions.scan import scan_to_msg
+from prior_slam.conversions.time import stamp_to_ns
+from prior_slam.core.depth import (
+    REDUCERS,
+    DepthScanConfig,
+    DepthToScan,
+    Intrinsics,
+    nominal_intrinsics,
+    strip_row_for_height,
+)
+from prior_slam.errors import BagError, PriorSlamError
+from prior_slam.io.atomic import refuse_existing
+from prior_slam.io.bag import BagReader, BagWriter, typestore
+
+IMAGE = 'sensor_msgs/msg/Image'
+COMPRESSED = 'sensor_msgs/msg/CompressedImage'
+CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
+LASER_SCAN = 'sensor_msgs/msg/LaserScan'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    d = DepthScanConfig()
+    parser.add_argument('in_bag', metavar='IN_BAG', help='rosbag2 directory with depth images')
+    parser.add_argument('-o', '--output', required=True, metavar='OUT_BAG',
+                        help='bag to write (refused if it exists, unless --force)')
+    parser.add_argument('--force', action='store_true', help='replace an existing OUT_BAG')
+    parser.add_argument('--depth-topic', default='/camera/depth/image_raw',
+                        help='Image or CompressedImage depth topic (default %(default)s; if '
+                        'absent, its /compressedDepth variant is used)')
+    parser.add_argument('--info-topic', default='/camera/depth/camera_info',
+                        help='CameraInfo topic (default %(default)s)')
+    parser.add_argument('--scan-topic', default='/scan', help='topic to add (default /scan)')
+    strip = parser.add_argument_group('strip and ranges')
+    strip.add_argument('--row', type=float, default=None,
+                       help='centre row of the strip (default: the principal point row cy)')
+    strip.add_argument('--scan-height', type=int, default=d.height,
+                       help='rows in the strip (default %(default)s)')
+    strip.add_argument('--camera-height', type=float, default=None,
+                       help='level camera mounting height (m): pick the row that sees '
+                       '--target-height at --target-distance')
+    strip.add_argument('--target-height', type=float, default=1.0,
+                       help='wall height to scan (m, default %(default)s)')
+    strip.add_argument('--target-distance', type=float, default=2.0,
+                       help='distance for --target-height (m, default %(default)s)')
+    strip.add_argument('--reducer', choices=REDUCERS, default=d.reducer,
+                       help='mean of valid pixels (thesis), median, or min (closest)')
+    strip.add_argument('--min-valid', type=int, default=d.min_valid,
+                       help='fewer valid pixels in a column -> no reading (default %(default)s)')
+    strip.add_argument('--range-min', type=float, default=d.range_min,
+                       help='m (default %(default)s)')
+    strip.add_argument('--range-max', type=float, default=d.range_max,
+                       help='m (default %(default)s)')
+    strip.add_argument('--depth-scale', type=float, default=d.depth_scale,
+                       help='metres per unit of 16-bit depth (default %(default)s = mm)')
+    strip.add_argument('--output-frame', default=d.output_frame,
+                       help='frame_id of the scans (default %(default)s)')
+    strip.add_argument('--fallback-fov', type=float, default=d.fallback_fov_deg,
+                       help='horizontal field of view (deg) when the bag has no camera info '
+                       '(default %(default)s)')
+    strip.add_argument('--scan-time', type=float, default=1.0 / 30.0,
+                       help='LaserScan scan_time (s, default 1/30)')
+
+
+def _config(args: argparse.Namespace) -> DepthScanConfig:
+    return DepthScanConfig(row=args.row, height=args.scan_height, reducer=args.reducer,
+                           min_valid=args.min_valid, range_min=args.range_min,
+                           range_max=args.range_max, fallback_fov_deg=args.fallback_fov,
+                           output_frame=args.output_frame,
+                           depth_scale=args.depth_scale).validate()
+
+
+class _Converters:
+    """One DepthToScan per camera model, built when first needed."""
+
+    def __init__(self, config: DepthScanConfig, args: argparse.Namespace) -> None:
+        self.config = config
+        self.args = args
+        self._cache: dict[Intrinsics, DepthToScan] = {}
+
+    def get(self, intrinsics: Intrinsics) -> DepthToScan:
+        conv = self._cache.get(intrinsics)
+        if conv is None:
+            config = self.config
+            if self.args.camera_height is not None:
+                row = strip_row_for_height(self.args.camera_height, self.args.target_height,
+                                           self.args.target_distance, intrinsics)
+                config = DepthScanConfig(**{**config.__dict__, 'row': float(row)})
+            conv = self._cache[intrinsics] = DepthToScan(config, intrinsics)
+        return conv
+
+
+def _add_like(writer: BagWriter, conn: Any) -> None:
+    """Add a topic to ``writer`` with the source connection's definition and recorded QoS.
+
+    Types outside the Jazzy typestore (a robot's own messages) keep their recorded definition.
+    """
+    ext = getattr(conn, 'ext', None)
+    qos = list(getattr(ext, 'offered_qos_profiles', ()) or ())
+    msgdef = getattr(getattr(conn, 'msgdef', None), 'data', None)
+    inner = writer._writer  # noqa: SLF001 (BagWriter has no add-with-definition call)
+    if conn.msgtype in typestore().types:
+        c = inner.add_connection(conn.topic, conn.msgtype, typestore=typestore(),
+                                 offered_qos_profiles=qos)
+    else:
+        c = inner.add_connection(conn.topic, conn.msgtype, msgdef=msgdef,
+                                 rihs01=getattr(conn, 'digest', None), offered_qos_profiles=qos)
+    writer._conns[conn.topic] = c  # noqa: SLF001
+
+
+def run(args: argparse.Namespace) -> int:
+    config = _config(args)
+    out = refuse_existing(args.output, force=args.force, what='output bag')
+    in_path = Path(args.in_bag)
+    if out.resolve() == in_path.resolve():
+        raise BagError(f'output bag {str(out)!r} is the input bag')
+    with BagReader(in_path) as reader:
+        if not reader._reader.is2:  # noqa: SLF001
+            raise BagError(f'bag {str(in_path)!r} is a ROS 1 bag; convert it to rosbag2 first '
+                           '(rosbags-convert)')
+        topics = reader.topics
+        depth_topic = args.depth_topic
+        if depth_topic not in topics and f'{depth_topic}/compressedDepth' in topics:
+            depth_topic = f'{depth_topic}/compressedDepth'
+        reader.require_topics([depth_topic])
+        depth_type = topics[depth_topic]
+        if depth_type not in (IMAGE, COMPRESSED):
+            raise BagError(f'depth topic {depth_topic!r} holds {depth_type}, expected {IMAGE} '
+                           f'or {COMPRESSED}')
+        if args.scan_topic in topics:
+            raise BagError(f'bag {str(in_path)!r} already has a topic {args.scan_topic!r}; '
+                           'choose another --scan-topic')
+        info_topic = args.info_topic if args.info_topic in topics else None
+        if info_topic is not None and topics[info_topic] != CAMERA_INFO:
+            raise BagError(f'camera info topic {info_topic!r} holds {topics[info_topic]}, '
+                           f'expected {CAMERA_INFO}')
+        intrinsics: Intrinsics | None = None
+        if info_topic is None:
+            print(f'prior-slam convert-depth: warning: no camera info topic {args.info_topic!r};'
+                  f' using a {config.fallback_fov_deg:g} deg field of view', file=sys.stderr)
+        else:
+            for _t, _s, msg in reader.messages([info_topic]):
+                intrinsics = intrinsics_from_camera_info(msg)
+                break
+        converters = _Converters(config, args)
+        decode = depth_raw_from_image_msg if depth_type == IMAGE else \
+            depth_raw_from_compressed_msg
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f'.{out.name}.', suffix='.tmp', dir=out.parent))
+        tmp.rmdir()  # the bag writer creates the directory itself
+        written = dropped = 0
+        try:
+            with BagWriter(tmp) as writer:
+                for conn in reader._reader.connections:  # noqa: SLF001
+                    _add_like(writer, conn)
+                writer.add_topic(args.scan_topic, LASER_SCAN)
+                deser = typestore().deserialize_cdr
+                for conn, t, raw in reader.raw():
+                    writer.write_raw(conn.topic, t, raw)
+                    if conn.topic == info_topic:
+                        try:
+                            intrinsics = intrinsics_from_camera_info(deser(raw, CAMERA_INFO))
+                        except PriorSlamError as err:
+                            print(f'prior-slam convert-depth: warning: camera info at {t} '
+                                  f'ignored: {err}', file=sys.stderr)
+                    elif conn.topic == depth_topic:
+                        msg = deser(raw, depth_type)
+                        try:
+                            depth = decode(msg)
+                            cam = intrinsics or nominal_intrinsics(
+                                depth.shape[1], depth.shape[0], config.fallback_fov_deg)
+                            scan = converters.get(cam).convert(
+                                depth, stamp_to_ns(msg.header.stamp))
+                        except PriorSlamError as err:
+                            dropped += 1
+                            if dropped <= 3:
+                                print(f'prior-slam convert-depth: warning: depth image at {t} '
+                                      f'dropped: {err}', file=sys.stderr)
+                            continue
+                        writer.write(args.scan_topic, t,
+                                     scan_to_msg(scan, ROSBAGS, scan_time=args.scan_time))
+                        written += 1
+            if out.exists():  # only with --force
+                shutil.rmtree(out) if out.is_dir() else out.unlink()
+            os.replace(tmp, out)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+    print(f'wrote {str(out)!r}: {written} scans on {args.scan_topic} from {depth_topic}'
+          + (f', {dropped} malformed images dropped' if dropped else ''))
+    return 0

@@ -1,0 +1,102 @@
+"""`prior-slam convert-depth`: a copy of a bag with a LaserScan topic from its depth topic."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from prior_slam.cli import main
+from prior_slam.conversions.family import ROSBAGS
+from prior_slam.conversions.image import camera_info_msg, compressed_depth_msg, depth_image_msg
+from prior_slam.conversions.scan import scan_from_msg
+from prior_slam.core.depth import DepthScanConfig, DepthToScan, Intrinsics
+from prior_slam.io.bag import BagReader, BagWriter, msg_class
+
+INTR = Intrinsics(fx=60.0, fy=60.0, cx=39.5, cy=29.5, width=80, height=60)
+T0 = 1_000_000_000
+
+
+def _frames(n: int = 3) -> list[np.ndarray]:
+    rng = np.random.default_rng(2)
+    out = []
+    for _ in range(n):
+        mm = rng.integers(500, 2900, size=(INTR.height, INTR.width)).astype(np.uint16)
+        mm[rng.random(mm.shape) < 0.2] = 0
+        out.append(mm)
+    return out
+
+
+def _write_bag(path, frames, compressed: bool = False, info: bool = True) -> None:
+    topic = '/camera/depth/image_raw' + ('/compressedDepth' if compressed else '')
+    with BagWriter(path) as w:
+        w.add_topic(topic, 'sensor_msgs/msg/CompressedImage' if compressed
+                    else 'sensor_msgs/msg/Image')
+        if info:
+            w.add_topic('/camera/depth/camera_info', 'sensor_msgs/msg/CameraInfo')
+        w.add_topic('/chatter', 'std_msgs/msg/String')
+        for i, mm in enumerate(frames):
+            t = T0 + i * 33_000_000
+            stamp = t - 5_000_000  # header stamp differs from the bag timestamp
+            msg = (compressed_depth_msg(mm, stamp, 'optical', ROSBAGS) if compressed
+                   else depth_image_msg(mm, '16UC1', stamp, 'optical', ROSBAGS))
+            w.write(topic, t, msg)
+            if info:  # camera info first arrives after the first image
+                w.write('/camera/depth/camera_info', t + 1,
+                        camera_info_msg(INTR, stamp, 'optical', ROSBAGS))
+            w.write('/chatter', t + 2, msg_class('std_msgs/msg/String')(data=f'm{i}'))
+
+
+def _scans(path) -> list[tuple[int, object]]:
+    with BagReader(path) as r:
+        return [(t, scan_from_msg(m)) for _, t, m in r.messages(['/scan'])]
+
+
+@pytest.mark.parametrize('compressed', [False, True])
+def test_convert_depth_adds_scans_and_copies_every_message(tmp_path, compressed: bool) -> None:
+    frames = _frames()
+    src, out = tmp_path / 'in', tmp_path / 'out'
+    _write_bag(src, frames, compressed=compressed)
+    assert main(['convert-depth', str(src), '-o', str(out), '--reducer', 'median']) == 0
+    with BagReader(src) as a, BagReader(out) as b:
+        original = [(c.topic, t, bytes(raw)) for c, t, raw in a.raw()]
+        copied = [(c.topic, t, bytes(raw)) for c, t, raw in b.raw() if c.topic != '/scan']
+        assert copied == original
+        assert b.topics['/scan'] == 'sensor_msgs/msg/LaserScan'
+    scans = _scans(out)
+    assert len(scans) == len(frames)
+    conv = DepthToScan(DepthScanConfig(reducer='median'), INTR)
+    for i, (t, scan) in enumerate(scans):
+        assert t == T0 + i * 33_000_000
+        assert scan.stamp_ns == t - 5_000_000
+        assert scan.frame_id == 'camera_depth_frame'
+        np.testing.assert_allclose(scan.ranges, conv.convert(frames[i]).ranges, rtol=1e-6)
+
+
+def test_convert_depth_refuses_an_existing_output(tmp_path, capsys) -> None:
+    src, out = tmp_path / 'in', tmp_path / 'out'
+    _write_bag(src, _frames(1))
+    out.mkdir()
+    (out / 'keep.txt').write_text('mine')
+    assert main(['convert-depth', str(src), '-o', str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'exists' in err[0] and '--force' in err[0]
+    assert (out / 'keep.txt').read_text() == 'mine'
+    assert main(['convert-depth', str(src), '-o', str(out), '--force']) == 0
+    assert len(_scans(out)) == 1
+
+
+def test_convert_depth_uses_the_fallback_fov_without_camera_info(tmp_path, capsys) -> None:
+    src, out = tmp_path / 'in', tmp_path / 'out'
+    _write_bag(src, _frames(2), info=False)
+    assert main(['convert-depth', str(src), '-o', str(out), '--fallback-fov', '50']) == 0
+    assert 'no camera info' in capsys.readouterr().err
+    scan = _scans(out)[0][1]
+    assert np.degrees(scan.angle_max - scan.angle_min) == pytest.approx(50.0)
+
+
+def test_convert_depth_reports_a_missing_depth_topic_in_one_line(tmp_path, capsys) -> None:
+    src = tmp_path / 'in'
+    _write_bag(src, _frames(1))
+    code = main(['convert-depth', str(src), '-o', str(tmp_path / 'o'), '--depth-topic', '/nope'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "'/nope'" in err[0]
+    assert not (tmp_path / 'o').exists()

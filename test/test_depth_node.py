@@ -1,0 +1,188 @@
+"""depth_to_scan_node over DDS: depth images and camera info in, LaserScans out."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from prior_slam.core.depth import DepthScanConfig, DepthToScan, Intrinsics
+
+pytestmark = pytest.mark.dds
+
+INTR = Intrinsics(fx=120.0, fy=120.0, cx=79.5, cy=59.5, width=160, height=120)
+
+
+def _wall(distance: float = 1.5) -> np.ndarray:
+    u = np.arange(INTR.width, dtype=np.float64)
+    z = distance / (math.sin(0.3) * (u - INTR.cx) / INTR.fx + math.cos(0.3))
+    return np.tile(z, (INTR.height, 1)).astype(np.float32)
+
+
+class Rig:
+    """The node under test plus a driver node that publishes images and collects scans."""
+
+    def __init__(self, ros_context, overrides: dict | None = None) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import CameraInfo, CompressedImage, Image, LaserScan
+
+        from prior_slam.nodes.depth_to_scan_node import DepthToScanNode
+
+        params = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
+        self.node = DepthToScanNode(context=ros_context, parameter_overrides=params)
+        self.driver = Node('depth_driver', context=ros_context)
+        self.scans: list = []
+        self.driver.create_subscription(LaserScan, 'scan', self.scans.append, 10)
+        self.image_pub = self.driver.create_publisher(Image, 'depth/image_raw',
+                                                      qos_profile_sensor_data)
+        self.compressed_pub = self.driver.create_publisher(
+            CompressedImage, 'depth/image_raw/compressedDepth', qos_profile_sensor_data)
+        self.info_pub = self.driver.create_publisher(CameraInfo, 'depth/camera_info',
+                                                     qos_profile_sensor_data)
+        self.executor = SingleThreadedExecutor(context=ros_context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.driver)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.driver.destroy_node()
+
+
+@pytest.fixture
+def rig_factory(ros_context):
+    rigs: list[Rig] = []
+
+    def make(overrides: dict | None = None) -> Rig:
+        rigs.append(Rig(ros_context, overrides))
+        return rigs[-1]
+
+    yield make
+    for r in rigs:
+        r.close()
+
+
+def _publish_until_scan(rig: Rig, spin_until, make_msg, info: bool = True,
+                        timeout: float = 10.0) -> bool:
+    from prior_slam.conversions.image import camera_info_msg
+
+    def step() -> bool:
+        if info:
+            rig.info_pub.publish(camera_info_msg(INTR, 1, 'camera_depth_optical_frame'))
+        rig.image_pub.publish(make_msg())
+        return bool(rig.scans)
+
+    return spin_until(rig.executor, step, timeout=timeout)
+
+
+def test_node_turns_depth_images_into_scans_with_header_angles_and_ranges(
+        rig_factory, spin_until) -> None:
+    from prior_slam.conversions.image import depth_image_msg
+
+    rig = rig_factory({'output_frame': 'kinect_scan', 'range_max': 5.0})
+    stamp = 1_700_000_000_123_456_789
+    depth = _wall()
+    assert _publish_until_scan(rig, spin_until,
+                               lambda: depth_image_msg(depth, '32FC1', stamp, 'optical'))
+    scan = rig.scans[0]
+    assert scan.header.frame_id == 'kinect_scan'
+    assert (scan.header.stamp.sec, scan.header.stamp.nanosec) == (1_700_000_000, 123_456_789)
+    expected = DepthToScan(DepthScanConfig(range_max=5.0), INTR).convert(depth)
+    assert scan.angle_min == pytest.approx(-math.atan((INTR.width - 1 - INTR.cx) / INTR.fx))
+    assert scan.angle_max == pytest.approx(math.atan(INTR.cx / INTR.fx))
+    assert scan.angle_increment == pytest.approx(expected.angle_increment)
+    assert len(scan.ranges) == INTR.width
+    np.testing.assert_allclose(np.asarray(scan.ranges), expected.ranges, rtol=1e-6)
+    assert (scan.range_min, scan.range_max) == (pytest.approx(0.4), pytest.approx(5.0))
+
+
+def test_node_skips_images_until_camera_info_arrives(rig_factory, spin_until) -> None:
+    from prior_slam.conversions.image import depth_image_msg
+
+    rig = rig_factory()
+    msg = depth_image_msg(_wall(), '16UC1', 5, 'optical')
+    got_fault = spin_until(rig.executor, lambda: (rig.image_pub.publish(msg),
+                           rig.node._faults.counts.get('no_camera_info', 0) >= 3)[1])
+    assert got_fault and not rig.scans
+    assert _publish_until_scan(rig, spin_until, lambda: msg)
+
+
+def test_node_uses_the_fallback_fov_without_camera_info_when_told(rig_factory,
+                                                                  spin_until) -> None:
+    from prior_slam.conversions.image import depth_image_msg
+
+    rig = rig_factory({'use_fallback_fov': True, 'fallback_fov_deg': 60.0})
+    msg = depth_image_msg(np.full((120, 160), 2.0, np.float32), '32FC1', 5, 'optical')
+    assert _publish_until_scan(rig, spin_until, lambda: msg, info=False)
+    scan = rig.scans[0]
+    assert scan.angle_max - scan.angle_min == pytest.approx(math.radians(60.0))
+
+
+def test_node_drops_malformed_images_and_keeps_running(rig_factory, spin_until) -> None:
+    from prior_slam.conversions.image import camera_info_msg, depth_image_msg
+
+    rig = rig_factory()
+    bad = depth_image_msg(_wall(), '16UC1', 5, 'optical')
+    bad.step = bad.step + 2  # data no longer matches step * height
+    wrong = depth_image_msg(_wall(), '16UC1', 5, 'optical')
+    wrong.encoding = 'rgb8'
+
+    def faults() -> int:
+        return rig.node._faults.counts.get('depth_image', 0)
+
+    def send_bad() -> bool:
+        rig.info_pub.publish(camera_info_msg(INTR, 1, 'o'))
+        rig.image_pub.publish(bad)
+        rig.image_pub.publish(wrong)
+        return faults() >= 4
+    assert spin_until(rig.executor, send_bad)
+    assert not rig.scans
+    good = depth_image_msg(_wall(), '16UC1', 7, 'optical')
+    assert _publish_until_scan(rig, spin_until, lambda: good)
+
+
+def test_node_reads_compressed_depth_when_told(rig_factory, spin_until) -> None:
+    from prior_slam.conversions.image import camera_info_msg, compressed_depth_msg
+
+    rig = rig_factory({'use_compressed': True, 'range_max': 5.0})
+    depth = _wall()
+    msg = compressed_depth_msg(depth, 9, 'optical', codec='rvl')
+
+    def step() -> bool:
+        rig.info_pub.publish(camera_info_msg(INTR, 1, 'o'))
+        rig.compressed_pub.publish(msg)
+        return bool(rig.scans)
+    assert spin_until(rig.executor, step)
+    expected = DepthToScan(DepthScanConfig(range_max=5.0), INTR).convert(
+        np.rint(depth * 1000).astype(np.uint16))
+    np.testing.assert_allclose(np.asarray(rig.scans[0].ranges), expected.ranges, rtol=1e-6)
+
+
+def test_node_refuses_out_of_range_and_inconsistent_parameters(rig_factory) -> None:
+    from rclpy.parameter import Parameter
+
+    rig = rig_factory()
+    node = rig.node
+    for name, value in (('scan_height', 0), ('range_max', -1.0), ('reducer', 'average'),
+                        ('range_min', 3.5), ('min_valid', 21)):
+        result = node.set_parameters([Parameter(name, value=value)])[0]
+        assert not result.successful, name
+    assert node.get_parameter('scan_height').value == 20
+    ok = node.set_parameters([Parameter('reducer', value='median'),
+                              Parameter('scan_height', value=10)])
+    assert all(r.successful for r in ok)
+    assert node._config.reducer == 'median' and node._config.height == 10
+
+
+def test_node_refuses_a_bad_configuration_at_start_up(ros_context) -> None:
+    from rclpy.parameter import Parameter
+
+    from prior_slam.errors import ConfigError
+    from prior_slam.nodes.depth_to_scan_node import DepthToScanNode
+
+    with pytest.raises(ConfigError, match='range_min < range_max'):
+        DepthToScanNode(context=ros_context,
+                        parameter_overrides=[Parameter('range_min', value=4.0)])

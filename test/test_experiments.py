@@ -1,0 +1,188 @@
+"""The experiment runner (pool, failures, cache), the Pareto filter and the prior sweep."""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from prior_slam.core.grid import GridSpec, cast_rays
+from prior_slam.core.ism import OccupancyGridMap
+from prior_slam.core.metrics import f2_score
+from prior_slam.core.scan import Scan
+from prior_slam.experiments.runner import Job, run_jobs
+from prior_slam.experiments.sweep import (classes_from_prior, l0_of, pareto_front, precompute,
+                                          sweep)
+
+# ------------------------------------------------------------------ job functions (workers)
+
+
+def job_square(config: dict, workdir: Path) -> dict:
+    marker = Path(config['log'])
+    with open(marker, 'a', encoding='utf-8') as handle:
+        handle.write(f"{config['x']}\n")
+    return {'square': config['x'] ** 2}
+
+
+def job_raise(config: dict, workdir: Path) -> dict:
+    msg = f"bad value x={config['x']}"
+    raise ValueError(msg)
+
+
+def job_crash(config: dict, workdir: Path) -> dict:
+    os._exit(7)
+
+
+def job_output(config: dict, workdir: Path) -> dict:
+    out = workdir / 'result.txt'
+    out.write_text('done')
+    with open(config['log'], 'a', encoding='utf-8') as handle:
+        handle.write('ran\n')
+    return {'outputs': [str(out)]}
+
+
+def runs_logged(log: Path) -> list[str]:
+    return log.read_text().split() if log.exists() else []
+
+
+# ------------------------------------------------------------------------------------ runner
+
+def test_runner_reports_failing_runs_and_finishes_the_rest(tmp_path) -> None:
+    log = tmp_path / 'log'
+    jobs = [Job('test_experiments:job_square', {'x': x, 'log': str(log)}, f'sq{x}')
+            for x in range(4)]
+    jobs.insert(1, Job('test_experiments:job_raise', {'x': 5}, 'raises'))
+    jobs.insert(3, Job('test_experiments:job_crash', {'x': 6}, 'crashes'))
+    report = run_jobs(jobs, tmp_path / 'cache', n_jobs=2)
+    by = report.by_label()
+    assert [r.job.label for r in report.results] == [j.label for j in jobs]
+    assert {r.job.label for r in report.failed} == {'raises', 'crashes'}
+    assert 'ValueError: bad value x=5' in by['raises'].error
+    assert 'exit code 7' in by['crashes'].error
+    assert [by[f'sq{x}'].result['square'] for x in range(4)] == [0, 1, 4, 9]
+    assert sorted(runs_logged(log)) == ['0', '1', '2', '3']
+
+
+def test_runner_cache_skips_unchanged_configurations(tmp_path) -> None:
+    log = tmp_path / 'log'
+    jobs = [Job('test_experiments:job_square', {'x': x, 'log': str(log)}, f'sq{x}')
+            for x in range(3)]
+    first = run_jobs(jobs, tmp_path / 'cache', n_jobs=2)
+    assert len(first.computed) == 3
+    again = run_jobs(jobs, tmp_path / 'cache', n_jobs=2)
+    assert len(again.computed) == 0 and all(r.cached for r in again.results)
+    assert [r.result['square'] for r in again.results] == [0, 1, 4]
+    changed = jobs[:2] + [Job('test_experiments:job_square', {'x': 7, 'log': str(log)}, 'sq7')]
+    third = run_jobs(changed, tmp_path / 'cache', n_jobs=2)
+    assert [r.job.label for r in third.computed] == ['sq7']
+    assert sorted(runs_logged(log)) == ['0', '1', '2', '7']
+    forced = run_jobs(jobs[:1], tmp_path / 'cache', rerun=True)
+    assert len(forced.computed) == 1
+
+
+def test_runner_does_not_cache_failures_and_reruns_when_outputs_vanish(tmp_path) -> None:
+    log = tmp_path / 'log'
+    bad = [Job('test_experiments:job_raise', {'x': 1}, 'raises')]
+    assert len(run_jobs(bad, tmp_path / 'cache').failed) == 1
+    assert len(run_jobs(bad, tmp_path / 'cache').failed) == 1
+    job = [Job('test_experiments:job_output', {'log': str(log)}, 'out')]
+    r = run_jobs(job, tmp_path / 'cache', work_root=tmp_path / 'work')
+    out = Path(r.results[0].result['outputs'][0])
+    assert out.is_file() and run_jobs(job, tmp_path / 'cache').results[0].cached
+    out.unlink()
+    assert not run_jobs(job, tmp_path / 'cache', work_root=tmp_path / 'work').results[0].cached
+    assert runs_logged(log) == ['ran', 'ran']
+
+
+# ------------------------------------------------------------------------------------ Pareto
+
+def test_pareto_filter_keeps_exactly_the_non_dominated_points() -> None:
+    pts = np.array([[0.9, 0.1],    # best first objective
+                    [0.1, 0.9],    # best second objective
+                    [0.5, 0.5],    # a trade-off nobody beats on both
+                    [0.4, 0.4],    # dominated by [0.5, 0.5]
+                    [0.5, 0.5],    # a duplicate of a front point: kept
+                    [0.9, 0.05],   # dominated by [0.9, 0.1] (equal, then worse)
+                    [0.2, 0.2]])
+    assert pareto_front(pts).tolist() == [True, True, True, False, True, False, False]
+
+
+# ------------------------------------------------------------------------------------- sweep
+
+def arena() -> tuple[GridSpec, np.ndarray]:
+    spec = GridSpec(resolution=0.1, width=40, height=30)
+    walls = np.zeros(spec.shape, dtype=bool)
+    walls[0, :] = walls[-1, :] = walls[:, 0] = walls[:, -1] = True
+    walls[:18, 20] = True              # a partition with a doorway above it
+    walls[15, 20:32] = True
+    return spec, walls
+
+
+def scans_in(spec: GridSpec, walls: np.ndarray, poses: list[tuple[float, float, float]],
+             n_beams: int = 90, fov: float = math.radians(58.0), max_range: float = 3.0
+             ) -> list[tuple[Scan, tuple[float, float, float]]]:
+    out = []
+    angles = np.linspace(-fov / 2, fov / 2, n_beams)
+    for k, (x, y, yaw) in enumerate(poses):
+        r = cast_rays(walls, spec, x, y, angles + yaw, max_range)
+        scan = Scan(ranges=r, angle_min=float(angles[0]),
+                    angle_increment=float(angles[1] - angles[0]), range_min=0.4,
+                    range_max=max_range, stamp_ns=k)
+        out.append((scan, (x, y, yaw)))
+    return out
+
+
+def tour() -> list[tuple[float, float, float]]:
+    poses = []
+    for i, (x, y) in enumerate([(1.0, 1.0), (1.5, 2.2), (1.0, 1.5), (2.5, 2.5), (3.0, 1.0)]):
+        for j in range(4):
+            poses.append((x, y, i * 0.7 + j * math.pi / 2))
+    return poses
+
+
+def direct_f2(spec, walls, prior_cls, scans, p_wall, p_space, clamp, sensor_model
+              ) -> list[float]:
+    l0 = np.zeros(spec.shape)
+    l0[prior_cls == 1] = l0_of(p_wall)
+    l0[prior_cls == 2] = l0_of(p_space)
+    m = OccupancyGridMap(spec, l0=l0, sensor_model=sensor_model, clamp=clamp)
+    out = [f2_score(m.probability(), walls).f2]
+    for scan, pose in scans:
+        m.integrate(scan, pose)
+        # the map may grow; score the original extent (an exact integer shift)
+        r0 = int(round((spec.origin_y - m.spec.origin_y) / spec.resolution))
+        c0 = int(round((spec.origin_x - m.spec.origin_x) / spec.resolution))
+        p = m.probability()[r0:r0 + spec.height, c0:c0 + spec.width]
+        out.append(f2_score(p, walls).f2)
+    return out
+
+
+@pytest.mark.parametrize('sensor_model', ['accurate', 'weak'])
+def test_precomputed_sweep_equals_direct_mapping_for_every_checked_pair(sensor_model) -> None:
+    spec, walls = arena()
+    plan_walls = walls.copy()
+    plan_walls[15, 20:32] = False       # the prior misses a wall
+    plan_walls[25, 5:15] = True         # and has one the building lacks
+    cls = np.where(plan_walls, 1, 2).astype(np.int8)
+    cls[:, 35:] = 0                     # a strip outside the drawing: prior 0.5
+    scans = scans_in(spec, walls, tour())
+    contrib = precompute(spec, scans, sensor_model)
+    values = np.round(np.arange(0.0, 1.0001, 0.25), 2)
+    clamp = 3.0                         # low, so the clamp is hit and order matters
+    res = sweep(contrib, cls, walls, values, values, clamp=clamp)
+    assert res.f2.shape == (len(scans) + 1, len(values), len(values))
+    for i, j in [(1, 4), (0, 3), (2, 2), (4, 0)]:
+        expected = direct_f2(spec, walls, cls, scans, values[i], values[j], clamp, sensor_model)
+        assert res.f2[:, i, j] == pytest.approx(expected, abs=1e-12)
+    assert res.mean[1, 4] == pytest.approx(np.mean(res.f2[1:, 1, 4]))
+
+
+def test_sweep_prefers_an_informative_prior_over_an_uninformative_one() -> None:
+    spec, walls = arena()
+    cls = classes_from_prior(np.where(walls, 0.8, 0.1))
+    contrib = precompute(spec, scans_in(spec, walls, tour()[:6]), 'accurate')
+    values = np.array([0.2, 0.5, 0.9])
+    res = sweep(contrib, cls, walls, values, values)
+    assert res.final[0, 2] > res.final[1, 1] + 0.2

@@ -1,0 +1,535 @@
+"""Occupancy-grid FastSLAM with an informative prior (METHOD section 6, thesis Alg. 6.1/6.2).
+
+Per accepted scan (odometry moved at least ``minimum_travel_distance`` or
+``minimum_travel_heading`` since the last update):
+
+1. every particle is moved by the odometry motion model (core/motion.py);
+2. with ``proposal: scanmatch`` each particle is then refined against its own map by
+   coarse-to-fine hill climbing on the likelihood field (core/scanmatch.py, GMapping's
+   improved proposal); ``proposal: motion`` keeps the sampled pose (the thesis);
+3. log weights grow by the measurement log-likelihood of a beam subset (likelihood field or
+   beam model, core/measurement.py) on the particle's map, where prior walls count from the
+   first scan;
+4. the estimate is the weighted mean of the best particles (circular mean for yaw), taken
+   BEFORE resampling; systematic resampling runs when N_eff < resample_threshold * N;
+5. mapping: ``map_mode: shared`` integrates the scan into one map at the estimate
+   (Algorithm 6.1); ``per_particle`` integrates it into every particle's own map (true RBPF),
+   stored as copy-on-write patches (core/particle_maps.py).
+
+Scans between updates get the odometry-propagated pose of the last estimate. Everything random
+comes from the one numpy Generator given to the filter.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from prior_slam.core.grid import LOG_ODDS_CLAMP, GridSpec
+from prior_slam.core.ism import (SENSOR_MODELS, UPDATE_RULES, OccupancyGridMap, check_choice,
+                                 scan_cells, usable_beams)
+from prior_slam.core.measurement import (LikelihoodField, beam_log_likelihood, bilinear,
+                                         distance_transform, likelihood_field_log_likelihood)
+from prior_slam.core.motion import OdometryMotionModel, check_pose, wrap
+from prior_slam.core.particle_maps import PatchedGrids
+from prior_slam.core.resample import (effective_sample_size, normalise_log_weights,
+                                      systematic_resample)
+from prior_slam.core.scan import Scan
+from prior_slam.core.scanmatch import hill_climb
+from prior_slam.errors import ConfigError, PoseError, ScanError
+
+MAP_MODES = ('shared', 'per_particle')
+PROPOSALS = ('scanmatch', 'motion')
+MEASUREMENT_MODELS = ('likelihood_field', 'beam')
+
+
+@dataclass
+class FastSlamConfig:
+    """Every parameter of the filter core (config/fastslam.yaml holds the same keys)."""
+
+    particles: int = 30
+    map_mode: str = 'shared'
+    proposal: str = 'scanmatch'
+    measurement_model: str = 'likelihood_field'
+    beams: int = 60                       # beams used to weight particles
+    scanmatch_beams: int = 180            # beams used to scan-match (0 = every usable beam)
+    resolution: float = 0.05              # m per cell (a prior's own resolution wins)
+    alpha1: float = 0.05                  # rotation noise from rotation
+    alpha2: float = 0.01                  # rotation noise from translation (rad^2 / m^2)
+    alpha3: float = 0.05                  # translation noise from translation
+    alpha4: float = 0.01                  # translation noise from rotation (m^2 / rad^2)
+    minimum_travel_distance: float = 0.2  # m of odometry between updates
+    minimum_travel_heading: float = 0.2   # rad of odometry between updates
+    sensor_model: str = 'accurate'
+    update_rule: str = 'bayes'
+    max_laser_range: float = 0.0          # m; 0 = each scan's range_max
+    resample_threshold: float = 0.5       # resample when N_eff < this * particles
+    seed: int = 0
+    sigma_hit: float = 0.1                # m, likelihood-field / beam model spread
+    z_hit: float = 0.9
+    z_rand: float = 0.1
+    likelihood_max_dist: float = 0.5      # m, cap of the distance field
+    scanmatch_sigma: float = 0.05         # m, spread of the scan-matching score
+    scanmatch_linear_step: float = 0.1    # m, first hill-climbing step
+    scanmatch_angular_step: float = 0.05  # rad, first hill-climbing step
+    scanmatch_levels: int = 6             # step halvings
+    scanmatch_iterations: int = 6         # moves per level at most
+    estimate_fraction: float = 0.1        # share of best particles averaged into the estimate
+    initial_map_size: float = 20.0        # m, side of the first map when there is no prior
+    patch_size: int = 32                  # cells, per-particle map patch side
+    max_odometry_jump: float = 2.0        # m between two consecutive odometry poses
+    log_odds_clamp: float = LOG_ODDS_CLAMP
+
+    _INT = ('particles', 'beams', 'scanmatch_beams', 'seed', 'scanmatch_levels',
+            'scanmatch_iterations', 'patch_size')
+    _CHOICES = {'map_mode': MAP_MODES, 'proposal': PROPOSALS,
+                'measurement_model': MEASUREMENT_MODELS, 'sensor_model': tuple(SENSOR_MODELS),
+                'update_rule': UPDATE_RULES}
+    # field -> (lowest, highest) allowed, inclusive
+    _RANGES = {'particles': (1, 10000), 'beams': (1, 100000), 'scanmatch_beams': (0, 100000),
+               'resolution': (0.005, 2.0), 'alpha1': (0.0, 10.0), 'alpha2': (0.0, 10.0),
+               'alpha3': (0.0, 10.0), 'alpha4': (0.0, 10.0),
+               'minimum_travel_distance': (0.0, 100.0), 'minimum_travel_heading': (0.0, 7.0),
+               'max_laser_range': (0.0, 1000.0), 'resample_threshold': (0.0, 1.0),
+               'seed': (0, 2 ** 63 - 1), 'sigma_hit': (1e-3, 10.0), 'z_hit': (0.0, 1.0),
+               'z_rand': (1e-6, 1.0), 'likelihood_max_dist': (0.01, 10.0),
+               'scanmatch_sigma': (1e-3, 10.0), 'scanmatch_linear_step': (1e-4, 10.0),
+               'scanmatch_angular_step': (1e-4, 3.2), 'scanmatch_levels': (0, 20),
+               'scanmatch_iterations': (1, 100), 'estimate_fraction': (0.0, 1.0),
+               'initial_map_size': (0.1, 10000.0), 'patch_size': (4, 1024),
+               'max_odometry_jump': (0.0, 1e6), 'log_odds_clamp': (0.1, 100.0)}
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        for name, choices in self._CHOICES.items():
+            check_choice(getattr(self, name), choices, name)
+        for name, (lo, hi) in self._RANGES.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                msg = f'fastslam parameter {name!r} must be a number, got {v!r}'
+                raise ConfigError(msg)
+            if name in self._INT and not float(v).is_integer():
+                msg = f'fastslam parameter {name!r} must be an integer, got {v!r}'
+                raise ConfigError(msg)
+            if not (math.isfinite(v) and lo <= v <= hi):
+                msg = f'fastslam parameter {name!r} must be in [{lo}, {hi}], got {v!r}'
+                raise ConfigError(msg)
+        if self.estimate_fraction <= 0.0:
+            msg = f'fastslam parameter \'estimate_fraction\' must be > 0, got {self.estimate_fraction!r}'
+            raise ConfigError(msg)
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        return [f.name for f in dataclasses.fields(cls)]
+
+    @classmethod
+    def from_mapping(cls, values: dict[str, Any]) -> FastSlamConfig:
+        """A config from a mapping of parameters; unknown keys raise ConfigError."""
+        names = set(cls.field_names())
+        unknown = sorted(set(values) - names)
+        if unknown:
+            msg = f'unknown fastslam parameter {unknown[0]!r} (known: {", ".join(sorted(names))})'
+            raise ConfigError(msg)
+        kwargs = {}
+        for k, v in values.items():
+            if k in cls._INT and isinstance(v, float) and v.is_integer():
+                v = int(v)
+            elif k not in cls._INT and k not in cls._CHOICES and isinstance(v, int) \
+                    and not isinstance(v, bool):
+                v = float(v)
+            kwargs[k] = v
+        return cls(**kwargs)
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def compose(a: tuple[float, float, float] | np.ndarray, b: tuple[float, float, float]
+            ) -> tuple[float, float, float]:
+    """Pose a (+) b: b expressed in a's frame, returned in a's parent frame."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], float(wrap(a[2] + b[2])))
+
+
+def inverse(a: tuple[float, float, float]) -> tuple[float, float, float]:
+    c, s = math.cos(a[2]), math.sin(a[2])
+    return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])
+
+
+def even_subset(indexes: np.ndarray, count: int) -> np.ndarray:
+    """At most ``count`` of ``indexes``, evenly spread over them (all if count is 0)."""
+    if count <= 0 or len(indexes) <= count:
+        return indexes
+    pick = np.linspace(0, len(indexes) - 1, count).round().astype(np.int64)
+    return indexes[np.unique(pick)]
+
+
+@dataclass
+class _Beams:
+    """One scan reduced to what the filter needs (sensor frame angles, robot frame points)."""
+
+    angles: np.ndarray         # usable beams (hits and no-returns), sensor frame
+    lengths: np.ndarray
+    hit: np.ndarray
+    max_range: float
+    match_points: np.ndarray   # (B, 2) robot frame end points of the scan-matching beams
+    weight_points: np.ndarray  # (B, 2) robot frame end points of the weighting beams
+    weight_angles: np.ndarray  # sensor frame angles of the weighting beams (beam model)
+    weight_ranges: np.ndarray  # their ranges (+inf for no return)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class FastSlam:
+    """The filter: particles as arrays, one map or a map per particle."""
+
+    def __init__(self, config: FastSlamConfig, rng: np.random.Generator | None = None,
+                 prior: Any = None, initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 sensor_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        config.validate()
+        self.config = config
+        self.rng = rng if rng is not None else np.random.default_rng(config.seed)
+        self.initial_pose = check_pose(initial_pose, 'initial_pose')
+        self.sensor_pose = check_pose(sensor_pose, 'sensor_pose')
+        self.motion = OdometryMotionModel(config.alpha1, config.alpha2, config.alpha3,
+                                          config.alpha4)
+        spec, l0 = self._initial_grid(prior)
+        n = int(config.particles)
+        chunk = int(config.patch_size)
+        self._map = OccupancyGridMap(spec, l0, config.sensor_model, config.update_rule,
+                                     config.log_odds_clamp, config.max_laser_range,
+                                     grow_chunk=chunk)
+        self._field = LikelihoodField(self._map.spec, self._map.occupied(),
+                                      config.likelihood_max_dist)
+        self._grids: PatchedGrids | None = None
+        if config.map_mode == 'per_particle':
+            self._grids = PatchedGrids(self._map.spec, n, self._map.l0, chunk,
+                                       config.update_rule, config.log_odds_clamp)
+            if self._grids.spec != self._map.spec:
+                self._map.ensure_cells(0, self._grids.spec.height - 1, 0,
+                                       self._grids.spec.width - 1)
+        self.particle_poses = np.tile(np.asarray(self.initial_pose, dtype=np.float64), (n, 1))
+        self.log_weights = np.zeros(n)
+        self.pose: tuple[float, float, float] = tuple(self.initial_pose)  # type: ignore[assignment]
+        self.covariance = np.zeros((3, 3))
+        self._best = 0
+        self._last_odom: tuple[float, float, float] | None = None    # last process() call
+        self._update_odom: tuple[float, float, float] | None = None  # last update
+        self._update_pose: tuple[float, float, float] = self.pose
+        self._last_stamp: int | None = None
+        self.stats: dict[str, Any] = {'scans': 0, 'updates': 0, 'resamples': 0,
+                                      'n_eff': float(n), 'gated': 0, 'no_hits': 0,
+                                      'odometry_jumps': 0}
+
+    # -- set-up --------------------------------------------------------------------------------
+    def _initial_grid(self, prior: Any) -> tuple[GridSpec, np.ndarray | None]:
+        if prior is not None:
+            p = np.asarray(prior.p_occ, dtype=np.float64)
+            spec = prior.spec
+            if p.shape != spec.shape:
+                msg = f'prior p_occ shape {p.shape} does not match its grid {spec.shape}'
+                raise ConfigError(msg)
+            if not np.isfinite(p).all():
+                raise ConfigError('prior p_occ holds non-finite values')
+            p = np.clip(p, 1e-4, 1.0 - 1e-4)
+            l0 = np.log(p / (1.0 - p))
+            l0[np.abs(p - 0.5) < 1e-9] = 0.0
+            return spec, l0
+        res = self.config.resolution
+        cells = max(1, int(math.ceil(self.config.initial_map_size / res)))
+        x0, y0 = self.initial_pose[0], self.initial_pose[1]
+        ox = math.floor((x0 - cells * res / 2.0) / res) * res
+        oy = math.floor((y0 - cells * res / 2.0) / res) * res
+        return GridSpec(res, cells, cells, ox, oy), None
+
+    # -- the public face -----------------------------------------------------------------------
+    @property
+    def map(self) -> OccupancyGridMap:
+        """The estimate's map: the shared map, or the best particle's map."""
+        if self._grids is None:
+            return self._map
+        out = OccupancyGridMap.__new__(OccupancyGridMap)
+        out.__dict__.update(self._map.__dict__)
+        out.logodds = self._grids.dense(self._best)
+        out.l0 = self._map.l0
+        out.counts = self._map.counts
+        return out
+
+    @property
+    def sensor_map_pose(self) -> tuple[float, float, float]:
+        return compose(self.pose, self.sensor_pose)
+
+    def map_to_odom(self) -> tuple[float, float, float]:
+        """The map -> odom transform implied by the last estimate and its odometry."""
+        if self._last_odom is None:
+            return (0.0, 0.0, 0.0)
+        return compose(self.pose, inverse(self._last_odom))
+
+    def reset_pose(self, x: float, y: float, yaw: float,
+                   covariance: np.ndarray | None = None) -> None:
+        """Put the particles at (x, y, yaw) in the map frame (RViz's 2D Pose Estimate).
+
+        With a 3x3 ``covariance`` (x, y, yaw) they are drawn around it; weights reset.
+        """
+        pose = np.asarray(check_pose((x, y, yaw), 'reset pose'))
+        n = len(self.particle_poses)
+        if covariance is None:
+            self.particle_poses = np.tile(pose, (n, 1))
+        else:
+            cov = np.asarray(covariance, dtype=np.float64)
+            if cov.shape != (3, 3) or not np.isfinite(cov).all():
+                msg = f'reset pose covariance must be a finite 3x3 matrix, got shape {cov.shape}'
+                raise PoseError(msg)
+            cov = 0.5 * (cov + cov.T)
+            w, v = np.linalg.eigh(cov)
+            if w.min() < -1e-9:
+                raise PoseError('reset pose covariance must be positive semi-definite')
+            std = v * np.sqrt(np.clip(w, 0.0, None))
+            self.particle_poses = pose + self.rng.standard_normal((n, 3)) @ std.T
+            self.particle_poses[:, 2] = wrap(self.particle_poses[:, 2])
+        self.log_weights[:] = 0.0
+        self.pose = (float(pose[0]), float(pose[1]), float(pose[2]))
+        self._update_pose = self.pose
+        self._update_odom = self._last_odom
+        self.covariance = self._covariance(np.full(n, 1.0 / n))
+
+    def process(self, odom_pose: tuple[float, float, float], scan: Scan) -> bool:
+        """Feed one scan with the odometry pose at its stamp; True if the filter updated."""
+        odom = check_pose(odom_pose, 'odometry pose')
+        if not isinstance(scan, Scan):
+            msg = f'scan must be a prior_slam.core.scan.Scan, got {type(scan).__name__}'
+            raise ScanError(msg)
+        if self._last_stamp is not None and scan.stamp_ns and scan.stamp_ns < self._last_stamp:
+            msg = (f'scan stamp_ns {scan.stamp_ns} is older than the previous scan '
+                   f'({self._last_stamp}): time went backwards')
+            raise ScanError(msg)
+        beams = self._prepare(scan)
+        if self._last_odom is not None:
+            jump = math.hypot(odom[0] - self._last_odom[0], odom[1] - self._last_odom[1])
+            if self.config.max_odometry_jump > 0 and jump > self.config.max_odometry_jump:
+                # Re-anchor: later scans continue from the current estimate.
+                self.stats['odometry_jumps'] += 1
+                self._last_odom = odom
+                self._update_odom = odom
+                self._update_pose = self.pose
+                msg = (f'odometry pose jumped {jump:.3f} m since the previous scan (more than '
+                       f'max_odometry_jump {self.config.max_odometry_jump} m); scan dropped')
+                raise PoseError(msg)
+        if scan.stamp_ns:
+            self._last_stamp = scan.stamp_ns
+        self.stats['scans'] += 1
+        self._last_odom = odom
+        if self._update_odom is None:       # first scan: map it where the robot starts
+            self._update_odom = odom
+            self._integrate(beams, weights=None)
+            self.stats['updates'] += 1
+            return True
+        delta = compose(inverse(self._update_odom), odom)
+        moved = math.hypot(delta[0], delta[1])
+        turned = abs(delta[2])
+        if moved < self.config.minimum_travel_distance and \
+                turned < self.config.minimum_travel_heading:
+            self.pose = compose(self._update_pose, delta)
+            self.stats['gated'] += 1
+            return False
+        self._update(beams, self._update_odom, odom)
+        self._update_odom = odom
+        self._update_pose = self.pose
+        self.stats['updates'] += 1
+        return True
+
+    # -- one filter step -----------------------------------------------------------------------
+    def _prepare(self, scan: Scan) -> _Beams:
+        max_range = self._map.usable_range(scan)
+        angles, lengths, hit = usable_beams(scan, max_range)
+        if angles.size == 0:
+            msg = (f'scan field \'ranges\' holds no usable reading ({len(scan.ranges)} beams, '
+                   f'all NaN, negative or below range_min {scan.range_min!r})')
+            raise ScanError(msg)
+        hits = np.flatnonzero(hit)
+        m_idx = even_subset(hits, int(self.config.scanmatch_beams))
+        w_idx = even_subset(hits, int(self.config.beams))
+        sx, sy, syaw = self.sensor_pose
+
+        def points(idx: np.ndarray) -> np.ndarray:
+            a = angles[idx] + syaw
+            r = lengths[idx]
+            return np.column_stack([sx + r * np.cos(a), sy + r * np.sin(a)])
+
+        # beam model: weight beams also include no-returns, spread over all usable beams
+        wb_idx = even_subset(np.arange(len(angles)), int(self.config.beams))
+        wb_ranges = np.where(hit[wb_idx], lengths[wb_idx], np.inf)
+        return _Beams(angles, lengths, hit, max_range, points(m_idx), points(w_idx),
+                      angles[wb_idx], wb_ranges)
+
+    def _update(self, beams: _Beams, odom_from: tuple[float, float, float],
+                odom_to: tuple[float, float, float]) -> None:
+        cfg = self.config
+        poses = self.motion.sample(self.particle_poses, odom_from, odom_to, self.rng)
+        has_hits = len(beams.match_points) > 0
+        if not has_hits:
+            self.stats['no_hits'] += 1
+        distances = self._distance_fn(poses, beams) if has_hits else None
+        if distances is not None and cfg.proposal == 'scanmatch' and cfg.scanmatch_levels > 0:
+            poses, _ = hill_climb(distances, poses, beams.match_points, cfg.scanmatch_sigma,
+                                  cfg.scanmatch_linear_step, cfg.scanmatch_angular_step,
+                                  int(cfg.scanmatch_levels), int(cfg.scanmatch_iterations))
+        if distances is not None:
+            self.log_weights = self.log_weights + self._log_likelihood(poses, beams)
+        self.particle_poses = poses
+        w = normalise_log_weights(self.log_weights)
+        self._estimate(w)
+        n = len(w)
+        self.stats['n_eff'] = effective_sample_size(w)
+        if self.stats['n_eff'] < cfg.resample_threshold * n:
+            idx = systematic_resample(w, self.rng)
+            self.particle_poses = self.particle_poses[idx]
+            self.log_weights = np.zeros(n)
+            if self._grids is not None:
+                self._grids.resample(idx)
+            self._best = int(np.searchsorted(idx, self._best)) if self._best in idx else 0
+            self.stats['resamples'] += 1
+        self._integrate(beams, w)
+
+    def _estimate(self, w: np.ndarray) -> None:
+        n = len(w)
+        k = max(1, int(round(self.config.estimate_fraction * n)))
+        best = np.argsort(-w, kind='stable')[:k]
+        self._best = int(best[0])
+        bw = w[best]
+        bw = bw / bw.sum() if bw.sum() > 0 else np.full(k, 1.0 / k)
+        p = self.particle_poses[best]
+        yaw = math.atan2(float(np.sum(bw * np.sin(p[:, 2]))), float(np.sum(bw * np.cos(p[:, 2]))))
+        self.pose = (float(np.sum(bw * p[:, 0])), float(np.sum(bw * p[:, 1])), yaw)
+        self.covariance = self._covariance(w)
+
+    def _covariance(self, w: np.ndarray) -> np.ndarray:
+        p = self.particle_poses
+        d = np.column_stack([p[:, 0] - self.pose[0], p[:, 1] - self.pose[1],
+                             wrap(p[:, 2] - self.pose[2])])
+        return (d * w[:, None]).T @ d
+
+    def _log_likelihood(self, poses: np.ndarray, beams: _Beams) -> np.ndarray:
+        cfg = self.config
+        if cfg.measurement_model == 'likelihood_field':
+            x_dist = self._distance_fn(poses, beams, weights=True)
+            from prior_slam.core.measurement import transform_points
+            x, y = transform_points(poses, beams.weight_points)
+            d = x_dist(x, y, np.arange(len(poses)))
+            p = cfg.z_hit * np.exp(-(d * d) / (2.0 * cfg.sigma_hit ** 2)) + cfg.z_rand
+            return np.log(p).sum(axis=1)
+        if self._grids is None:
+            return beam_log_likelihood(self._field, poses, self.sensor_pose, beams.weight_angles,
+                                       beams.weight_ranges, beams.max_range, cfg.sigma_hit,
+                                       z_hit=cfg.z_hit, z_rand=cfg.z_rand)
+        out = np.empty(len(poses))
+        for j in range(len(poses)):
+            f = self._particle_field(j)
+            out[j] = beam_log_likelihood(f, poses[j:j + 1], self.sensor_pose,
+                                         beams.weight_angles, beams.weight_ranges,
+                                         beams.max_range, cfg.sigma_hit, z_hit=cfg.z_hit,
+                                         z_rand=cfg.z_rand)[0]
+        return out
+
+    # -- distance fields -----------------------------------------------------------------------
+    def _distance_fn(self, poses: np.ndarray, beams: _Beams, weights: bool = False):  # noqa: ANN202
+        if self._grids is None:
+            field_ = self._field
+            return lambda x, y, rows: field_.distances(x, y)
+        stack, spec = self._particle_stack(poses, beams)
+        cap = self.config.likelihood_max_dist
+        return lambda x, y, rows: bilinear(stack, spec, x, y, cap, layers=rows)
+
+    def _particle_stack(self, poses: np.ndarray, beams: _Beams) -> tuple[np.ndarray, GridSpec]:
+        """Every particle's distance field over the window its scan can reach (cached)."""
+        key = id(beams)
+        cached = beams.extra.get('stack')
+        if cached is not None and cached[0] == key:
+            return cached[1], cached[2]
+        grids = self._grids
+        assert grids is not None
+        spec = grids.spec
+        pts = beams.match_points
+        reach = self.config.scanmatch_linear_step * 2.0 + 0.5
+        ext = float(np.max(np.abs(pts))) + reach if len(pts) else reach
+        x0 = poses[:, 0].min() - ext
+        x1 = poses[:, 0].max() + ext
+        y0 = poses[:, 1].min() - ext
+        y1 = poses[:, 1].max() + ext
+        # clip the window to the end points' actual extent around the particles
+        r0, c0 = spec.world_to_cell(x0, y0)
+        r1, c1 = spec.world_to_cell(x1, y1)
+        m = int(math.ceil(self.config.likelihood_max_dist / spec.resolution)) + 1
+        r0, c0 = max(int(r0) - m, 0), max(int(c0) - m, 0)
+        r1, c1 = min(int(r1) + m + 1, spec.height), min(int(c1) + m + 1, spec.width)
+        if r1 <= r0 or c1 <= c0:
+            r0, r1, c0, c1 = 0, 1, 0, 1
+        wspec = GridSpec(spec.resolution, c1 - c0, r1 - r0, spec.origin_x + c0 * spec.resolution,
+                         spec.origin_y + r0 * spec.resolution)
+        stack = np.empty((grids.count, r1 - r0, c1 - c0), dtype=np.float32)
+        for j in range(grids.count):
+            occ = grids.window(j, r0, r1, c0, c1) > 0.0
+            stack[j] = distance_transform(occ, spec.resolution, self.config.likelihood_max_dist)
+        beams.extra['stack'] = (key, stack, wspec)
+        return stack, wspec
+
+    def _particle_field(self, j: int) -> LikelihoodField:
+        grids = self._grids
+        assert grids is not None
+        occ = grids.dense(j) > 0.0
+        return LikelihoodField(grids.spec, occ, self.config.likelihood_max_dist)
+
+    # -- mapping -------------------------------------------------------------------------------
+    def _integrate(self, beams: _Beams, weights: np.ndarray | None) -> None:
+        est_sensor = compose(self.pose, self.sensor_pose)
+        self._map.integrate_beams(beams.angles, beams.lengths, beams.hit, beams.max_range,
+                                  est_sensor)
+        if self._grids is None:
+            self._field.refresh(self._map.spec, self._map.occupied(), self._map.last_window)
+            return
+        grids = self._grids
+        if grids.spec != self._map.spec:
+            self._grow_grids()
+        cells = []
+        r_lo = c_lo = 1 << 60
+        r_hi = c_hi = -(1 << 60)
+        for j in range(grids.count):
+            sp = compose(tuple(self.particle_poses[j]), self.sensor_pose)
+            rows, cols, delta = scan_cells(grids.spec, sp, beams.angles, beams.lengths,
+                                           beams.hit, beams.max_range, self.config.sensor_model)
+            cells.append((sp, rows, cols, delta))
+            if rows.size:
+                r_lo, r_hi = min(r_lo, int(rows.min())), max(r_hi, int(rows.max()))
+                c_lo, c_hi = min(c_lo, int(cols.min())), max(c_hi, int(cols.max()))
+        if r_hi >= r_lo and (r_lo < 0 or c_lo < 0 or r_hi >= grids.spec.height
+                             or c_hi >= grids.spec.width):
+            self._map.ensure_cells(r_lo, r_hi, c_lo, c_hi)
+            self._grow_grids()
+            cells = [(sp, *scan_cells(grids.spec, sp, beams.angles, beams.lengths, beams.hit,
+                                      beams.max_range, self.config.sensor_model))
+                     for sp, _, _, _ in cells]
+        for j, (_, rows, cols, delta) in enumerate(cells):
+            if rows.size:
+                grids.update(j, rows, cols, delta)
+        self.stats['patches'] = grids.stored_patches()
+        self.stats['map_bytes'] = grids.patch_bytes()
+
+    def _grow_grids(self) -> None:
+        grids = self._grids
+        assert grids is not None
+        m = self._map.spec
+        g = grids.spec
+        r_lo = int(round((m.origin_y - g.origin_y) / g.resolution))
+        c_lo = int(round((m.origin_x - g.origin_x) / g.resolution))
+        grids.ensure_cells(r_lo, r_lo + m.height - 1, c_lo, c_lo + m.width - 1)
+        if grids.spec != m:
+            # the patch lattice rounded up further: make the shared map match it exactly
+            dr = int(round((m.origin_y - grids.spec.origin_y) / g.resolution))
+            dc = int(round((m.origin_x - grids.spec.origin_x) / g.resolution))
+            self._map.ensure_cells(-dr, grids.spec.height - dr - 1, -dc,
+                                   grids.spec.width - dc - 1)
+        grids.l0 = self._map.l0

@@ -1,0 +1,236 @@
+"""The inverse sensor model (METHOD section 4) and the log-odds map with a prior (section 3).
+
+Each beam is sampled every half cell from the sensor to its end point. Samples before the
+measured range are *free*; the cell holding the end point is *hit* (as many samples as a cell
+holds, so a lone end cell is all hit). Per cell and scan:
+
+    p_empty = p_hit + (p_free - p_hit) * n_free / (n_free + n_hit)
+
+(thesis Eq. 5.6, P(empty) convention), converted to P(occupied) = 1 - p_empty and to log-odds.
+A +inf reading, or one beyond the usable range, marks free space up to that range and no hit;
+NaN, -inf, negative and below-range_min readings mark nothing. Cells no beam reaches are not
+touched. ``thesis_exact`` also marks the samples BEYOND the end point (up to the usable range)
+as hit, as the literal thesis text does.
+
+Update rules (section 3): ``bayes`` l_k = l_k-1 + logit(ISM) for observed cells, with
+l_0 = logit(prior); ``literal`` l_k = logit(ISM) + l_k-1 - l_0 (thesis Eq. 4.11 as printed).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from prior_slam.core.grid import LOG_ODDS_CLAMP, GridSpec, expit
+from prior_slam.core.scan import Scan
+from prior_slam.errors import ConfigError
+
+# sensor model -> (p_free, p_hit) in the thesis's P(empty) convention
+SENSOR_MODELS: dict[str, tuple[float, float]] = {
+    'accurate': (0.9, 0.1), 'weak': (0.8, 0.2), 'thesis_exact': (0.9, 0.1)}
+UPDATE_RULES = ('bayes', 'literal')
+SAMPLES_PER_CELL = 2
+
+
+def check_choice(value: str, choices: tuple[str, ...] | list[str] | dict, name: str) -> str:
+    if value not in choices:
+        msg = f'{name} must be one of {sorted(choices)}, got {value!r}'
+        raise ConfigError(msg)
+    return value
+
+
+def usable_beams(scan: Scan, max_range: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(angles, lengths, hit) of the beams that observe anything.
+
+    ``lengths`` is the measured range for a hit, or ``max_range`` for a no-return beam (+inf,
+    or a finite reading beyond ``max_range``); beams that mark nothing are left out.
+    """
+    r = np.asarray(scan.ranges, dtype=np.float64)
+    angles = scan.angles
+    with np.errstate(invalid='ignore'):
+        hit = np.isfinite(r) & (r >= scan.range_min) & (r <= max_range) & (r > 0)
+        no_return = (r == np.inf) | (np.isfinite(r) & (r > max_range))
+    keep = hit | no_return
+    lengths = np.where(hit, r, max_range)
+    return angles[keep], lengths[keep], hit[keep]
+
+
+def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: np.ndarray,
+               lengths: np.ndarray, hit: np.ndarray, max_range: float, sensor_model: str
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, ism_logodds) of every cell one scan observes (cells may lie outside spec).
+
+    ``angles`` are in the sensor frame; ``sensor_pose`` is the sensor's pose in the map frame.
+    """
+    p_free, p_hit = SENSOR_MODELS[sensor_model]
+    sx, sy, syaw = sensor_pose
+    res = spec.resolution
+    step = res / SAMPLES_PER_CELL
+    world = angles + syaw
+    cos_a, sin_a = np.cos(world), np.sin(world)
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    if len(angles) == 0:
+        return empty
+    # free samples: d = (k + 0.5) step for d < length
+    n_free = np.floor(lengths / step - 0.5).astype(np.int64) + 1
+    n_free = np.maximum(n_free, 0)
+    beam = np.repeat(np.arange(len(angles)), n_free)
+    start = np.cumsum(n_free) - n_free
+    k = np.arange(beam.size) - np.repeat(start, n_free)
+    d = (k + 0.5) * step
+    fx = sx + cos_a[beam] * d
+    fy = sy + sin_a[beam] * d
+    frow, fcol = spec.world_to_cell(fx, fy)
+    ex = sx + cos_a * lengths
+    ey = sy + sin_a * lengths
+    erow, ecol = spec.world_to_cell(ex, ey)
+    hb = np.flatnonzero(hit)
+    # free samples in their own beam's end cell belong to the hit
+    in_end = hit[beam] & (frow == erow[beam]) & (fcol == ecol[beam])
+    frow, fcol = frow[~in_end], fcol[~in_end]
+    hrow = np.repeat(erow[hb], SAMPLES_PER_CELL)
+    hcol = np.repeat(ecol[hb], SAMPLES_PER_CELL)
+    if sensor_model == 'thesis_exact' and hb.size:
+        n_b = np.maximum(np.floor((max_range - lengths[hb]) / step).astype(np.int64), 0)
+        bb = np.repeat(hb, n_b)
+        st = np.cumsum(n_b) - n_b
+        kk = np.arange(bb.size) - np.repeat(st, n_b) + 1
+        db = lengths[bb] + kk * step
+        brow, bcol = spec.world_to_cell(sx + cos_a[bb] * db, sy + sin_a[bb] * db)
+        beyond = (brow != erow[bb]) | (bcol != ecol[bb])
+        hrow = np.concatenate([hrow, brow[beyond]])
+        hcol = np.concatenate([hcol, bcol[beyond]])
+    rows = np.concatenate([frow, hrow])
+    cols = np.concatenate([fcol, hcol])
+    if rows.size == 0:
+        return empty
+    r0, c0 = rows.min(), cols.min()
+    w = int(cols.max() - c0 + 1)
+    flat_f = (frow - r0) * w + (fcol - c0)
+    flat_h = (hrow - r0) * w + (hcol - c0)
+    size = int((rows.max() - r0 + 1) * w)
+    nf = np.bincount(flat_f, minlength=size).astype(np.float64)
+    nh = np.bincount(flat_h, minlength=size).astype(np.float64)
+    obs = np.flatnonzero(nf + nh > 0)
+    frac = nf[obs] / (nf[obs] + nh[obs])
+    p_empty = p_hit + (p_free - p_hit) * frac
+    p_occ = 1.0 - p_empty
+    delta = np.log(p_occ / (1.0 - p_occ))
+    return obs // w + r0, obs % w + c0, delta
+
+
+def grown_spec(spec: GridSpec, row_min: int, row_max: int, col_min: int, col_max: int,
+               chunk: int) -> tuple[GridSpec, int, int]:
+    """A spec on the same cell lattice holding cells [row_min..row_max] x [col_min..col_max].
+
+    It grows by whole ``chunk``-cell blocks (so patch grids stay aligned) and returns the new
+    spec with the (row, col) offset of the old grid inside it.
+    """
+    lo_r = min(0, (row_min // chunk) * chunk)
+    lo_c = min(0, (col_min // chunk) * chunk)
+    hi_r = max(spec.height, -(-(row_max + 1) // chunk) * chunk)
+    hi_c = max(spec.width, -(-(col_max + 1) // chunk) * chunk)
+    new = GridSpec(spec.resolution, int(hi_c - lo_c), int(hi_r - lo_r),
+                   spec.origin_x + lo_c * spec.resolution, spec.origin_y + lo_r * spec.resolution)
+    return new, int(-lo_r), int(-lo_c)
+
+
+def apply_update(logodds: np.ndarray, l0: np.ndarray, delta: np.ndarray, rule: str,
+                 clamp: float) -> np.ndarray:
+    """New log-odds of observed cells from their current ``logodds``, prior ``l0`` and ISM."""
+    new = logodds + delta if rule == 'bayes' else delta + logodds - l0
+    return np.clip(new, -clamp, clamp)
+
+
+class OccupancyGridMap:
+    """One log-odds occupancy grid with a prior; grows when scans leave it."""
+
+    def __init__(self, spec: GridSpec, l0: np.ndarray | None = None,
+                 sensor_model: str = 'accurate', update_rule: str = 'bayes',
+                 clamp: float = LOG_ODDS_CLAMP, max_range: float = 0.0,
+                 grow_chunk: int = 64) -> None:
+        check_choice(sensor_model, SENSOR_MODELS, 'sensor_model')
+        check_choice(update_rule, UPDATE_RULES, 'update_rule')
+        if not (math.isfinite(clamp) and clamp > 0):
+            msg = f'log-odds clamp must be > 0, got {clamp!r}'
+            raise ConfigError(msg)
+        if l0 is None:
+            l0 = np.zeros(spec.shape)
+        l0 = np.asarray(l0, dtype=np.float64)
+        if l0.shape != spec.shape:
+            msg = f'prior log-odds shape {l0.shape} does not match grid {spec.shape}'
+            raise ConfigError(msg)
+        if not np.isfinite(l0).all():
+            raise ConfigError('prior log-odds l0 must be finite (keep p_occ inside (0, 1))')
+        self.spec = spec
+        self.sensor_model = sensor_model
+        self.update_rule = update_rule
+        self.clamp = float(clamp)
+        self.max_range = float(max_range)
+        self.grow_chunk = int(grow_chunk)
+        self.l0 = np.clip(l0, -self.clamp, self.clamp)
+        self.logodds = self.l0.copy()
+        self.counts = np.zeros(spec.shape, dtype=np.int32)
+        self.version = 0
+        # (row0, row1, col0, col1) of the cells the last integrate changed (exclusive ends)
+        self.last_window: tuple[int, int, int, int] | None = None
+
+    def ensure_cells(self, row_min: int, row_max: int, col_min: int, col_max: int) -> bool:
+        """Grow so the given cell range (in current indexes) fits; True if the grid grew."""
+        s = self.spec
+        if row_min >= 0 and col_min >= 0 and row_max < s.height and col_max < s.width:
+            return False
+        new, dr, dc = grown_spec(s, row_min, row_max, col_min, col_max, self.grow_chunk)
+        for name, fill in (('l0', 0.0), ('logodds', 0.0), ('counts', 0)):
+            old = getattr(self, name)
+            arr = np.full(new.shape, fill, dtype=old.dtype)
+            arr[dr:dr + s.height, dc:dc + s.width] = old
+            setattr(self, name, arr)
+        self.spec = new
+        return True
+
+    def usable_range(self, scan: Scan) -> float:
+        return min(self.max_range, scan.range_max) if self.max_range > 0 else scan.range_max
+
+    def integrate(self, scan: Scan, sensor_pose: tuple[float, float, float]) -> None:
+        """Update the cells ``scan`` observes from the sensor's map-frame ``sensor_pose``."""
+        max_range = self.usable_range(scan)
+        angles, lengths, hit = usable_beams(scan, max_range)
+        self.integrate_beams(angles, lengths, hit, max_range, sensor_pose)
+
+    def integrate_beams(self, angles: np.ndarray, lengths: np.ndarray, hit: np.ndarray,
+                        max_range: float, sensor_pose: tuple[float, float, float]) -> None:
+        rows, cols, delta = scan_cells(self.spec, sensor_pose, angles, lengths, hit, max_range,
+                                       self.sensor_model)
+        self.version += 1
+        if rows.size == 0:
+            self.last_window = None
+            return
+        r0, r1, c0, c1 = int(rows.min()), int(rows.max()), int(cols.min()), int(cols.max())
+        if self.ensure_cells(r0, r1, c0, c1):
+            # the grid grew: re-index on the new lattice (an exact integer shift)
+            rows, cols, delta = scan_cells(self.spec, sensor_pose, angles, lengths, hit,
+                                           max_range, self.sensor_model)
+            r0, r1, c0, c1 = int(rows.min()), int(rows.max()), int(cols.min()), int(cols.max())
+        self.logodds[rows, cols] = apply_update(self.logodds[rows, cols], self.l0[rows, cols],
+                                                delta, self.update_rule, self.clamp)
+        self.counts[rows, cols] += 1
+        self.last_window = (r0, r1 + 1, c0, c1 + 1)
+
+    def probability(self) -> np.ndarray:
+        """P(occupied) of every cell."""
+        return expit(self.logodds)
+
+    def occupied(self) -> np.ndarray:
+        """Cells more likely occupied than not (prior walls count before they are seen)."""
+        return self.logodds > 0.0
+
+    def unknown(self) -> np.ndarray:
+        """Cells never observed whose prior is uninformative."""
+        return (self.counts == 0) & (self.l0 == 0.0)
+
+    def copy(self) -> OccupancyGridMap:
+        out = OccupancyGridMap.__new__(OccupancyGridMap)
+        out.__dict__.update(self.__dict__)
+        out.l0, out.logodds, out.counts = self.l0.copy(), self.logodds.copy(), self.counts.copy()
+        return out

@@ -12,7 +12,7 @@ from typing import Any
 
 from prior_slam.nodes.common import declare, run_node
 
-NAME = 'bag_player'
+NAME = 'bag_player_node'
 
 
 def make_node(**kwargs: Any) -> Any:

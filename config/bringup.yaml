@@ -1,0 +1,47 @@
+# prior-slam bringup: which nodes run, with which parameter files and per-node overrides.
+# Paths in `params_file` are relative to this file; a parameter value starting with `$config/`
+# is made absolute from this file's folder. Arena defaults: the bundled 3 x 4 m building.
+# Overrides on the command line win: prior-slam bringup --set fastslam_node.particles=50
+bringup:
+  nodes:
+    prior_map_node:
+      params_file: prior_map.yaml
+      parameters:
+        plan: $config/plans/arena.yaml
+      outputs: [/prior_map]
+    depth_to_scan_node:
+      params_file: depth_to_scan.yaml
+      # The Kinect's topics on a TurtleBot (openni / freenect drivers) and in the bundled bags.
+      remap:
+        depth/image_raw: /camera/depth/image_raw
+        depth/camera_info: /camera/depth/camera_info
+        depth/image_raw/compressedDepth: /camera/depth/image_raw/compressedDepth
+      inputs: [/camera/depth/image_raw, /camera/depth/camera_info]
+      outputs: [/scan]
+    fastslam_node:
+      params_file: fastslam.yaml
+      inputs: [/scan, /odom]
+      outputs: [/map, /map_probability, /pose, /trajectory, /particles, /map_to_odom]
+
+  # Nodes dropped by --no-depth (the robot or the bag already has /scan).
+  depth_nodes: [depth_to_scan_node]
+
+  # Which parameters the command-line options set ('node.param' takes the option's value,
+  # 'node.param=value' a fixed one).
+  options:
+    plan: [prior_map_node.plan, prior_map_node.prior=, prior_map_node.mode=informative]
+    prior: [prior_map_node.prior, prior_map_node.plan=]
+    uninformative: [prior_map_node.mode=uninformative]
+    output_dir: [fastslam_node.output_dir]
+
+  # Applied to every node when a bag is replayed: nodes follow the bag's /clock.
+  with_bag:
+    parameters:
+      use_sim_time: true
+
+  player:
+    params_file: bag_player.yaml
+
+  supervisor:
+    stop_timeout: 30.0   # s a node has to save its map after SIGINT before SIGTERM
+    linger: 1.5          # s after the bag ends before the nodes are stopped (queued scans)

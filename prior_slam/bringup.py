@@ -1,0 +1,443 @@
+"""Launch-free bringup: start the prior_slam nodes (and a bag player) as supervised processes.
+
+``ros2 launch`` is not on PyPI. :class:`Supervisor` does the part of it prior_slam needs: every
+node runs as its own process (``python -c 'from prior_slam.nodes.X import main; main()'
+--ros-args --params-file config/X.yaml -p name:=value -r from:=to``), its output is shown
+line by line prefixed with ``[node]``, Ctrl-C / SIGTERM are forwarded once (children run in
+their own session so a terminal's Ctrl-C does not reach them twice), and if one node dies
+the others are stopped and the exit code is non-zero. When the bag player ends, the nodes get
+SIGINT and are given ``stop_timeout`` seconds to save their maps; then SIGTERM, then SIGKILL.
+
+:func:`plan_bringup` turns a bringup YAML (``config/bringup.yaml``) and the command-line choices
+into the list of processes; it starts nothing, so it is testable and ``--print`` can show it.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+from prior_slam.errors import ConfigError
+from prior_slam.rosenv import ensure_localhost_discovery
+
+PLAYER = 'bag_player_node'
+
+
+def config_dir() -> Path:
+    """The package's config/ folder: the source tree's, or the installed share/prior_slam/."""
+    here = Path(__file__).resolve().parents[1] / 'config'
+    if (here / 'bringup.yaml').is_file():
+        return here
+    for base in (Path(sys.prefix), Path(sys.prefix).parent):
+        shared = base / 'share' / 'prior_slam' / 'config'
+        if (shared / 'bringup.yaml').is_file():
+            return shared
+    return here
+
+
+def ros_value(value: Any) -> str:
+    """A parameter value as rcl's ``-p name:=value`` parses it (YAML flow style)."""
+    text = yaml.safe_dump(value, default_flow_style=True, width=10_000).strip()
+    if text.endswith('...'):
+        text = text[:-3].strip()
+    return text
+
+
+@dataclass
+class ProcessSpec:
+    """One process to supervise."""
+
+    name: str
+    module: str
+    params_file: Path | None = None
+    parameters: dict[str, Any] = field(default_factory=dict)
+    remap: dict[str, str] = field(default_factory=dict)
+    inputs: list[str] = field(default_factory=list)
+    outputs: list[str] = field(default_factory=list)
+
+    def command(self, python: str = sys.executable) -> list[str]:
+        code = (f'import sys; sys.argv[0] = {self.name!r}; from {self.module} import main; '
+                f'sys.exit(main(sys.argv) or 0)')
+        cmd = [python, '-u', '-c', code, '--ros-args']
+        if self.params_file is not None:
+            cmd += ['--params-file', str(self.params_file)]
+        for name, value in self.parameters.items():
+            cmd += ['-p', f'{name}:={ros_value(value)}']
+        for src, dst in self.remap.items():
+            cmd += ['-r', f'{src}:={dst}']
+        return cmd
+
+
+@dataclass
+class BringupChoices:
+    """What the user asked for on the command line."""
+
+    bag: str | None = None
+    rate: float = 1.0
+    start: float = 0.0
+    plan: str | None = None
+    prior: str | None = None
+    uninformative: bool = False
+    output_dir: str | None = None
+    sets: Sequence[str] = ()
+    no_depth: bool = False
+
+
+def _expand(params: dict[str, Any], base: Path) -> dict[str, Any]:
+    """Make ``$config/...`` values absolute paths under the bringup config's folder."""
+    out = {}
+    for k, v in params.items():
+        if isinstance(v, str) and v.startswith('$config/'):
+            v = str((base / v[len('$config/'):]).resolve())
+        out[k] = v
+    return out
+
+
+def _mapping(value: Any, where: str) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        msg = f'{where} must be a mapping, got {value!r}'
+        raise ConfigError(msg)
+    return dict(value)
+
+
+def _targets(entries: Any, where: str) -> list[tuple[str, str, Any]]:
+    """['node.param' or 'node.param=value', ...] -> [(node, param, value or ...)]."""
+    out = []
+    for entry in entries if isinstance(entries, list) else [entries]:
+        text = str(entry)
+        target, sep, raw = text.partition('=')
+        node, dot, param = target.strip().partition('.')
+        if not dot or not node or not param:
+            msg = f"{where} entries must look like 'node.param' or 'node.param=value', got {text!r}"
+            raise ConfigError(msg)
+        out.append((node, param, (yaml.safe_load(raw) if raw.strip() else '') if sep else ...))
+    return out
+
+
+def parse_set(item: str) -> tuple[str, str, Any]:
+    """``node.param=value`` (value in YAML: 1.5, true, [a, b], text) -> (node, param, value)."""
+    target, sep, raw = item.partition('=')
+    node, dot, param = target.strip().partition('.')
+    if not sep or not dot or not node or not param:
+        msg = f"--set must look like 'node.param=value', got {item!r}"
+        raise ConfigError(msg)
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ''
+    except yaml.YAMLError as err:
+        msg = f'--set {item!r}: the value is not valid YAML ({err})'
+        raise ConfigError(msg) from err
+    return node, param, value
+
+
+def load_bringup_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
+    p = Path(path)
+    if not p.is_file():
+        msg = f'bringup config {str(p)!r} does not exist'
+        raise ConfigError(msg)
+    try:
+        data = yaml.safe_load(p.read_text(encoding='utf-8'))
+    except yaml.YAMLError as err:
+        msg = f'bringup config {str(p)!r} is not valid YAML: {err}'
+        raise ConfigError(msg) from err
+    root = _mapping(data, f'bringup config {str(p)!r}').get('bringup')
+    return _mapping(root, f"'bringup' in {str(p)!r}")
+
+
+def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
+                 bag_topics: Sequence[str] | None = None) -> tuple[list[ProcessSpec], dict]:
+    """The processes to start (nodes first, the player last) and the supervisor settings.
+
+    ``bag_topics`` (the bag's topics) lets the player skip topics a started node publishes
+    itself (a bag's /scan when depth_to_scan_node makes one) and wait for the nodes' inputs.
+    """
+    cfg_path = Path(config_path)
+    cfg = load_bringup_yaml(cfg_path)
+    base = cfg_path.parent
+    nodes_cfg = _mapping(cfg.get('nodes'), "'bringup.nodes'")
+    specs: dict[str, ProcessSpec] = {}
+    for name, raw in nodes_cfg.items():
+        entry = _mapping(raw, f"'bringup.nodes.{name}'")
+        if not entry.get('enabled', True):
+            continue
+        params_file = entry.get('params_file')
+        pf = None
+        if params_file:
+            pf = Path(params_file) if Path(params_file).is_absolute() else base / params_file
+            if not pf.is_file():
+                msg = f"parameter file {str(pf)!r} of node {name!r} does not exist"
+                raise ConfigError(msg)
+        specs[name] = ProcessSpec(
+            name=name, module=str(entry.get('module', f'prior_slam.nodes.{name}')),
+            params_file=pf,
+            parameters=_expand(_mapping(entry.get('parameters'), f'{name}.parameters'), base),
+            remap={str(k): str(v) for k, v in _mapping(entry.get('remap'),
+                                                        f'{name}.remap').items()},
+            inputs=[str(t) for t in entry.get('inputs') or []],
+            outputs=[str(t) for t in entry.get('outputs') or []])
+    if choices.no_depth:
+        for name in cfg.get('depth_nodes') or ['depth_to_scan_node']:
+            specs.pop(str(name), None)
+    if not specs:
+        raise ConfigError(f'bringup config {str(cfg_path)!r} enables no node')
+
+    def put(node: str, param: str, value: Any, why: str) -> None:
+        if node not in specs:
+            have = ', '.join(specs)
+            msg = f'{why}: node {node!r} is not started (nodes: {have})'
+            raise ConfigError(msg)
+        specs[node].parameters[param] = value
+
+    options = _mapping(cfg.get('options'), "'bringup.options'")
+    given = [k for k, v in (('plan', choices.plan), ('prior', choices.prior),
+                            ('uninformative', choices.uninformative)) if v]
+    if len(given) > 1:
+        msg = f'choose one of --plan, --prior, --uninformative, got {given}'
+        raise ConfigError(msg)
+    for key, value in (('plan', choices.plan), ('prior', choices.prior),
+                       ('uninformative', choices.uninformative),
+                       ('output_dir', choices.output_dir)):
+        if not value:
+            continue
+        if key not in options:
+            msg = f"bringup config has no 'options.{key}' telling which parameter --{key} sets"
+            raise ConfigError(msg)
+        if key in ('plan', 'prior') and not Path(str(value)).is_file():
+            msg = f'--{key} {value!r} does not exist'
+            raise ConfigError(msg)
+        for node, param, fixed in _targets(options[key], f"'options.{key}'"):
+            v = fixed if fixed is not ... else (
+                str(Path(str(value)).resolve()) if key != 'uninformative' else True)
+            put(node, param, v, f'--{key.replace("_", "-")}')
+
+    settings = _mapping(cfg.get('supervisor'), "'bringup.supervisor'")
+    player: ProcessSpec | None = None
+    if choices.bag:
+        if not Path(choices.bag).exists():
+            msg = f'bag {choices.bag!r} does not exist'
+            raise ConfigError(msg)
+        with_bag = _mapping(cfg.get('with_bag'), "'bringup.with_bag'")
+        for spec in specs.values():
+            spec.parameters = {**_mapping(with_bag.get('parameters'), 'with_bag.parameters'),
+                               **spec.parameters}
+        pcfg = _mapping(cfg.get('player'), "'bringup.player'")
+        pf = pcfg.get('params_file')
+        player = ProcessSpec(
+            name=PLAYER, module=str(pcfg.get('module', f'prior_slam.nodes.{PLAYER}')),
+            params_file=(base / pf) if pf else None,
+            parameters={**_expand(_mapping(pcfg.get('parameters'), 'player.parameters'), base),
+                        'bag': str(Path(choices.bag).resolve()), 'rate': float(choices.rate),
+                        'start_offset': float(choices.start), 'exit_on_end': True})
+        if bag_topics is not None:
+            produced = {t for s in specs.values() for t in s.outputs}
+            keep = [t for t in bag_topics if t not in produced]
+            if len(keep) < len(bag_topics):
+                player.parameters['topics'] = keep
+            wanted = sorted({t for s in specs.values() for t in s.inputs} & set(keep))
+            if wanted:
+                player.parameters['wait_for_subscribers'] = wanted
+    for item in choices.sets:
+        node, param, value = parse_set(item)
+        if player is not None and node in (PLAYER, 'player'):
+            player.parameters[param] = value
+            continue
+        put(node, param, value, f'--set {item!r}')
+    out = list(specs.values()) + ([player] if player is not None else [])
+    return out, settings
+
+
+class Supervisor:
+    """Runs processes, prefixes their output, stops them all when one ends or on a signal."""
+
+    OK_STOP_CODES = (0, -signal.SIGINT, 128 + signal.SIGINT, -signal.SIGTERM)
+
+    def __init__(self, specs: Sequence[ProcessSpec], env: Mapping[str, str] | None = None,
+                 out: IO[str] | None = None, stop_timeout: float = 30.0,
+                 linger: float = 1.0, python: str = sys.executable) -> None:
+        self.specs = list(specs)
+        self.env = dict(os.environ if env is None else env)
+        ensure_localhost_discovery(self.env)
+        self.env.setdefault('PYTHONUNBUFFERED', '1')
+        self.env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+        self.out = out if out is not None else sys.stdout
+        self.stop_timeout = float(stop_timeout)
+        self.linger = float(linger)
+        self.python = python
+        self.procs: dict[str, subprocess.Popen[str]] = {}
+        self.codes: dict[str, int] = {}
+        self.reason = ''
+        self._lock = threading.Lock()
+        self._readers: list[threading.Thread] = []
+        self._signal: int | None = None
+        self._width = max((len(s.name) for s in self.specs), default=0)
+
+    # -- output --------------------------------------------------------------------------------
+
+    def say(self, text: str) -> None:
+        self._emit('bringup', text)
+
+    def _emit(self, name: str, line: str) -> None:
+        with self._lock:
+            self.out.write(f'[{name}]'.ljust(self._width + 3) + line.rstrip('\n') + '\n')
+            self.out.flush()
+
+    def _pump(self, name: str, stream: IO[str]) -> None:
+        for line in iter(stream.readline, ''):
+            self._emit(name, line)
+        stream.close()
+
+    # -- processes -----------------------------------------------------------------------------
+
+    def start(self) -> None:
+        for spec in self.specs:
+            proc = subprocess.Popen(  # noqa: S603 (our own interpreter and module)
+                spec.command(self.python), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL, text=True, env=self.env, start_new_session=True,
+                preexec_fn=_die_with_parent, bufsize=1)
+            self.procs[spec.name] = proc
+            t = threading.Thread(target=self._pump, args=(spec.name, proc.stdout),
+                                 name=f'out-{spec.name}', daemon=True)
+            t.start()
+            self._readers.append(t)
+            self.say(f'started {spec.name} (pid {proc.pid})')
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self._signal = signum
+
+    def run(self, should_stop: Callable[[], bool] | None = None) -> int:
+        """Start everything, supervise, stop; 0 when every process ended cleanly.
+
+        Ends when the player finishes (its bag ended), when a node exits on its own (failure),
+        on SIGINT / SIGTERM, or when ``should_stop()`` says so.
+        """
+        handlers = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                handlers[sig] = signal.signal(sig, self._on_signal)
+        failed = False
+        try:
+            self.start()
+            failed = self._watch(should_stop)
+        finally:
+            self.stop_all()
+            for sig, old in handlers.items():
+                signal.signal(sig, old)
+        bad = {n: c for n, c in self.codes.items() if c not in self.OK_STOP_CODES}
+        if bad and not failed:
+            self.say('not every process stopped cleanly: '
+                     + ', '.join(f'{n} exit code {c}' for n, c in bad.items()))
+        return 1 if failed or bad else 0
+
+    def _watch(self, should_stop: Callable[[], bool] | None) -> bool:
+        while True:
+            if self._signal is not None:
+                self.reason = f'received {signal.Signals(self._signal).name}'
+                self.say(f'{self.reason}; stopping every node')
+                return False
+            if should_stop is not None and should_stop():
+                self.reason = 'asked to stop'
+                return False
+            for name, proc in self.procs.items():
+                code = proc.poll()
+                if code is None:
+                    continue
+                self.codes[name] = code
+                if name == PLAYER and code == 0:
+                    self.reason = 'the bag ended'
+                    self.say(f'{self.reason}; letting the nodes finish for {self.linger:g} s')
+                    self._linger()
+                    return False
+                self.reason = f'{name} exited with code {code}'
+                self.say(f'{self.reason}; stopping the others')
+                return True
+            time.sleep(0.05)  # supervisor poll period, not a synchronisation
+
+    def _linger(self) -> None:
+        """Let the nodes process what is queued (bounded); a node dying meanwhile still counts."""
+        end = time.monotonic() + self.linger
+        while time.monotonic() < end and self._signal is None:
+            time.sleep(0.05)
+
+    def stop_all(self) -> None:
+        alive = {n: p for n, p in self.procs.items() if p.poll() is None}
+        for name, proc in alive.items():
+            _send(proc, signal.SIGINT)
+        deadline = time.monotonic() + self.stop_timeout
+        for name, proc in alive.items():
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self.say(f'{name} did not stop within {self.stop_timeout:g} s; terminating')
+                _send(proc, signal.SIGTERM)
+                try:
+                    proc.wait(3.0)
+                except subprocess.TimeoutExpired:
+                    self.say(f'{name} ignored SIGTERM; killing')
+                    _send(proc, signal.SIGKILL)
+                    proc.wait()
+        for name, proc in self.procs.items():
+            if proc.returncode is None:
+                proc.wait()
+            self.codes.setdefault(name, proc.returncode)
+            if name in alive:
+                self.codes[name] = proc.returncode
+        for t in self._readers:
+            t.join(2.0)
+        summary = ', '.join(f'{n} {c}' for n, c in self.codes.items())
+        self.say(f'all stopped (exit codes: {summary})')
+
+
+def _send(proc: subprocess.Popen[str], sig: int) -> None:
+    try:
+        proc.send_signal(sig)
+    except ProcessLookupError:
+        pass
+
+
+def _die_with_parent() -> None:
+    """In the child: receive SIGTERM if bringup itself dies (Linux), so no node is orphaned."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL('libc.so.6', use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def bag_topics(bag: str) -> list[str]:
+    from prior_slam.io.bag import BagReader
+
+    with BagReader(bag) as reader:
+        return sorted(reader.topics)
+
+
+def run_bringup(choices: BringupChoices, config_path: str | os.PathLike[str] | None = None,
+                out: IO[str] | None = None, print_only: bool = False,
+                should_stop: Callable[[], bool] | None = None,
+                env: Mapping[str, str] | None = None) -> int:
+    """Plan and run a bringup; returns the exit code (0 clean, 1 a node failed)."""
+    path = Path(config_path) if config_path else config_dir() / 'bringup.yaml'
+    topics = bag_topics(choices.bag) if choices.bag else None
+    specs, settings = plan_bringup(path, choices, topics)
+    stream = out if out is not None else sys.stdout
+    if print_only:
+        import shlex
+
+        for spec in specs:
+            stream.write(f'{spec.name}: {shlex.join(spec.command())}\n')
+        return 0
+    sup = Supervisor(specs, env=env, out=stream,
+                     stop_timeout=float(settings.get('stop_timeout', 30.0)),
+                     linger=float(settings.get('linger', 1.0)))
+    return sup.run(should_stop)

@@ -1,0 +1,238 @@
+"""prior-slam bringup: planning the processes, supervising real nodes, stopping them."""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from prior_slam.bringup import BringupChoices, ProcessSpec, parse_set, plan_bringup, ros_value
+from prior_slam.conversions.family import ROSBAGS, header
+from prior_slam.errors import ConfigError
+from prior_slam.io.bag import BagWriter
+
+REPO = Path(__file__).resolve().parents[1]
+T0 = 1_700_000_000_000_000_000
+
+
+def write_bag(path: Path, seconds: float = 1.0, with_scan: bool = False) -> Path:
+    with BagWriter(path) as w:
+        w.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        if with_scan:
+            w.add_topic('/scan', 'sensor_msgs/msg/LaserScan')
+        for k in range(int(seconds * 20)):
+            t = T0 + k * 50_000_000
+            w.write('/odom', t, ROSBAGS.new('nav_msgs/msg/Odometry',
+                                            header=header(ROSBAGS, t, 'odom')))
+            if with_scan:
+                w.write('/scan', t, ROSBAGS.new('sensor_msgs/msg/LaserScan',
+                                                header=header(ROSBAGS, t, 'laser')))
+    return path
+
+
+def small_config(tmp_path: Path, loop: bool = False) -> Path:
+    """A bringup of depth_to_scan_node (the real node) and the player, in tmp_path."""
+    (tmp_path / 'player.yaml').write_text(
+        'bag_player_node:\n  ros__parameters:\n'
+        f'    loop: {"true" if loop else "false"}\n    rate: 1.0\n')
+    cfg = tmp_path / 'bringup.yaml'
+    cfg.write_text(f"""
+bringup:
+  nodes:
+    depth_to_scan_node:
+      params_file: {REPO / 'config' / 'depth_to_scan.yaml'}
+      remap: {{depth/image_raw: /camera/depth/image_raw}}
+      inputs: [/camera/depth/image_raw]
+      outputs: [/scan]
+  depth_nodes: [depth_to_scan_node]
+  options:
+    output_dir: [depth_to_scan_node.output_frame]
+  with_bag: {{parameters: {{use_sim_time: true}}}}
+  player: {{params_file: player.yaml}}
+  supervisor: {{stop_timeout: 10.0, linger: 0.2}}
+""")
+    return cfg
+
+
+class Bringup:
+    """`prior-slam bringup` as a subprocess whose output lines are collected as they come."""
+
+    def __init__(self, *args: str) -> None:
+        exe = Path(sys.executable).with_name('prior-slam')
+        self.proc = subprocess.Popen([str(exe), 'bringup', *args], stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
+        self.lines: list[str] = []
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip('\n'))
+
+    def wait_for(self, pattern: str, timeout: float = 20.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(re.search(pattern, line) for line in self.lines):
+                return True
+            if self.proc.poll() is not None:
+                self._t.join(2.0)
+                return any(re.search(pattern, line) for line in self.lines)
+            time.sleep(0.05)  # polling a condition with a timeout
+        return False
+
+    def finish(self, timeout: float = 30.0) -> int:
+        try:
+            code = self.proc.wait(timeout)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+        self._t.join(5.0)
+        return code
+
+    def pids(self) -> dict[str, int]:
+        out = {}
+        for line in self.lines:
+            m = re.search(r'started (\S+) \(pid (\d+)\)', line)
+            if m:
+                out[m.group(1)] = int(m.group(2))
+        return out
+
+    @property
+    def text(self) -> str:
+        return '\n'.join(self.lines)
+
+
+def alive(pid: int) -> bool:
+    try:
+        stat = Path(f'/proc/{pid}/stat').read_text()
+    except OSError:
+        return False
+    return stat.rsplit(')', 1)[1].split()[0] != 'Z'
+
+
+# -- planning ----------------------------------------------------------------------------------
+
+def test_ros_value_writes_values_rcl_parses():
+    assert ros_value(True) == 'true'
+    assert ros_value(1.5) == '1.5'
+    assert ros_value('/tmp/a b') == '/tmp/a b'
+    assert ros_value('1.0') == "'1.0'"
+    assert ros_value(['/a', '/b']) == '[/a, /b]'
+
+
+def test_parse_set_reads_yaml_values_and_raises_on_bad_items():
+    assert parse_set('fastslam_node.particles=50') == ('fastslam_node', 'particles', 50)
+    assert parse_set('a.b=[1, 2]') == ('a', 'b', [1, 2])
+    with pytest.raises(ConfigError, match="'particles=50'"):
+        parse_set('particles=50')
+
+
+def test_plan_bringup_with_a_bag_adds_the_player_sim_time_and_drops_produced_topics(tmp_path):
+    bag = write_bag(tmp_path / 'bag', with_scan=True)
+    specs, settings = plan_bringup(small_config(tmp_path),
+                                   BringupChoices(bag=str(bag), rate=2.0,
+                                                  sets=['depth_to_scan_node.range_max=2.5']),
+                                   ['/odom', '/scan', '/camera/depth/image_raw'])
+    names = [s.name for s in specs]
+    assert names == ['depth_to_scan_node', 'bag_player_node']
+    depth, player = specs
+    assert depth.parameters == {'use_sim_time': True, 'range_max': 2.5}
+    assert player.parameters['rate'] == 2.0
+    assert player.parameters['topics'] == ['/odom', '/camera/depth/image_raw']
+    assert player.parameters['wait_for_subscribers'] == ['/camera/depth/image_raw']
+    assert settings['linger'] == 0.2
+    cmd = depth.command()
+    assert cmd[cmd.index('--ros-args') + 1:] == [
+        '--params-file', str(REPO / 'config' / 'depth_to_scan.yaml'),
+        '-p', 'use_sim_time:=true', '-p', 'range_max:=2.5',
+        '-r', 'depth/image_raw:=/camera/depth/image_raw']
+
+
+def test_plan_bringup_raises_when_no_depth_leaves_no_node(tmp_path):
+    bag = write_bag(tmp_path / 'bag', with_scan=True)
+    with pytest.raises(ConfigError, match='enables no node'):
+        plan_bringup(small_config(tmp_path), BringupChoices(bag=str(bag), no_depth=True),
+                     ['/odom', '/scan'])
+
+
+def test_plan_bringup_raises_on_unknown_nodes_and_missing_files(tmp_path):
+    cfg = small_config(tmp_path)
+    with pytest.raises(ConfigError, match="'fastslam_node' is not started"):
+        plan_bringup(cfg, BringupChoices(sets=['fastslam_node.particles=5']))
+    with pytest.raises(ConfigError, match='does not exist'):
+        plan_bringup(cfg, BringupChoices(bag=str(tmp_path / 'nope')))
+    with pytest.raises(ConfigError, match="options.plan"):
+        plan_bringup(cfg, BringupChoices(plan=str(cfg)))
+
+
+def test_package_bringup_config_plans_the_three_nodes_with_the_arena_defaults():
+    if not (REPO / 'config' / 'fastslam.yaml').is_file():
+        pytest.skip('config/fastslam.yaml is not in this tree')
+    specs, _ = plan_bringup(REPO / 'config' / 'bringup.yaml',
+                            BringupChoices(uninformative=True, output_dir='/tmp/x'))
+    by = {s.name: s for s in specs}
+    assert list(by) == ['prior_map_node', 'depth_to_scan_node', 'fastslam_node']
+    assert Path(by['prior_map_node'].parameters['plan']).is_file()
+    assert by['prior_map_node'].parameters['mode'] == 'uninformative'
+    assert by['fastslam_node'].parameters['output_dir'] == '/tmp/x'
+    assert 'use_sim_time' not in by['fastslam_node'].parameters  # live robot: wall time
+
+
+# -- supervising real processes ------------------------------------------------------------------
+
+def test_bringup_exits_nonzero_and_stops_the_others_when_a_node_dies(tmp_path):
+    bag = write_bag(tmp_path / 'bag', seconds=2.0)
+    run = Bringup('--config', str(small_config(tmp_path, loop=True)), '--bag', str(bag),
+                  '--set', 'depth_to_scan_node.range_max=-1.0')
+    code = run.finish(60.0)
+    assert code == 1, run.text
+    assert re.search(r'^\[depth_to_scan_node\]\s+.*range_max', run.text, re.M), run.text
+    assert 'depth_to_scan_node exited with code 2; stopping the others' in run.text
+    assert run.pids() and not any(alive(p) for p in run.pids().values())
+
+
+def test_bringup_stops_every_node_on_ctrl_c_within_seconds_and_prefixes_output(tmp_path):
+    bag = write_bag(tmp_path / 'bag', seconds=2.0)
+    run = Bringup('--config', str(small_config(tmp_path, loop=True)), '--bag', str(bag))
+    assert run.wait_for(r'^\[bag_player_node\]\s+.*playing'), run.text
+    pids = run.pids()
+    assert set(pids) == {'depth_to_scan_node', 'bag_player_node'}
+    assert all(alive(p) for p in pids.values())
+    run.proc.send_signal(signal.SIGINT)
+    start = time.monotonic()
+    code = run.finish(30.0)
+    took = time.monotonic() - start
+    assert code == 0, run.text
+    assert took < 15.0
+    assert 'received SIGINT; stopping every node' in run.text
+    assert not any(alive(p) for p in pids.values())
+    names = ('bringup', 'depth_to_scan_node', 'bag_player_node')
+    assert all(re.match(r'\[(%s)\] ' % '|'.join(names), line) for line in run.lines), run.text
+    # The player printed its summary on the way out, through the prefix.
+    assert re.search(r'^\[bag_player_node\]\s+played \d+ messages', run.text, re.M)
+
+
+def test_bringup_stops_the_nodes_when_the_bag_ends_and_exits_zero(tmp_path):
+    bag = write_bag(tmp_path / 'bag', seconds=0.5)
+    run = Bringup('--config', str(small_config(tmp_path)), '--bag', str(bag), '--rate', '2')
+    code = run.finish(60.0)
+    assert code == 0, run.text
+    assert 'the bag ended' in run.text
+    assert re.search(r'^\[bag_player_node\]\s+10  /odom', run.text, re.M), run.text
+    assert not any(alive(p) for p in run.pids().values())
+
+
+def test_process_spec_command_runs_the_node_module_with_ros_args():
+    spec = ProcessSpec('n', 'prior_slam.nodes.bag_player_node', None, {'rate': 2.0},
+                       {'a': '/b'})
+    cmd = spec.command('python3')
+    assert cmd[:3] == ['python3', '-u', '-c']
+    assert 'from prior_slam.nodes.bag_player_node import main' in cmd[3]
+    assert cmd[4:] == ['--ros-args', '-p', 'rate:=2.0', '-r', 'a:=/b']

@@ -48,6 +48,9 @@ NO_PRIOR = 4
 CLASS_NAMES = {UNOBSERVED: 'unobserved', AGREES: 'agrees', MISSING: 'missing',
                OBSTRUCTION: 'obstruction', NO_PRIOR: 'no_prior'}
 KINDS = ('missing', 'obstruction')
+# Colours (RGB in [0, 1]) of the kinds in pictures and RViz markers: Okabe-Ito orange and
+# blue, which colour-blind readers tell apart.
+KIND_COLOURS = {'missing': (0.90, 0.62, 0.0), 'obstruction': (0.0, 0.45, 0.70)}
 
 # OccupancyGrid coding of the published discrepancy grid (documented in the module docstring).
 GRID_VALUES = {UNOBSERVED: -1, AGREES: 0, MISSING: 50, OBSTRUCTION: 100, NO_PRIOR: 1}

@@ -207,3 +207,72 @@ def save_map(yaml_path: str | os.PathLike[str], p_occ: np.ndarray, spec: GridSpe
            f'free_thresh: {doc_th[1]!r}\n')
     write_text_atomic(yaml_path, doc)
     return yaml_path, pgm_path
+
+
+# --- map state: the log-odds behind a map, for the discrepancy analysis ----------------------
+
+MAP_STATE_ARRAYS = ('logodds', 'l0', 'counts')
+
+
+@dataclass
+class MapState:
+    """Posterior log-odds, prior log-odds and observation counts of one map (bottom row first)."""
+
+    spec: GridSpec
+    logodds: np.ndarray
+    l0: np.ndarray
+    counts: np.ndarray
+
+
+def save_map_state(path: str | os.PathLike[str], logodds: np.ndarray, l0: np.ndarray,
+                   counts: np.ndarray, spec: GridSpec) -> Path:
+    """Write ``map_state.npz`` (logodds, l0, counts, resolution, origin_x, origin_y) atomically."""
+    for name, a in (('logodds', logodds), ('l0', l0), ('counts', counts)):
+        if np.shape(a) != spec.shape:
+            msg = f'map state {name} shape {np.shape(a)} does not match grid {spec.shape}'
+            raise MapFileError(msg)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, 'wb') as handle:
+            np.savez_compressed(handle, logodds=np.asarray(logodds, np.float32),
+                                l0=np.asarray(l0, np.float32),
+                                counts=np.asarray(counts, np.int32),
+                                resolution=spec.resolution, origin_x=spec.origin_x,
+                                origin_y=spec.origin_y)
+    return path
+
+
+def load_map_state(path: str | os.PathLike[str]) -> MapState:
+    """Read a ``map_state.npz``; MapFileError naming the file and the field when unusable."""
+    p = Path(path)
+    if not p.is_file():
+        msg = f'map state {str(p)!r} does not exist'
+        raise MapFileError(msg)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as err:
+        msg = f'map state {str(p)!r} cannot be read: {err}'
+        raise MapFileError(msg) from err
+    for key in (*MAP_STATE_ARRAYS, 'resolution', 'origin_x', 'origin_y'):
+        if key not in arrays:
+            msg = f'map state {str(p)!r}: missing field {key!r}'
+            raise MapFileError(msg)
+    logodds = arrays['logodds'].astype(np.float64)
+    if logodds.ndim != 2:
+        msg = f'map state {str(p)!r}: field \'logodds\' must be 2-D, got shape {logodds.shape}'
+        raise MapFileError(msg)
+    h, w = logodds.shape
+    try:
+        spec = GridSpec(float(arrays['resolution']), w, h, float(arrays['origin_x']),
+                        float(arrays['origin_y']))
+    except ValueError as err:
+        msg = f'map state {str(p)!r}: {err}'
+        raise MapFileError(msg) from err
+    for key in ('l0', 'counts'):
+        if arrays[key].shape != logodds.shape:
+            msg = (f'map state {str(p)!r}: field {key!r} has shape {arrays[key].shape}, '
+                   f'expected {logodds.shape}')
+            raise MapFileError(msg)
+    return MapState(spec=spec, logodds=logodds, l0=arrays['l0'].astype(np.float64),
+                    counts=arrays['counts'].astype(np.int64))

@@ -1,0 +1,674 @@
+"""fastslam_node: occupancy-grid FastSLAM over DDS, starting from the floor-plan prior.
+
+Subscribes ``scan`` (sensor-data QoS), ``odom`` (nav_msgs/Odometry), ``prior_map``
+(transient_local) and ``initialpose`` (RViz's 2D Pose Estimate). Publishes ``map`` (trinary,
+transient_local), ``map_probability`` (graded), ``pose``, ``particles``, ``trajectory``,
+``map_to_odom`` (and /tf when tf2_ros is importable), and with a prior ``prior_discrepancy`` +
+``prior_discrepancy_regions``. Service ``save_map`` (std_srvs/Trigger); the same files are
+written on shutdown. The filter is prior_slam.core.fastslam; this module only wires it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import sys
+from collections import deque
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from prior_slam.core.discrepancy import KIND_COLOURS, DiscrepancyConfig, analyse_map
+from prior_slam.core.grid import GridSpec, occupancy_values, trinary_values
+from prior_slam.errors import ConfigError, PoseError, PriorSlamError, ScanError
+from prior_slam.nodes.common import FaultLog, add_choice_validator, declare, run_node
+
+try:  # a real ROS 2 install; absent from the PyPI rclpy
+    import tf2_ros  # type: ignore[import-not-found]
+except ImportError:  # pragma: no cover - depends on the install
+    tf2_ros = None
+
+NAME = 'fastslam_node'
+
+# Descriptions of the filter's parameters (FastSlamConfig fields); their ranges and choices are
+# FastSlamConfig's own. Fields not listed are declared too, described by name.
+CORE_DESCRIPTIONS: dict[str, str] = {
+    'particles': 'number of particles',
+    'map_mode': 'shared (thesis Algorithm 6.1) | per_particle (Rao-Blackwellised)',
+    'proposal': 'scanmatch (GMapping improved proposal) | motion (thesis)',
+    'measurement_model': 'likelihood_field | beam',
+    'beams': 'beams used to weight particles',
+    'scanmatch_beams': 'beams used to scan-match (0 = every usable beam)',
+    'resolution': 'map cell size, m (a prior fixes its own)',
+    'alpha1': 'odometry noise: rotation from rotation',
+    'alpha2': 'odometry noise: rotation from translation',
+    'alpha3': 'odometry noise: translation from translation',
+    'alpha4': 'odometry noise: translation from rotation',
+    'minimum_travel_distance': 'm travelled before the next filter update',
+    'minimum_travel_heading': 'rad turned before the next filter update',
+    'sensor_model': 'inverse sensor model: accurate 0.9/0.1 | weak 0.8/0.2 | thesis_exact',
+    'update_rule': 'bayes (default) | literal (thesis Eq. 4.11 as printed)',
+    'max_laser_range': "usable range, m (0 = the scans' range_max)",
+    'resample_threshold': 'resample when N_eff / N falls below this',
+    'seed': 'random seed of the filter',
+}
+
+DISCREPANCY_PARAMS = {
+    'min_observations': (1, 1000, 'readings a cell needs before it is judged'),
+    'evidence_threshold': (0.01, 100.0, 'log-odds the observations must add against the plan'),
+    'tolerance': (0.0, 5.0, 'm: a wall this close to its drawn place is not a change'),
+    'merge_distance': (0.0, 5.0, 'm: changed cells this close form one region'),
+    'min_region_area': (0.0, 1000.0, 'm^2: smaller regions are dropped'),
+}
+
+
+# -- odometry buffer (no ROS) ----------------------------------------------------------------
+
+def _interp_pose(p0: Sequence[float], p1: Sequence[float], f: float) -> tuple[float, float, float]:
+    dyaw = math.atan2(math.sin(p1[2] - p0[2]), math.cos(p1[2] - p0[2]))
+    yaw = p0[2] + f * dyaw
+    return (p0[0] + f * (p1[0] - p0[0]), p0[1] + f * (p1[1] - p0[1]),
+            math.atan2(math.sin(yaw), math.cos(yaw)))
+
+
+class OdomBuffer:
+    """Time-ordered odometry poses, interpolated to scan stamps.
+
+    A message older than the newest one is refused (PoseError, time going backwards), unless
+    time jumped back by more than the buffer's span (a replayed bag restarted): then the buffer
+    starts again. A jump of more than ``max_jump`` metres (or ``max_jump_yaw`` rad) between
+    consecutive messages is reported and absorbed: the buffer keeps an offset so the poses it
+    hands out move continuously (a reset odometry does not teleport the robot); ``raw`` poses
+    (for map -> odom) are unaffected.
+    """
+
+    def __init__(self, span_s: float = 5.0, max_jump: float = 1.0,
+                 max_jump_yaw: float = 1.5) -> None:
+        self.span_ns = int(span_s * 1e9)
+        self.max_jump = max_jump
+        self.max_jump_yaw = max_jump_yaw
+        self._t: deque[int] = deque()
+        self._raw: deque[tuple[float, float, float]] = deque()
+        self._offset = (0.0, 0.0, 0.0)   # corrected = offset (+) raw
+        self.restarts = 0
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    @property
+    def newest_ns(self) -> int | None:
+        return self._t[-1] if self._t else None
+
+    @property
+    def oldest_ns(self) -> int | None:
+        return self._t[0] if self._t else None
+
+    def add(self, stamp_ns: int, raw: tuple[float, float, float]) -> None:
+        from prior_slam.conversions.slam_msgs import compose, inverse
+
+        if self._t:
+            last_t, last = self._t[-1], self._raw[-1]
+            if stamp_ns < last_t:
+                if last_t - stamp_ns <= self.span_ns:
+                    msg = (f'odometry stamp {stamp_ns * 1e-9:.3f} s is older than the previous '
+                           f'{last_t * 1e-9:.3f} s (time going backwards)')
+                    raise PoseError(msg)
+                self.clear()
+                self.restarts += 1
+            elif stamp_ns == last_t:
+                return
+            else:
+                step = math.hypot(raw[0] - last[0], raw[1] - last[1])
+                turn = abs(math.atan2(math.sin(raw[2] - last[2]), math.cos(raw[2] - last[2])))
+                if step > self.max_jump or turn > self.max_jump_yaw:
+                    # Absorb the jump: the corrected pose stays where it was.
+                    corrected_last = compose(self._offset, last)
+                    self._offset = compose(corrected_last, inverse(raw))
+                    self._t.clear()
+                    self._raw.clear()
+                    self._t.append(stamp_ns)
+                    self._raw.append(raw)
+                    msg = (f'odometry jumped {step:.2f} m / {math.degrees(turn):.0f} deg between '
+                           f'two messages; the jump is ignored')
+                    raise PoseError(msg)
+        self._t.append(stamp_ns)
+        self._raw.append(raw)
+        while len(self._t) > 2 and self._t[-1] - self._t[1] > self.span_ns:
+            self._t.popleft()
+            self._raw.popleft()
+
+    def clear(self) -> None:
+        self._t.clear()
+        self._raw.clear()
+
+    def lookup(self, stamp_ns: int) -> tuple[tuple[float, float, float],
+                                              tuple[float, float, float]] | None:
+        """(raw, corrected) odometry at ``stamp_ns``; None if newer than the newest message.
+
+        Raises PoseError when ``stamp_ns`` is older than the buffer.
+        """
+        from prior_slam.conversions.slam_msgs import compose
+
+        if not self._t:
+            return None
+        if stamp_ns > self._t[-1]:
+            return None
+        if stamp_ns < self._t[0]:
+            msg = (f'scan stamp {stamp_ns * 1e-9:.3f} s is older than the odometry buffer '
+                   f'({self._t[0] * 1e-9:.3f} .. {self._t[-1] * 1e-9:.3f} s)')
+            raise PoseError(msg)
+        times = self._t
+        i = int(np.searchsorted(np.fromiter(times, dtype=np.int64, count=len(times)), stamp_ns))
+        if times[i] == stamp_ns:
+            raw = self._raw[i]
+        else:
+            t0, t1 = times[i - 1], times[i]
+            raw = _interp_pose(self._raw[i - 1], self._raw[i], (stamp_ns - t0) / (t1 - t0))
+        return raw, compose(self._offset, raw)
+
+
+# -- the node --------------------------------------------------------------------------------
+
+class _LevelLogger:
+    """Calls each severity of an rclpy logger from its own line.
+
+    rclpy keys a logger's settings by call site and refuses a second severity from the same
+    line, which is what FaultLog.report would do when one node reports at several levels.
+    """
+
+    def __init__(self, logger: Any) -> None:
+        self._logger = logger
+
+    def info(self, text: str) -> None:
+        self._logger.info(text)
+
+    def warn(self, text: str) -> None:
+        self._logger.warning(text)
+
+    warning = warn
+
+    def error(self, text: str) -> None:
+        self._logger.error(text)
+
+
+def _make_node_class() -> type:
+    from rclpy.node import Node
+
+    class FastSlamNode(Node):
+        def __init__(self, **kwargs: Any) -> None:
+            super().__init__(NAME, **kwargs)
+            self._declare_parameters()
+            self._build_static()
+            self._create_interfaces()
+
+        # ---- parameters ----------------------------------------------------------------
+        def _declare_parameters(self) -> None:
+            from prior_slam.core.fastslam import FastSlamConfig
+
+            d = declare
+            p: dict[str, Any] = {}
+            p['map_frame'] = d(self, 'map_frame', 'map', 'frame of the map and the estimate',
+                               read_only=True)
+            p['odom_frame'] = d(self, 'odom_frame', 'odom', 'frame of the odometry',
+                                read_only=True)
+            p['base_frame'] = d(self, 'base_frame', 'base_link', 'the robot frame odometry '
+                                'tracks', read_only=True)
+            p['map_update_interval'] = d(
+                self, 'map_update_interval', 2.0, 's between map publications', 0.05, 3600.0)
+            p['transform_publish_period'] = d(
+                self, 'transform_publish_period', 0.05,
+                's between map -> odom publications (0 = only after each scan)', 0.0, 10.0)
+            p['odom_buffer_duration'] = d(
+                self, 'odom_buffer_duration', 5.0, 's of odometry kept to interpolate scans',
+                0.1, 600.0, read_only=True)
+            p['transform_timeout'] = d(
+                self, 'transform_timeout', 0.5, 's a scan may be ahead of the newest odometry '
+                'before it is dropped (it waits for odometry meanwhile)', 0.0, 60.0)
+            p['odom_max_jump'] = d(
+                self, 'odom_max_jump', 1.0, 'm between consecutive odometry messages read as '
+                'a jump (reported and ignored)', 0.01, 1000.0, read_only=True)
+            p['sensor_pose'] = d(
+                self, 'sensor_pose', [0.0, 0.0, 0.0], '[x, y, yaw] of the scan frame in '
+                'base_frame (used when tf2 is unavailable)', read_only=True)
+            p['initial_pose'] = d(
+                self, 'initial_pose', [0.0, 0.0, 0.0], '[x, y, yaw] of the robot in the map '
+                'frame at the first scan (e.g. a saved last_pose.yaml)', read_only=True)
+            p['prior_file'] = d(
+                self, 'prior_file', '', 'a prior YAML written by `prior-slam prior` (instead '
+                'of the prior_map topic)', read_only=True)
+            p['wait_for_prior'] = d(
+                self, 'wait_for_prior', False, 'do not start mapping before a prior arrives',
+                read_only=True)
+            p['output_dir'] = d(
+                self, 'output_dir', 'prior_slam_map', 'where save_map and shutdown write the '
+                'map, probability map, trajectory and last pose', read_only=True)
+            p['overwrite'] = d(
+                self, 'overwrite', False, 'allow replacing a map already in output_dir',
+                read_only=True)
+            p['publish_particles'] = d(self, 'publish_particles', True,
+                                       'publish the particle cloud')
+            for name, (lo, hi, desc) in DISCREPANCY_PARAMS.items():
+                default = getattr(DiscrepancyConfig(), name)
+                p[f'discrepancy.{name}'] = d(self, f'discrepancy.{name}', default, desc, lo, hi)
+            core: dict[str, Any] = {}
+            for f in dataclasses.fields(FastSlamConfig):
+                default = f.default if f.default is not dataclasses.MISSING else (
+                    f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+                if default is None or not isinstance(default, (bool, int, float, str, list)):
+                    continue
+                desc = CORE_DESCRIPTIONS.get(f.name, f'filter parameter {f.name}')
+                lo, hi = FastSlamConfig._RANGES.get(f.name, (None, None))
+                core[f.name] = d(self, f.name, default, desc, lo, hi,
+                                 choices=FastSlamConfig._CHOICES.get(f.name), read_only=True)
+            self.params = p
+            self.core_values = core
+            # Cross-field checks and choices are the core config's: refuse at start.
+            self.config = FastSlamConfig.from_mapping(core)
+            self.discrepancy_config = DiscrepancyConfig.from_mapping(
+                {k: p[f'discrepancy.{k}'] for k in DISCREPANCY_PARAMS})
+            for name in ('sensor_pose', 'initial_pose'):
+                v = p[name]
+                if len(v) != 3 or not all(math.isfinite(float(x)) for x in v):
+                    msg = f'parameter {name!r} must be three finite numbers [x, y, yaw], got {v!r}'
+                    raise ConfigError(msg)
+
+        def _check_live(self, new: dict[str, Any]) -> str | None:
+            keys = {k: v for k, v in new.items() if k.startswith('discrepancy.')}
+            if keys:
+                merged = {k: self.params[f'discrepancy.{k}'] for k in DISCREPANCY_PARAMS}
+                merged.update({k.split('.', 1)[1]: v for k, v in keys.items()})
+                try:
+                    DiscrepancyConfig.from_mapping(merged)
+                except ConfigError as err:
+                    return str(err)
+            return None
+
+        def _on_set(self, params: list[Any]) -> None:
+            for prm in params:
+                self.params[prm.name] = prm.value
+                if prm.name.startswith('discrepancy.'):
+                    self.discrepancy_config = DiscrepancyConfig.from_mapping(
+                        {k: self.params[f'discrepancy.{k}'] for k in DISCREPANCY_PARAMS})
+                elif prm.name == 'map_update_interval':
+                    self._restart_map_timer()
+                elif prm.name == 'transform_publish_period':
+                    self._restart_tf_timer()
+
+        # ---- state -----------------------------------------------------------------------
+        def _build_static(self) -> None:
+            p = self.params
+            self.faults = FaultLog(_LevelLogger(self.get_logger()))
+            self.odom = OdomBuffer(p['odom_buffer_duration'], p['odom_max_jump'])
+            self.slam: Any = None
+            self.prior: Any = None
+            self.pending: deque[Any] = deque(maxlen=20)
+            self.trajectory: list[tuple[float, float, float, float]] = []
+            self.last_scan_ns: int | None = None
+            self.last_map_to_odom: tuple[float, float, float] = (0.0, 0.0, 0.0)
+            self.map_version_published = -1
+            self.trajectory_published = 0
+            self.initial_pose = tuple(float(v) for v in p['initial_pose'])
+            self.initial_cov: np.ndarray | None = None
+            self.sensor_pose: tuple[float, float, float] | None = None
+            self.output_dir = Path(os.path.expanduser(p['output_dir']))
+            if not p['overwrite'] and (self.output_dir / 'map.yaml').exists():
+                msg = (f"output_dir {str(self.output_dir)!r} already holds a map.yaml; set "
+                       f"'output_dir' elsewhere or 'overwrite' to true")
+                raise PriorSlamError(msg)
+            if p['prior_file']:
+                from prior_slam.io.prior_file import load_prior
+
+                self.prior = load_prior(p['prior_file'])
+                self.get_logger().info(f'prior loaded from {p["prior_file"]}')
+
+        # ---- interfaces ------------------------------------------------------------------
+        def _create_interfaces(self) -> None:
+            from geometry_msgs.msg import (PoseArray, PoseWithCovarianceStamped,
+                                           TransformStamped)
+            from nav_msgs.msg import OccupancyGrid, Odometry, Path as PathMsg
+            from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile,
+                                   ReliabilityPolicy, qos_profile_sensor_data)
+            from sensor_msgs.msg import LaserScan
+            from std_srvs.srv import Trigger
+            from visualization_msgs.msg import MarkerArray
+
+            latched = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.pub_map = self.create_publisher(OccupancyGrid, 'map', latched)
+            self.pub_prob = self.create_publisher(OccupancyGrid, 'map_probability', latched)
+            self.pub_disc = self.create_publisher(OccupancyGrid, 'prior_discrepancy', latched)
+            self.pub_regions = self.create_publisher(MarkerArray, 'prior_discrepancy_regions',
+                                                     latched)
+            self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, 'pose', latched)
+            self.pub_particles = self.create_publisher(PoseArray, 'particles', 10)
+            self.pub_traj = self.create_publisher(PathMsg, 'trajectory', latched)
+            self.pub_m2o = self.create_publisher(TransformStamped, 'map_to_odom', 10)
+            self.tf_broadcaster = None
+            self.tf_buffer = None
+            if tf2_ros is not None:  # pragma: no cover - needs a full ROS 2 install
+                self.tf_broadcaster = tf2_ros.TransformBroadcaster(self)
+                self.tf_buffer = tf2_ros.Buffer()
+                self.tf_listener = tf2_ros.TransformListener(self.tf_buffer, self)
+            self.create_subscription(LaserScan, 'scan', self._on_scan, qos_profile_sensor_data)
+            self.create_subscription(Odometry, 'odom', self._on_odom, 50)
+            self.create_subscription(OccupancyGrid, 'prior_map', self._on_prior, latched)
+            self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
+                                     self._on_initial_pose, 10)
+            self.create_service(Trigger, 'save_map', self._on_save_map)
+            self.map_timer = None
+            self.tf_timer = None
+            self._restart_map_timer()
+            self._restart_tf_timer()
+            # Validate first (ranges are rclpy's; cross-field checks here), apply after.
+            add_choice_validator(self, {}, self._check_live)
+            self.add_post_set_parameters_callback(self._on_set)
+            if self.params['wait_for_prior'] and self.prior is None:
+                self.get_logger().info('waiting for a prior on prior_map')
+
+        def _restart_map_timer(self) -> None:
+            if self.map_timer is not None:
+                self.destroy_timer(self.map_timer)
+            self.map_timer = self.create_timer(float(self.params['map_update_interval']),
+                                               self._publish_maps)
+
+        def _restart_tf_timer(self) -> None:
+            if self.tf_timer is not None:
+                self.destroy_timer(self.tf_timer)
+                self.tf_timer = None
+            period = float(self.params['transform_publish_period'])
+            if period > 0:
+                self.tf_timer = self.create_timer(period, self._publish_transform_now)
+
+        # ---- callbacks -------------------------------------------------------------------
+        def _on_odom(self, msg: Any) -> None:
+            from prior_slam.conversions.slam_msgs import odometry_from_msg
+
+            try:
+                stamp, pose = odometry_from_msg(msg)
+                self.odom.add(stamp, pose)
+            except PriorSlamError as err:
+                self.faults.report('odom', f'odometry dropped: {err}', 'warn')
+            self._drain_pending()
+
+        def _on_prior(self, msg: Any) -> None:
+            from prior_slam.conversions.grid import grid_from_msg, p_occ_from_data
+
+            if self.prior is not None:
+                return
+            if self.slam is not None:
+                self.faults.report('prior_late', 'a prior arrived after mapping started; it is '
+                                   'ignored (set wait_for_prior to use it)', 'warn')
+                return
+            try:
+                data, spec = grid_from_msg(msg)
+                # OccupancyGrid stores the resolution as float32: recover the decimal value
+                # (0.05, not 0.05000000074505806) so the map lattice is the prior's exactly.
+                spec = dataclasses.replace(spec, resolution=float(str(np.float32(
+                    spec.resolution))))
+                p_occ, unknown = p_occ_from_data(data)
+                self.prior = _prior_grid(p_occ, unknown, spec)
+            except PriorSlamError as err:
+                self.faults.report('prior', f'prior_map dropped: {err}')
+                return
+            self.get_logger().info(f'prior received: {spec.width} x {spec.height} cells at '
+                                   f'{spec.resolution} m')
+
+        def _on_initial_pose(self, msg: Any) -> None:
+            from prior_slam.conversions.slam_msgs import initial_pose_from_msg
+
+            try:
+                pose, cov = initial_pose_from_msg(msg)
+            except PriorSlamError as err:
+                self.faults.report('initialpose', f'initialpose dropped: {err}')
+                return
+            if msg.header.frame_id and msg.header.frame_id != self.params['map_frame']:
+                self.faults.report('initialpose', f'initialpose dropped: frame '
+                                   f'{msg.header.frame_id!r} is not {self.params["map_frame"]!r}')
+                return
+            if self.slam is None:
+                self.initial_pose, self.initial_cov = pose, cov
+            else:
+                self.slam.reset_pose(*pose, covariance=cov)
+            self.get_logger().info(f'initial pose set to x={pose[0]:.2f} y={pose[1]:.2f} '
+                                   f'yaw={math.degrees(pose[2]):.1f} deg')
+
+        def _on_scan(self, msg: Any) -> None:
+            from prior_slam.conversions.scan import scan_from_msg
+
+            try:
+                scan = scan_from_msg(msg)
+                if not (scan.valid_mask() | scan.no_return_mask()).any():
+                    raise ScanError('scan has no usable range (all NaN, -inf or below '
+                                    'range_min)')
+            except PriorSlamError as err:
+                self.faults.report('scan', f'scan dropped: {err}', 'warn')
+                return
+            if self.last_scan_ns is not None and scan.stamp_ns <= self.last_scan_ns:
+                self.faults.report('scan_time', f'scan dropped: stamp {scan.stamp_ns * 1e-9:.3f}'
+                                   f' s is not after the previous scan\'s (time going '
+                                   f'backwards)', 'warn')
+                return
+            self.pending.append(scan)
+            self._drain_pending()
+
+        def _drain_pending(self) -> None:
+            timeout_ns = int(float(self.params['transform_timeout']) * 1e9)
+            while self.pending:
+                scan = self.pending[0]
+                try:
+                    odom = self.odom.lookup(scan.stamp_ns)
+                except PoseError as err:
+                    self.pending.popleft()
+                    self.faults.report('scan_old', f'scan dropped: {err}', 'warn')
+                    continue
+                if odom is None:
+                    newest = self.odom.newest_ns
+                    if newest is not None and scan.stamp_ns - newest > timeout_ns:
+                        self.pending.popleft()
+                        self.faults.report(
+                            'scan_future', f'scan dropped: stamp {scan.stamp_ns * 1e-9:.3f} s '
+                            f'is {(scan.stamp_ns - newest) * 1e-9:.2f} s ahead of the newest '
+                            f'odometry (transform_timeout {self.params["transform_timeout"]} s)',
+                            'warn')
+                        continue
+                    if newest is None:
+                        self.faults.report('no_odom', 'waiting for odometry on odom', 'info')
+                    return  # wait for odometry to cover it
+                self.pending.popleft()
+                self._process(scan, *odom)
+
+        def _process(self, scan: Any, raw_odom: tuple[float, float, float],
+                     odom: tuple[float, float, float]) -> None:
+            from prior_slam.conversions.slam_msgs import map_to_odom
+
+            if self.slam is None and not self._start_filter(scan):
+                return
+            try:
+                self.slam.process(odom, scan)
+            except PriorSlamError as err:
+                self.faults.report('process', f'scan dropped: {err}', 'warn')
+                return
+            self.last_scan_ns = scan.stamp_ns
+            pose = tuple(float(v) for v in self.slam.pose)
+            self.trajectory.append((scan.stamp_ns * 1e-9, *pose))
+            self.last_map_to_odom = map_to_odom(pose, raw_odom)
+            self._publish_pose(scan.stamp_ns)
+            if float(self.params['transform_publish_period']) == 0.0:
+                self._publish_transform(scan.stamp_ns)
+
+        def _start_filter(self, scan: Any) -> bool:
+            from prior_slam.core.fastslam import FastSlam
+
+            if self.params['wait_for_prior'] and self.prior is None:
+                self.faults.report('no_prior', 'scan dropped: waiting for a prior on prior_map',
+                                   'info')
+                return False
+            sensor = self._sensor_pose(scan.frame_id)
+            if sensor is None:
+                return False
+            rng = np.random.default_rng(int(self.config.seed))
+            self.slam = FastSlam(self.config, rng=rng, prior=self.prior,
+                                 initial_pose=self.initial_pose, sensor_pose=sensor)
+            if self.initial_cov is not None:
+                self.slam.reset_pose(*self.initial_pose, covariance=self.initial_cov)
+            self.get_logger().info(
+                f'mapping started: {self.config.particles} particles, '
+                f'{"with" if self.prior is not None else "without"} a prior, sensor at '
+                f'{tuple(round(v, 3) for v in sensor)}')
+            return True
+
+        def _sensor_pose(self, frame_id: str) -> tuple[float, float, float] | None:
+            if self.sensor_pose is not None:
+                return self.sensor_pose
+            if self.tf_buffer is not None and frame_id:  # pragma: no cover - real ROS 2 only
+                from rclpy.time import Time
+
+                from prior_slam.conversions.pose import yaw_from_quaternion
+
+                try:
+                    t = self.tf_buffer.lookup_transform(self.params['base_frame'], frame_id,
+                                                        Time())
+                except Exception as err:  # noqa: BLE001 (tf2 raises several types)
+                    self.faults.report('tf', f'scan dropped: no transform '
+                                       f'{self.params["base_frame"]} -> {frame_id}: {err}',
+                                       'warn')
+                    return None
+                tr = t.transform
+                self.sensor_pose = (tr.translation.x, tr.translation.y,
+                                    yaw_from_quaternion(tr.rotation))
+                return self.sensor_pose
+            self.sensor_pose = tuple(float(v) for v in self.params['sensor_pose'])
+            return self.sensor_pose
+
+        # ---- publishing ------------------------------------------------------------------
+        def _now_ns(self) -> int:
+            return int(self.get_clock().now().nanoseconds)
+
+        def _publish_pose(self, stamp_ns: int) -> None:
+            from prior_slam.conversions.slam_msgs import pose_array_msg, pose_with_covariance_msg
+
+            frame = self.params['map_frame']
+            self.pub_pose.publish(pose_with_covariance_msg(
+                self.slam.pose, np.asarray(self.slam.covariance), frame, stamp_ns))
+            if self.params['publish_particles']:
+                self.pub_particles.publish(pose_array_msg(
+                    np.asarray(self.slam.particle_poses), frame, stamp_ns))
+
+        def _publish_transform(self, stamp_ns: int) -> None:
+            from prior_slam.conversions.slam_msgs import transform_msg
+
+            if self.slam is None:
+                return
+            msg = transform_msg(self.last_map_to_odom, self.params['map_frame'],
+                                self.params['odom_frame'], stamp_ns)
+            self.pub_m2o.publish(msg)
+            if self.tf_broadcaster is not None:  # pragma: no cover - real ROS 2 only
+                self.tf_broadcaster.sendTransform(msg)
+
+        def _publish_transform_now(self) -> None:
+            # Stamped now, as slam_toolbox does, so TF consumers can use it right away.
+            self._publish_transform(max(self._now_ns(), self.last_scan_ns or 0))
+
+        def _publish_maps(self) -> None:
+            from prior_slam.conversions.grid import grid_to_msg
+            from prior_slam.conversions.slam_msgs import path_msg, region_markers
+
+            if self.slam is None:
+                return
+            frame = self.params['map_frame']
+            stamp = self.last_scan_ns or self._now_ns()
+            if len(self.trajectory) != self.trajectory_published:
+                self.trajectory_published = len(self.trajectory)
+                self.pub_traj.publish(path_msg(np.asarray(self.trajectory), frame, stamp))
+            grid = self.slam.map
+            version = getattr(grid, 'version', len(self.trajectory))
+            if version == self.map_version_published:
+                return  # nothing new: do not resend a large grid
+            self.map_version_published = version
+            p_occ = grid.probability()
+            unknown = (grid.counts == 0) & (grid.l0 == 0.0)
+            self.pub_map.publish(grid_to_msg(trinary_values(p_occ, unknown=unknown), grid.spec,
+                                             frame, stamp))
+            self.pub_prob.publish(grid_to_msg(occupancy_values(p_occ, unknown), grid.spec,
+                                              frame, stamp))
+            if self.prior is not None:
+                try:
+                    disc = analyse_map(grid, self.discrepancy_config)
+                except PriorSlamError as err:
+                    self.faults.report('discrepancy', f'discrepancy not computed: {err}')
+                    return
+                self.pub_disc.publish(grid_to_msg(disc.grid_values(), grid.spec, frame, stamp))
+                self.pub_regions.publish(region_markers(disc.regions, frame, stamp,
+                                                        KIND_COLOURS))
+
+        # ---- saving ----------------------------------------------------------------------
+        def save(self) -> str:
+            """Write the map files into output_dir; returns a one-line summary."""
+            from prior_slam.io.mapio import save_map, save_map_state
+            from prior_slam.io.atomic import write_text_atomic
+            from prior_slam.io.trajectory import write_tum
+
+            if self.slam is None or not self.trajectory:
+                msg = 'nothing to save yet: no scan has been processed'
+                raise PriorSlamError(msg)
+            out = self.output_dir
+            out.mkdir(parents=True, exist_ok=True)
+            grid = self.slam.map
+            p_occ = grid.probability()
+            unknown = (grid.counts == 0) & (grid.l0 == 0.0)
+            save_map(out / 'map.yaml', p_occ, grid.spec, mode='trinary', unknown=unknown)
+            save_map(out / 'map_probability.yaml', p_occ, grid.spec, mode='scale',
+                     unknown=unknown)
+            write_tum(out / 'trajectory.tum', np.asarray(self.trajectory))
+            save_map_state(out / 'map_state.npz', grid.logodds, grid.l0, grid.counts, grid.spec)
+            x, y, yaw = self.trajectory[-1][1:]
+            write_text_atomic(out / 'last_pose.yaml',
+                              f'# last estimate in {self.params["map_frame"]}; restart with '
+                              f'initial_pose: [{x:.4f}, {y:.4f}, {yaw:.5f}]\n'
+                              f'x: {x!r}\ny: {y!r}\nyaw: {yaw!r}\n')
+            return f'map saved to {out} ({len(self.trajectory)} poses)'
+
+        def _on_save_map(self, request: Any, response: Any) -> Any:
+            try:
+                response.message = self.save()
+                response.success = True
+            except (PriorSlamError, OSError) as err:
+                response.success, response.message = False, str(err)
+            return response
+
+        def on_shutdown(self) -> None:
+            if self.slam is None or not self.trajectory:
+                self.get_logger().info('shutting down; no map to save')
+                return
+            print(f'{NAME}: {self.save()}', file=sys.stderr)
+
+    return FastSlamNode
+
+
+def _prior_grid(p_occ: np.ndarray, unknown: np.ndarray, spec: GridSpec) -> Any:
+    """A core PriorGrid from a prior_map message's probabilities (unknown cells: 0.5).
+
+    Values are kept inside [0.1, 0.9] (METHOD section 2), so a trinary map (0 / 100) used as
+    a prior becomes p_space 0.9 / p_wall 0.2 instead of an unshakeable certainty.
+    """
+    from prior_slam.core.prior import PriorGrid
+
+    p = np.clip(np.where(unknown, 0.5, p_occ), 0.1, 0.9)
+    return PriorGrid(p_occ=p, spec=spec, walls=(p > 0.5) & ~unknown, inside=~unknown,
+                     unknown=unknown.copy())
+
+
+def make_node(**kwargs: Any) -> Any:
+    """Build the node (rclpy must be initialised); kwargs go to rclpy's Node."""
+    return _make_node_class()(**kwargs)
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    return run_node(make_node, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

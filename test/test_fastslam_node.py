@@ -1,0 +1,483 @@
+"""fastslam_node over DDS: odometry + scans of a synthetic room become a map, pose and trajectory."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from prior_slam.conversions.family import RCLPY, header
+from prior_slam.conversions.grid import grid_to_msg
+from prior_slam.conversions.pose import fill_pose
+from prior_slam.conversions.scan import scan_to_msg
+from prior_slam.conversions.slam_msgs import (compose, covariance3, covariance6, inverse,
+                                              map_to_odom, region_markers)
+from prior_slam.core.discrepancy import KIND_COLOURS, Region
+from prior_slam.core.grid import GridSpec, cast_rays, occupancy_values
+from prior_slam.core.scan import Scan
+from prior_slam.errors import PoseError
+from prior_slam.nodes.fastslam_node import OdomBuffer
+
+RES = 0.05
+T0 = 1_000_000_000_000  # 1000 s
+DT = 200_000_000        # 0.2 s between scans
+
+
+def _room() -> tuple[GridSpec, np.ndarray]:
+    """A 6 m x 4 m room (walls 0.1 m thick) with a pillar, on a grid with a 0.5 m margin."""
+    spec = GridSpec(RES, 140, 100, origin_x=-0.5, origin_y=-0.5)
+    occ = np.zeros(spec.shape, bool)
+    occ[10:12, 10:132] = occ[88:90, 10:132] = True
+    occ[10:90, 10:12] = occ[10:90, 130:132] = True
+    occ[40:50, 70:80] = True
+    return spec, occ
+
+
+def _path(n: int) -> list[tuple[float, float, float]]:
+    """Along the room's south half, then turning north."""
+    out = []
+    for k in range(n):
+        x = 1.0 + min(k, 20) * 0.1
+        yaw = max(0, k - 20) * 0.15
+        out.append((x, 1.0 + 0.02 * max(0, k - 20), yaw))
+    return out
+
+
+def _scan(spec: GridSpec, occ: np.ndarray, pose: tuple[float, float, float], stamp: int) -> Scan:
+    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+    ranges = cast_rays(occ, spec, pose[0], pose[1], angles + pose[2], max_range=8.0)
+    return Scan(ranges=ranges.astype(np.float32), angle_min=-math.pi,
+                angle_increment=2 * math.pi / 360, range_min=0.05, range_max=8.0,
+                stamp_ns=stamp, frame_id='laser')
+
+
+def _odom_msg(pose: tuple[float, float, float], stamp: int, q: tuple | None = None):
+    msg = RCLPY.new('nav_msgs/msg/Odometry', header=header(RCLPY, stamp, 'odom'),
+                    child_frame_id='base_link')
+    fill_pose(msg.pose.pose, *pose)
+    if q is not None:
+        o = msg.pose.pose.orientation
+        o.x, o.y, o.z, o.w = q
+    return msg
+
+
+class Feeder:
+    """A test node publishing odometry and scans, and subscribing to the SLAM outputs."""
+
+    def __init__(self, context, name: str = 'feeder') -> None:
+        from geometry_msgs.msg import PoseWithCovarianceStamped
+        from nav_msgs.msg import Odometry
+        from rclpy.node import Node
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import LaserScan
+
+        self.node = Node(name, context=context)
+        self.odom = self.node.create_publisher(Odometry, 'odom', 50)
+        self.scan = self.node.create_publisher(LaserScan, 'scan', qos_profile_sensor_data)
+        self.poses: list = []
+        self.node.create_subscription(PoseWithCovarianceStamped, 'pose', self.poses.append,
+                                      _latched())
+
+    def send(self, spec, occ, pose, stamp, odom_pose=None) -> None:
+        self.odom.publish(_odom_msg(odom_pose or pose, stamp))
+        self.scan.publish(scan_to_msg(_scan(spec, occ, pose, stamp)))
+
+
+def _latched():
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _executor(context, *nodes):
+    from rclpy.executors import SingleThreadedExecutor
+
+    ex = SingleThreadedExecutor(context=context)
+    for n in nodes:
+        ex.add_node(n)
+    return ex
+
+
+def _slam_node(context, tmp_path: Path, **params):
+    from rclpy.parameter import Parameter
+
+    from prior_slam.nodes.fastslam_node import make_node
+
+    values = {'particles': 8, 'map_update_interval': 0.2, 'output_dir': str(tmp_path / 'out'),
+              'initial_pose': [1.0, 1.0, 0.0], 'minimum_travel_distance': 0.05,
+              'minimum_travel_heading': 0.05, 'seed': 3}
+    values.update(params)
+    return make_node(context=context, parameter_overrides=[Parameter(k, value=v)
+                                                           for k, v in values.items()])
+
+
+def _feed(ex, spin_until, feeder, slam, steps, spec, occ, start=0) -> None:
+    for k in range(start, start + steps):
+        pose = _path(60)[k]
+        want = len(slam.trajectory) + 1
+        feeder.send(spec, occ, pose, T0 + k * DT)
+        assert spin_until(ex, lambda: len(slam.trajectory) >= want, 10.0), f'scan {k} not used'
+
+
+# -- pure parts ------------------------------------------------------------------------------
+
+def test_odom_buffer_interpolates_the_pose_at_a_scan_stamp() -> None:
+    buf = OdomBuffer(span_s=5.0)
+    buf.add(0, (0.0, 0.0, 3.0))
+    buf.add(100, (0.1, 0.2, -3.0))   # yaw wraps through pi
+    raw, corrected = buf.lookup(25)
+    assert raw[0] == pytest.approx(0.025) and raw[1] == pytest.approx(0.05)
+    expected = 3.0 + 0.25 * (2 * math.pi - 6.0)   # a quarter of the short way round
+    assert abs(math.atan2(math.sin(raw[2] - expected), math.cos(raw[2] - expected))) < 1e-9
+    assert corrected == pytest.approx(raw)
+    assert buf.lookup(101) is None   # newer than the newest odometry: wait for it
+    with pytest.raises(PoseError, match='older than the odometry buffer'):
+        buf.lookup(-1)
+
+
+def test_odom_buffer_raises_when_time_goes_backwards_and_restarts_after_a_long_jump_back() -> None:
+    buf = OdomBuffer(span_s=1.0)
+    buf.add(2_000_000_000, (0.0, 0.0, 0.0))
+    with pytest.raises(PoseError, match='backwards'):
+        buf.add(1_500_000_000, (0.0, 0.0, 0.0))
+    buf.add(100, (0.0, 0.0, 0.0))     # 2 s back: a restarted bag, start again
+    assert buf.restarts == 1 and len(buf) == 1
+
+
+def test_odom_buffer_absorbs_an_odometry_jump() -> None:
+    buf = OdomBuffer(max_jump=0.5)
+    buf.add(0, (0.0, 0.0, 0.0))
+    buf.add(10, (0.1, 0.0, 0.0))
+    with pytest.raises(PoseError, match='jumped'):
+        buf.add(20, (5.0, 5.0, 1.0))
+    after = (5.0 + 0.1 * math.cos(1.0), 5.0 + 0.1 * math.sin(1.0), 1.0)
+    buf.add(30, after)               # 0.1 m forward along its heading after the jump
+    raw, corrected = buf.lookup(30)
+    assert raw == pytest.approx(after)
+    assert corrected == pytest.approx((0.2, 0.0, 0.0), abs=1e-9)
+
+
+def test_odom_buffer_keeps_only_its_span() -> None:
+    buf = OdomBuffer(span_s=1.0)
+    for k in range(50):
+        buf.add(k * 100_000_000, (k * 0.01, 0.0, 0.0))
+    assert buf.oldest_ns >= buf.newest_ns - 1_100_000_000
+    with pytest.raises(PoseError):
+        buf.lookup(0)
+
+
+def test_slam_msgs_map_to_odom_makes_map_odom_base_equal_the_estimate() -> None:
+    est, odom = (2.0, -1.0, 0.7), (0.4, 0.3, -0.2)
+    m2o = map_to_odom(est, odom)
+    assert compose(m2o, odom) == pytest.approx(est)
+    assert compose(inverse(est), est) == pytest.approx((0.0, 0.0, 0.0), abs=1e-12)
+
+
+def test_slam_msgs_covariance_round_trips_through_the_6x6_layout() -> None:
+    c = np.array([[0.1, 0.01, 0.002], [0.01, 0.2, 0.003], [0.002, 0.003, 0.05]])
+    c6 = covariance6(c).reshape(6, 6)
+    assert c6[0, 0] == 0.1 and c6[1, 1] == 0.2 and c6[5, 5] == 0.05 and c6[0, 5] == 0.002
+    assert c6[2, 2] == 0.0 and c6[3, 3] == 0.0
+    np.testing.assert_array_equal(covariance3(c6.reshape(36)), c)
+
+
+def test_region_markers_hold_a_box_and_a_label_per_region() -> None:
+    r = Region(id=2, kind='missing', cells=40, area=0.1, centroid=(1.0, 2.0),
+               bbox=(0.5, 1.5, 1.5, 2.5), evidence=6.0, observations=4.0, confidence=0.97)
+    msg = region_markers([r], 'map', T0, KIND_COLOURS)
+    assert [m.action for m in msg.markers] == [3, 0, 0]
+    box, text = msg.markers[1], msg.markers[2]
+    assert box.type == 1 and box.id == 4 and box.scale.x == pytest.approx(1.0)
+    assert (box.pose.position.x, box.pose.position.y) == pytest.approx((1.0, 2.0))
+    assert text.type == 9 and text.id == 5 and text.text.startswith('#2 missing')
+    assert box.header.frame_id == 'map'
+
+
+# -- over DDS --------------------------------------------------------------------------------
+
+@pytest.mark.dds
+def test_fastslam_node_turns_odometry_and_scans_into_map_pose_and_trajectory(
+        ros_context, spin_until, tmp_path) -> None:
+    from geometry_msgs.msg import PoseArray, TransformStamped
+    from nav_msgs.msg import OccupancyGrid, Path as PathMsg
+    from rclpy.node import Node
+    from std_srvs.srv import Trigger
+
+    from prior_slam.io.mapio import load_map
+    from prior_slam.io.trajectory import read_tum
+
+    spec, occ = _room()
+    slam = _slam_node(ros_context, tmp_path)
+    feeder = Feeder(ros_context)
+    got: dict[str, list] = {'particles': [], 'm2o': []}
+    feeder.node.create_subscription(PoseArray, 'particles', got['particles'].append, 10)
+    feeder.node.create_subscription(TransformStamped, 'map_to_odom', got['m2o'].append, 10)
+    ex = _executor(ros_context, slam, feeder.node)
+    try:
+        assert spin_until(ex, lambda: feeder.odom.get_subscription_count() > 0
+                          and feeder.scan.get_subscription_count() > 0)
+        _feed(ex, spin_until, feeder, slam, 30, spec, occ)
+        truth = _path(60)[29]
+        est = slam.trajectory[-1]
+        assert math.hypot(est[1] - truth[0], est[2] - truth[1]) < 0.1
+        assert spin_until(ex, lambda: len(feeder.poses) > 0 and len(got['particles']) > 0
+                          and len(got['m2o']) > 0)
+        pose = feeder.poses[-1]
+        assert pose.header.frame_id == 'map'
+        assert len(got['particles'][-1].poses) == 8
+        m2o = got['m2o'][-1]
+        assert (m2o.header.frame_id, m2o.child_frame_id) == ('map', 'odom')
+
+        # A subscriber that joins late still gets the map (transient_local).
+        late = Node('late', context=ros_context)
+        maps: dict[str, list] = {'map': [], 'prob': [], 'traj': []}
+        late.create_subscription(OccupancyGrid, 'map', maps['map'].append, _latched())
+        late.create_subscription(OccupancyGrid, 'map_probability', maps['prob'].append,
+                                 _latched())
+        late.create_subscription(PathMsg, 'trajectory', maps['traj'].append, _latched())
+        ex.add_node(late)
+        assert spin_until(ex, lambda: all(maps.values()))
+        m = maps['map'][-1]
+        assert m.header.frame_id == 'map'
+        data = np.asarray(m.data, dtype=np.int8).reshape(m.info.height, m.info.width)
+        assert set(np.unique(data).tolist()) <= {-1, 0, 100}
+        # The room's walls the robot saw are occupied where they are, the floor free.
+        mspec = GridSpec(m.info.resolution, m.info.width, m.info.height,
+                         m.info.origin.position.x, m.info.origin.position.y)
+        r, c = mspec.world_to_cell(np.array([3.0, 3.0, 2.0]), np.array([0.08, 1.0, 2.0]))
+        assert data[r[0], c[0]] == 100 and data[r[1], c[1]] == 0 and data[r[2], c[2]] == 0
+        prob = np.asarray(maps['prob'][-1].data, dtype=np.int8)
+        assert len(np.unique(prob)) > 3   # graded
+        # The trajectory is republished at the map interval, with every scan's pose.
+        assert spin_until(ex, lambda: len(maps['traj'][-1].poses) == len(slam.trajectory) == 30)
+        assert maps['traj'][-1].poses[-1].header.stamp.sec == (T0 + 29 * DT) // 10**9
+
+        # save_map writes map, probability map, trajectory and the last pose.
+        client = late.create_client(Trigger, 'save_map')
+        assert spin_until(ex, client.service_is_ready)
+        future = client.call_async(Trigger.Request())
+        assert spin_until(ex, future.done)
+        assert future.result().success, future.result().message
+        out = tmp_path / 'out'
+        assert load_map(out / 'map.yaml').data.shape == load_map(
+            out / 'map_probability.yaml').data.shape
+        assert len(read_tum(out / 'trajectory.tum')) == len(slam.trajectory)
+        last = yaml.safe_load((out / 'last_pose.yaml').read_text())
+        assert last['x'] == pytest.approx(slam.trajectory[-1][1])
+    finally:
+        ex.shutdown()
+        slam.destroy_node()
+        feeder.node.destroy_node()
+
+
+@pytest.mark.dds
+def test_fastslam_node_survives_bad_messages_and_keeps_processing(
+        ros_context, spin_until, tmp_path) -> None:
+    spec, occ = _room()
+    slam = _slam_node(ros_context, tmp_path)
+    feeder = Feeder(ros_context)
+    ex = _executor(ros_context, slam, feeder.node)
+    try:
+        assert spin_until(ex, lambda: feeder.scan.get_subscription_count() > 0
+                          and feeder.odom.get_subscription_count() > 0)
+        _feed(ex, spin_until, feeder, slam, 5, spec, occ)
+        n = len(slam.trajectory)
+        stamp = T0 + 5 * DT
+        good = _scan(spec, occ, _path(60)[5], stamp)
+        bad_scans = [
+            Scan(np.full(360, np.nan, np.float32), good.angle_min, good.angle_increment,
+                 0.05, 8.0, stamp, 'laser'),                               # all NaN
+            Scan(good.ranges, good.angle_min, good.angle_increment, 0.05, 8.0,
+                 T0 + 2 * DT, 'laser'),                                    # time going back
+            Scan(good.ranges, good.angle_min, good.angle_increment, 0.05, 8.0,
+                 stamp + 60 * 1_000_000_000, 'laser'),                     # far in the future
+        ]
+        feeder.odom.publish(_odom_msg(_path(60)[5], stamp, q=(0.0, 0.0, 0.9, 0.9)))  # non-unit
+        feeder.odom.publish(_odom_msg(_path(60)[5], T0 + DT))              # time going back
+        feeder.odom.publish(_odom_msg(_path(60)[5], stamp))
+        for s in bad_scans:
+            feeder.scan.publish(scan_to_msg(s))
+        empty = scan_to_msg(good)
+        empty.ranges = []
+        feeder.scan.publish(empty)                                         # empty scan
+        half_nan = good.ranges.copy()
+        half_nan[::2] = np.nan
+        kinds = ('scan', 'scan_time', 'scan_future', 'odom')
+        assert spin_until(ex, lambda: all(slam.faults.counts.get(k, 0) > 0 for k in kinds)), \
+            slam.faults.counts
+        assert len(slam.trajectory) == n
+        # A scan with some NaN ranges (REP 117: no data) is used, and so are later valid ones.
+        feeder.scan.publish(scan_to_msg(Scan(half_nan, good.angle_min, good.angle_increment,
+                                             0.05, 8.0, stamp, 'laser')))
+        assert spin_until(ex, lambda: len(slam.trajectory) == n + 1)
+        # An odometry jump is reported and does not teleport the estimate.
+        k = 6
+        jump = (_path(60)[k][0] + 30.0, _path(60)[k][1], _path(60)[k][2])
+        feeder.odom.publish(_odom_msg(jump, T0 + k * DT - DT // 2))
+        feeder.send(spec, occ, _path(60)[k], T0 + k * DT,
+                    odom_pose=(jump[0] + 0.1, jump[1], jump[2]))
+        assert spin_until(ex, lambda: len(slam.trajectory) == n + 2)
+        assert slam.faults.counts.get('odom', 0) >= 2
+        est = slam.trajectory[-1]
+        assert abs(est[1] - _path(60)[k][0]) < 0.5
+        _feed(ex, spin_until, feeder, slam, 3, spec, occ, start=8)
+        # Odometry runs on for 7 s without scans; a scan stamped before its 5 s buffer is old.
+        last = T0 + 10 * DT
+        for j in range(1, 15):
+            feeder.odom.publish(_odom_msg(_path(60)[10], last + j * 500_000_000))
+        assert spin_until(ex, lambda: slam.odom.newest_ns == last + 14 * 500_000_000)
+        late_scan = _scan(spec, occ, _path(60)[10], last + 100_000_000)
+        feeder.scan.publish(scan_to_msg(late_scan))
+        assert spin_until(ex, lambda: slam.faults.counts.get('scan_old', 0) > 0)
+        assert len(slam.trajectory) == n + 5
+    finally:
+        ex.shutdown()
+        slam.destroy_node()
+        feeder.node.destroy_node()
+
+
+def _prior_msg(spec: GridSpec, occ: np.ndarray):
+    p = np.where(occ, 0.8, 0.1)
+    return grid_to_msg(occupancy_values(p), spec, 'map')
+
+
+@pytest.mark.dds
+def test_fastslam_node_picks_up_a_transient_local_prior_and_publishes_its_discrepancy(
+        ros_context, spin_until, tmp_path) -> None:
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.node import Node
+    from visualization_msgs.msg import MarkerArray
+
+    spec, occ = _room()
+    drawn = occ.copy()
+    drawn[20:80, 100:102] = True    # the drawing has a wall across the room that is not there
+    prior_node = Node('prior_pub', context=ros_context)
+    pub = prior_node.create_publisher(OccupancyGrid, 'prior_map', _latched())
+    pub.publish(_prior_msg(spec, drawn))   # published BEFORE the SLAM node exists
+    slam = _slam_node(ros_context, tmp_path, wait_for_prior=True,
+                      **{'discrepancy.min_observations': 2})
+    feeder = Feeder(ros_context)
+    got: dict[str, list] = {'disc': [], 'regions': []}
+    feeder.node.create_subscription(OccupancyGrid, 'prior_discrepancy', got['disc'].append,
+                                    _latched())
+    feeder.node.create_subscription(MarkerArray, 'prior_discrepancy_regions',
+                                    got['regions'].append, _latched())
+    ex = _executor(ros_context, slam, feeder.node, prior_node)
+    try:
+        assert spin_until(ex, lambda: slam.prior is not None)
+        assert spin_until(ex, lambda: feeder.scan.get_subscription_count() > 0
+                          and feeder.odom.get_subscription_count() > 0)
+        _feed(ex, spin_until, feeder, slam, 20, spec, occ)
+        # The map is the prior's grid: same origin and resolution.
+        assert slam.slam.map.spec.resolution == RES
+        assert spin_until(ex, lambda: got['regions'] and any(
+            m.text.split()[1:2] == ['missing'] for m in got['regions'][-1].markers if m.type == 9))
+        d = got['disc'][-1]
+        assert d.header.frame_id == 'map'
+        data = np.asarray(d.data, np.int8).reshape(d.info.height, d.info.width)
+        assert set(np.unique(data).tolist()) <= {-1, 0, 1, 50, 100}
+        dspec = GridSpec(d.info.resolution, d.info.width, d.info.height,
+                         d.info.origin.position.x, d.info.origin.position.y)
+        r, c = dspec.world_to_cell(np.array([4.55]), np.array([1.0]))
+        assert data[r[0], c[0]] == 50     # the phantom wall, seen through, is 'missing'
+        est = slam.trajectory[-1]
+        truth = _path(60)[19]
+        assert math.hypot(est[1] - truth[0], est[2] - truth[1]) < 0.1
+    finally:
+        ex.shutdown()
+        slam.destroy_node()
+        feeder.node.destroy_node()
+        prior_node.destroy_node()
+
+
+@pytest.mark.dds
+def test_fastslam_node_refuses_an_out_of_range_parameter(ros_context, tmp_path) -> None:
+    from rclpy.exceptions import InvalidParameterValueException
+    from rclpy.parameter import Parameter
+
+    with pytest.raises(InvalidParameterValueException):
+        _slam_node(ros_context, tmp_path, particles=0)
+    slam = _slam_node(ros_context, tmp_path)
+    try:
+        bad = slam.set_parameters([Parameter('map_update_interval', value=-1.0)])[0]
+        assert not bad.successful
+        assert slam.get_parameter('map_update_interval').value == 0.2
+        ro = slam.set_parameters([Parameter('particles', value=50)])[0]
+        assert not ro.successful
+        ok = slam.set_parameters([Parameter('discrepancy.min_region_area', value=0.5)])[0]
+        assert ok.successful and slam.discrepancy_config.min_region_area == 0.5
+        ok = slam.set_parameters([Parameter('map_update_interval', value=1.0)])[0]
+        assert ok.successful and slam.map_timer.timer_period_ns == 1_000_000_000
+    finally:
+        slam.destroy_node()
+
+
+def _node_cmd(*params: str) -> list[str]:
+    cmd = [sys.executable, '-m', 'prior_slam.nodes.fastslam_node', '--ros-args']
+    for p in params:
+        cmd += ['-p', p]
+    return cmd
+
+
+@pytest.mark.dds
+def test_fastslam_node_exits_with_one_line_on_a_bad_parameter(tmp_path) -> None:
+    proc = subprocess.run(_node_cmd('particles:=0', f'output_dir:={tmp_path}'),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'particles' in lines[0]
+
+
+@pytest.mark.dds
+def test_fastslam_node_saves_the_map_on_sigint(ros_context, spin_until, tmp_path) -> None:
+    from prior_slam.io.mapio import load_map, load_map_state
+    from prior_slam.io.trajectory import read_tum
+
+    out = tmp_path / 'run'
+    proc = subprocess.Popen(
+        _node_cmd('particles:=5', f'output_dir:={out}', 'initial_pose:=[1.0, 1.0, 0.0]',
+                  'minimum_travel_distance:=0.05', 'map_update_interval:=0.5'),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ))
+    spec, occ = _room()
+    feeder = Feeder(ros_context)
+    ex = _executor(ros_context, feeder.node)
+    try:
+        assert spin_until(ex, lambda: feeder.scan.get_subscription_count() > 0
+                          and feeder.odom.get_subscription_count() > 0, 30.0)
+        for k in range(8):
+            feeder.send(spec, occ, _path(60)[k], T0 + k * DT)
+            assert spin_until(ex, lambda: len(feeder.poses) > 0
+                              and feeder.poses[-1].header.stamp.sec * 10**9
+                              + feeder.poses[-1].header.stamp.nanosec == T0 + k * DT, 10.0)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0, err
+        assert 'map saved' in err
+        m = load_map(out / 'map.yaml')
+        assert (m.data == 100).any() and (m.data == 0).any()
+        assert len(read_tum(out / 'trajectory.tum')) == 8
+        state = load_map_state(out / 'map_state.npz')
+        assert state.spec == m.spec and state.counts.max() >= 1
+        assert (out / 'last_pose.yaml').is_file()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        ex.shutdown()
+        feeder.node.destroy_node()
+
+
+@pytest.mark.dds
+def test_fastslam_node_refuses_to_start_over_an_existing_map(tmp_path) -> None:
+    (tmp_path / 'map.yaml').write_text('image: map.pgm\n')
+    proc = subprocess.run(_node_cmd(f'output_dir:={tmp_path}'), capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 2 and 'overwrite' in proc.stderr
+    assert (tmp_path / 'map.yaml').read_text() == 'image: map.pgm\n'

@@ -1,0 +1,56 @@
+"""`prior-slam experiments NAME|all`: reproduce the thesis's experiments.
+
+    prior-slam experiments informative|wrong_priors|localisation|optimise|all
+        [--seeds 0 1] [--jobs 2] [--out out/experiments] [--buildings arena office]
+        [--full] [--rerun]
+
+Simulated bags go to OUT/bags, each run's result to OUT/cache (keyed by its configuration, so
+a re-run only does what changed), each experiment's summary to OUT/NAME/results.json.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import sys
+from pathlib import Path
+
+from prior_slam.errors import ConfigError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from prior_slam.experiments import EXPERIMENTS
+
+    parser.add_argument('name', choices=[*EXPERIMENTS, 'all'], help='experiment to run')
+    parser.add_argument('--seeds', type=int, nargs='+', default=[0, 1],
+                        help='simulation seeds (default 0 1)')
+    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1,
+                        help='parallel runs (default: the number of cores)')
+    parser.add_argument('--out', default='out/experiments', help='output folder')
+    parser.add_argument('--buildings', nargs='+', help='only these buildings')
+    parser.add_argument('--full', action='store_true',
+                        help='more buildings and particles than the quick default')
+    parser.add_argument('--rerun', action='store_true', help='ignore cached runs')
+
+
+def run(args: argparse.Namespace) -> int:
+    from prior_slam.experiments import EXPERIMENTS
+    from prior_slam.experiments.common import Options
+
+    if args.jobs < 1:
+        msg = f'--jobs must be >= 1, got {args.jobs}'
+        raise ConfigError(msg)
+    opts = Options(out=Path(args.out), seeds=list(args.seeds), jobs=args.jobs,
+                   rerun=args.rerun, full=args.full, buildings=args.buildings)
+    names = list(EXPERIMENTS) if args.name == 'all' else [args.name]
+    failed = 0
+    for name in names:
+        doc = importlib.import_module(EXPERIMENTS[name]).run(opts)
+        failed += len(doc.get('failed', []))
+        print(json.dumps({'experiment': name, 'wall_s': round(doc['wall_s'], 1),
+                          'failed': doc.get('failed', []),
+                          'results': str(opts.out / name / 'results.json')}))
+    if failed:
+        print(f'prior-slam experiments: {failed} run(s) failed (listed above)', file=sys.stderr)
+    return 1 if failed else 0

@@ -1,0 +1,212 @@
+"""What the experiments share: options, the simulated runs, priors, truth grids, mapping."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from prior_slam.core.grid import GridSpec
+from prior_slam.errors import ConfigError
+from prior_slam.io.atomic import write_text_atomic
+
+REPO = Path(__file__).resolve().parents[2]
+PLANS = REPO / 'config' / 'plans'
+DATASETS = Path(os.environ.get('PRIOR_SLAM_DATASETS', REPO.parent / 'shared' / 'datasets'))
+WRS_BLUEPRINT = 'ros_maps/wrs2020_arena_map_and_blueprint/wrs-arena-blueprint.jpg'
+
+
+@dataclass
+class Options:
+    """Command-line choices shared by every experiment."""
+
+    out: Path = Path('out/experiments')
+    seeds: list[int] = field(default_factory=lambda: [0, 1])
+    jobs: int = 2
+    rerun: bool = False
+    full: bool = False              # more buildings / poses than the quick default
+    buildings: list[str] | None = None
+
+    @property
+    def cache(self) -> Path:
+        return self.out / 'cache'
+
+    @property
+    def work(self) -> Path:
+        return self.out / 'work'
+
+    @property
+    def bags(self) -> Path:
+        return self.out / 'bags'
+
+    @property
+    def plans(self) -> Path:
+        return self.out / 'plans'
+
+
+def buildings(opts: Options) -> dict[str, Path]:
+    """Plan YAMLs of the buildings: the bundled arena and office, MLSTRUCT-FP floors and the
+    WRS arena blueprint (the last two written to out/ when the datasets are present)."""
+    out: dict[str, Path] = {}
+    for name in ('arena', 'office'):
+        if (PLANS / f'{name}.yaml').is_file():
+            out[name] = PLANS / f'{name}.yaml'
+    if (DATASETS / 'floorplans_mlstruct_fp' / 'fp.json').is_file():
+        from prior_slam.experiments.data import mlstruct_plan_yaml
+
+        for floor in ('748', '1058') + (('302',) if opts.full else ()):
+            try:
+                out[f'mlstruct_{floor}'] = mlstruct_plan_yaml(DATASETS, floor, opts.plans)
+            except ConfigError:
+                continue
+    wrs = DATASETS / WRS_BLUEPRINT
+    if wrs.is_file():
+        # The blueprint is a dimensioned 6 m x 4 m room; its image width spans the 6 m.
+        import cv2
+
+        img = cv2.imread(str(wrs), cv2.IMREAD_GRAYSCALE)
+        if img is not None:
+            res = 6.0 / img.shape[1]
+            p = opts.plans / 'wrs_arena.yaml'
+            write_text_atomic(p, f'image: {wrs}\nresolution: {res!r}\norigin: [0.0, 0.0, 0.0]\n')
+            out['wrs_arena'] = p
+    if opts.buildings:
+        missing = [b for b in opts.buildings if b not in out]
+        if missing:
+            msg = f'unknown building {missing[0]!r}; have {sorted(out)}'
+            raise ConfigError(msg)
+        out = {k: v for k, v in out.items() if k in opts.buildings}
+    return out
+
+
+# ------------------------------------------------------------------------------- simulation
+
+def simulate(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
+    """Job: record a simulated run of a plan with `prior-slam simulate` (a real bag in out/)."""
+    bag = Path(config['bag'])
+    if bag.exists():
+        import shutil
+
+        shutil.rmtree(bag) if bag.is_dir() else bag.unlink()
+        for extra in bag.parent.glob(f'{bag.name}_truth.*'):
+            extra.unlink()
+    bag.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, '-m', 'prior_slam', 'simulate', str(config['plan']), '-o', str(bag),
+           '--seed', str(config['seed']), *[str(a) for a in config.get('args', [])]]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ['no output']
+        msg = f'prior-slam simulate exited {proc.returncode}: {tail[0]}'
+        raise RuntimeError(msg)
+    truth = truth_path(bag)
+    return {'bag': str(bag), 'truth': str(truth), 'command': ' '.join(cmd[2:]),
+            'wall_s': time.perf_counter() - t0, 'outputs': [str(bag), str(truth)]}
+
+
+def truth_path(bag: Path) -> Path:
+    for suffix in ('.yaml', '.npy'):
+        p = bag.parent / f'{bag.name}_truth{suffix}'
+        if p.exists():
+            return p
+    return bag.parent / f'{bag.name}_truth.yaml'
+
+
+# ------------------------------------------------------------------------ priors and truth
+
+def prior_grid(plan_yaml: str | Path, resolution: float, mode: str = 'informative',
+               extraction: str = 'extracted', p_wall: float = 0.2, p_space: float = 0.9,
+               walls_edit: dict[str, Any] | None = None, seed: int = 0) -> Any:
+    """The prior of a plan (core/prior.build_prior), optionally from an edited wall mask."""
+    from prior_slam.core.prior import PriorConfig, build_prior
+    from prior_slam.core.walls import extract_walls
+    from prior_slam.io.plan import load_plan
+
+    plan = load_plan(plan_yaml)
+    cfg = PriorConfig(resolution=resolution, mode=mode, extraction=extraction, p_wall=p_wall,
+                      p_space=p_space, allow_unusual=True)
+    walls = None
+    if mode == 'informative':
+        walls = extract_walls(plan, extraction, cfg.walls)
+        if walls_edit:
+            from prior_slam.experiments.wrong_priors import edit_walls
+
+            walls = edit_walls(walls, plan.resolution, walls_edit, seed)
+    return build_prior(plan, cfg, walls_top_first=walls)
+
+
+def truth_on(spec: GridSpec, truth_file: str | Path) -> np.ndarray:
+    """The true walls on ``spec``: a cell is a wall if any true wall cell falls in it."""
+    from prior_slam.evaluation import Grid, load_truth, resample_to
+
+    t = load_truth(truth_file)
+    g = Grid(t.occupied.astype(np.float64), np.zeros(t.occupied.shape, bool), t.spec, t.yaw)
+    return resample_to(g, spec).p_occ > 0.5
+
+
+def known_pose_f2(run: Any, prior: Any, truth: np.ndarray, sensor_model: str) -> list[float]:
+    """F2 after every scan of known-pose mapping (OccupancyGridMap at the true poses)."""
+    from prior_slam.core.grid import logit
+    from prior_slam.core.ism import OccupancyGridMap
+    from prior_slam.core.metrics import f2_score
+
+    p = np.clip(prior.p_occ, 1e-4, 1 - 1e-4)
+    l0 = np.where(np.abs(p - 0.5) < 1e-9, 0.0, logit(p))
+    m = OccupancyGridMap(prior.spec, l0=l0, sensor_model=sensor_model)
+    spec = prior.spec
+    series = [f2_score(m.probability(), truth).f2]
+    for scan, pose in zip(run.scans, run.sensor_poses(), strict=True):
+        m.integrate(scan, pose)
+        r0 = int(round((spec.origin_y - m.spec.origin_y) / spec.resolution))
+        c0 = int(round((spec.origin_x - m.spec.origin_x) / spec.resolution))
+        pm = m.probability()[r0:r0 + spec.height, c0:c0 + spec.width]
+        series.append(f2_score(pm, truth).f2)
+    return series
+
+
+def save_results(opts: Options, name: str, doc: dict[str, Any]) -> Path:
+    path = opts.out / name / 'results.json'
+    write_text_atomic(path, json.dumps(doc, indent=1, allow_nan=True))
+    return path
+
+
+def gain(informative: float, uninformative: float) -> dict[str, float]:
+    rel = (informative - uninformative) / uninformative if uninformative > 0 else float('inf')
+    return {'points': informative - uninformative, 'relative': rel}
+
+
+# `prior-slam simulate` options per readings-per-pose protocol (the thesis: stop, take 1 or 3
+# readings, move on).
+def sim_args(readings: int, full: bool) -> list[str]:
+    return ['--tour', '--readings-per-pose', str(readings), '--quiet']
+
+
+def simulate_all(opts: Options, plans: dict[str, Path], readings: list[int],
+                 seeds: list[int]) -> tuple[dict[tuple[str, int, int], dict[str, Any]], Any]:
+    """Record (or reuse) one bag per building x readings per pose x seed."""
+    from prior_slam.experiments.runner import Job, print_progress, run_jobs
+
+    jobs = []
+    for name, plan in plans.items():
+        for n in readings:
+            for seed in seeds:
+                bag = opts.bags / f'{name}_{n}pp_s{seed}'
+                jobs.append(Job('prior_slam.experiments.common:simulate',
+                                {'plan': str(plan), 'bag': str(bag.resolve()), 'seed': seed,
+                                 'args': sim_args(n, opts.full), 'building': name,
+                                 'readings': n},
+                                f'simulate {name} {n}pp seed {seed}'))
+    report = run_jobs(jobs, opts.cache, opts.work, opts.jobs, opts.rerun,
+                      progress=print_progress)
+    out = {}
+    for r in report.results:
+        if r.ok:
+            c = r.job.config
+            out[(c['building'], int(c['readings']), int(c['seed']))] = r.result
+    return out, report

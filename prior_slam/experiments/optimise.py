@@ -1,0 +1,103 @@
+"""Experiment 4: choosing (p_wall, p_space) by multi-objective optimisation (METHOD section 8).
+
+For each inverse sensor model (accurate 0.9/0.1, weak 0.8/0.2), every pair of a 0.05 grid over
+the unit square is scored by known-pose mapping on every scenario (building x readings per
+pose, averaged over seeds) by final and time-averaged F2; the non-dominated pairs are the
+Pareto shortlist, and the reported optimum is the shortlisted pair with the highest mean of
+all objectives. The 441 pairs cost little more than one run each: see experiments/sweep.py.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from prior_slam.experiments import common
+from prior_slam.experiments.runner import Job, print_progress, run_jobs
+from prior_slam.experiments.sweep import pareto_front, precompute, sweep
+
+VERSION = '1'
+NAME = 'optimise'
+SENSOR_MODELS = ('accurate', 'weak')
+PAPER_OPTIMUM = {'accurate': (0.2, 1.0), 'weak': (0.4, 0.75)}
+GRID = np.round(np.arange(0.0, 1.0 + 1e-9, 0.05), 2)
+
+
+def sweep_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
+    from prior_slam.experiments.data import read_run
+
+    run = read_run(config['bag'])
+    prior = common.prior_grid(config['plan'], config['resolution'])
+    truth = common.truth_on(prior.spec, config['truth'])
+    cls = np.zeros(prior.spec.shape, dtype=np.int8)
+    cls[prior.inside] = 2
+    cls[prior.walls] = 1
+    t0 = time.perf_counter()
+    contrib = precompute(prior.spec, zip(run.scans, run.sensor_poses(), strict=True),
+                         config['sensor_model'])
+    t1 = time.perf_counter()
+    res = sweep(contrib, cls, truth, GRID, GRID)
+    t2 = time.perf_counter()
+    return {'final': res.final.tolist(), 'mean': res.mean.tolist(), 'scans': len(run.scans),
+            'precompute_s': t1 - t0, 'sweep_s': t2 - t1}
+
+
+def shortlist(final: np.ndarray, mean: np.ndarray) -> dict[str, Any]:
+    """Pareto shortlist over pairs of (scenarios, 21, 21) final and mean F2 arrays."""
+    n = final.shape[1] * final.shape[2]
+    obj = np.concatenate([final.reshape(len(final), n), mean.reshape(len(mean), n)]).T
+    front = pareto_front(obj)
+    score = obj.mean(axis=1)
+    best = int(np.argmax(np.where(front, score, -np.inf)))
+    i, j = divmod(best, final.shape[2])
+    members = [(float(GRID[k // final.shape[2]]), float(GRID[k % final.shape[2]]),
+                float(score[k])) for k in np.flatnonzero(front)]
+    members.sort(key=lambda m: -m[2])
+    return {'best': [float(GRID[i]), float(GRID[j])], 'best_score': float(score[best]),
+            'front': members, 'score': score.reshape(final.shape[1:]).tolist()}
+
+
+def run(opts: common.Options) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    plans = common.buildings(opts)
+    sims, sim_report = common.simulate_all(opts, plans, [3, 1], opts.seeds)
+    jobs = [Job(f'{__name__}:sweep_job',
+                {'bag': sim['bag'], 'truth': sim['truth'], 'plan': str(plans[b]),
+                 'resolution': 0.05, 'sensor_model': model, 'building': b, 'readings': n,
+                 'seed': seed}, f'{NAME} {model} {b} {n}pp seed {seed}')
+            for (b, n, seed), sim in sims.items() for model in SENSOR_MODELS]
+    report = run_jobs(jobs, opts.cache, opts.work, opts.jobs, opts.rerun,
+                      progress=print_progress)
+    models: dict[str, Any] = {}
+    for model in SENSOR_MODELS:
+        scen: dict[tuple[str, int], list[dict[str, Any]]] = {}
+        for r in report.results:
+            c = r.job.config
+            if r.ok and c['sensor_model'] == model:
+                scen.setdefault((c['building'], c['readings']), []).append(r.result)
+        if not scen:
+            continue
+        keys = sorted(scen)
+        final = np.array([np.mean([np.array(x['final']) for x in scen[k]], axis=0)
+                          for k in keys])
+        mean = np.array([np.mean([np.array(x['mean']) for x in scen[k]], axis=0)
+                         for k in keys])
+        sl = shortlist(final, mean)
+        pw, ps = PAPER_OPTIMUM[model]
+        sl['paper'] = [pw, ps]
+        sl['distance_to_paper'] = float(np.hypot(sl['best'][0] - pw, sl['best'][1] - ps))
+        sl['scenarios'] = [f'{b} {n}pp' for b, n in keys]
+        sl['final_by_scenario'] = final.tolist()
+        sl['mean_by_scenario'] = mean.tolist()
+        sl['mean_final'] = final.mean(axis=0).tolist()
+        sl['sweep_s'] = float(np.mean([x['sweep_s'] for v in scen.values() for x in v]))
+        sl['precompute_s'] = float(np.mean([x['precompute_s'] for v in scen.values()
+                                            for x in v]))
+        models[model] = sl
+    doc = {'experiment': NAME, 'seeds': opts.seeds, 'grid': GRID.tolist(), 'models': models,
+           'failed': [f.summary() for f in sim_report.failed + report.failed],
+           'wall_s': time.perf_counter() - t0}
+    common.save_results(opts, NAME, doc)
+    return doc

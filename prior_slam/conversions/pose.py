@@ -43,3 +43,40 @@ def fill_pose(pose: Any, x: float, y: float, yaw: float) -> Any:
     pose.orientation.x, pose.orientation.y = qx, qy
     pose.orientation.z, pose.orientation.w = qz, qw
     return pose
+
+
+def odometry_msg(pose: tuple[float, float, float], velocity: tuple[float, float], frame_id: str,
+                 child_frame_id: str, stamp_ns: int, family: Any = None,
+                 pose_covariance: Any = None, twist_covariance: Any = None) -> Any:
+    """A nav_msgs/Odometry of a planar robot: pose (x, y, yaw) in ``frame_id`` and body
+    velocity (forward m/s, turn rad/s) in ``child_frame_id``; covariances are 36 floats."""
+    import numpy as np
+
+    from prior_slam.conversions.family import RCLPY, header
+
+    fam = RCLPY if family is None else family
+    msg = fam.new('nav_msgs/msg/Odometry', header=header(fam, stamp_ns, frame_id),
+                  child_frame_id=child_frame_id)
+    fill_pose(msg.pose.pose, *pose)
+    msg.twist.twist.linear.x = float(velocity[0])
+    msg.twist.twist.angular.z = float(velocity[1])
+    for target, cov in ((msg.pose, pose_covariance), (msg.twist, twist_covariance)):
+        if cov is not None:
+            values = np.asarray(cov, dtype=np.float64).reshape(36)
+            target.covariance = values if fam.name == 'rosbags' else values.tolist()
+    return msg
+
+
+def transform_stamped_msg(translation: tuple[float, float, float],
+                          rotation: tuple[float, float, float, float], parent: str, child: str,
+                          stamp_ns: int, family: Any = None) -> Any:
+    """A geometry_msgs/TransformStamped (3-D translation, quaternion x, y, z, w)."""
+    from prior_slam.conversions.family import RCLPY, header
+
+    fam = RCLPY if family is None else family
+    msg = fam.new('geometry_msgs/msg/TransformStamped', header=header(fam, stamp_ns, parent),
+                  child_frame_id=child)
+    t, q = msg.transform.translation, msg.transform.rotation
+    t.x, t.y, t.z = (float(v) for v in translation)
+    q.x, q.y, q.z, q.w = (float(v) for v in rotation)
+    return msg

@@ -1,0 +1,347 @@
+"""Simulated sensors: a Kinect depth camera rendered from a :class:`World`, and wheel odometry.
+
+Depth rendering (exact geometry, then the sensor model):
+
+1. Each pixel (u, v) looks along d = ((u - cx) / fx, (v - cy) / fy, 1) in the optical frame.
+   In the robot frame, with the camera pitched down by ``tilt``, that ray has the horizontal
+   direction (cos(tilt) - b sin(tilt), -a) and rises -(sin(tilt) + b cos(tilt)) per unit of
+   optical depth (a = (u - cx) / fx, b = (v - cy) / fy).
+2. One 2-D ray per azimuth is traced through the world's height field with an exact grid
+   traversal (every cell boundary crossing, all rays at once). Runs of equal height along the
+   ray are the obstacles it passes. A level camera has one azimuth per image column, exactly; a
+   tilted camera's columns are not vertical planes, so its pixels take the nearest of a fan of
+   azimuths spaced a quarter of a pixel apart (under 1 mm lateral error at 4 m).
+3. Per pixel the 3-D ray meets the first obstacle whose front face it hits below the top, the
+   top of a box it descends onto, or the floor (z = 0, at horizontal distance h / slope when the
+   pixel looks down); above a wall's top it sees nothing. Depth along the optical axis is the
+   horizontal distance divided by the ray's horizontal length per unit of optical depth.
+
+Kinect model (Khoshelham and Elberink 2012; OpenNI's disparity calibration): Gaussian noise with
+sd = noise_base + noise_quad z^2, inverse depth quantised in disparity steps of
+``disparity_step`` 1/m (raw 11-bit disparity: 1/z = 3.3309 - 0.0030711 d), millimetre units,
+no data under ``min_depth`` and beyond ``max_depth``, missing pixels where the depth jumps by
+more than ``edge_jump`` between neighbours (the projector's shadow at object edges) and on a
+random ``dropout`` fraction of pixels. The Kinect matches 9x9 windows to find disparity, so its
+noise is correlated between neighbouring pixels: white noise is blurred by a Gaussian of
+``noise_correlation`` pixels and rescaled to unit variance (this also keeps bags small).
+
+Odometry: Thrun's odometry motion model (:class:`prior_slam.core.motion.OdometryMotionModel`,
+alpha1..alpha4 in the variance form) applied to each true increment between odometry messages
+and integrated into the odometry pose. The noise is per increment, so for a given alpha the
+drift depends on the odometry rate (variance grows with the sum of squared increments).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from prior_slam.core.grid import GridSpec
+from prior_slam.core.motion import OdometryMotionModel
+from prior_slam.core.sim_world import World
+from prior_slam.errors import ConfigError
+
+MAX_RUNS = 6   # obstacles kept per ray; later ones are hidden behind full-height walls
+
+
+@dataclass(frozen=True)
+class Mount:
+    """The camera on the robot: position in base_link (m) and pitch down from level (rad)."""
+
+    x: float = -0.087            # TurtleBot 2: the Kinect sits 8.7 cm behind the base centre
+    y: float = 0.0
+    height: float = 0.29         # camera centre above the floor
+    tilt: float = 0.0            # positive pitches the camera down
+
+    def __post_init__(self) -> None:
+        for name in ('x', 'y', 'height', 'tilt'):
+            v = float(getattr(self, name))
+            if not math.isfinite(v):
+                msg = f'camera mount field {name!r} must be finite, got {v!r}'
+                raise ConfigError(msg)
+        if self.height <= 0.0:
+            msg = f'camera mount field \'height\' must be > 0 m, got {self.height!r}'
+            raise ConfigError(msg)
+        if abs(self.tilt) > math.radians(45.0):
+            msg = f'camera mount field \'tilt\' must be within +-45 deg, got {self.tilt!r} rad'
+            raise ConfigError(msg)
+
+
+@dataclass(frozen=True)
+class KinectModel:
+    """Intrinsics and error model of a Kinect v1 depth camera (defaults: 640x480, fx = 525)."""
+
+    width: int = 640
+    height: int = 480
+    fx: float = 525.0
+    fy: float = 525.0
+    cx: float = 319.5
+    cy: float = 239.5
+    min_depth: float = 0.4
+    max_depth: float = 4.5
+    noise_base: float = 1.0e-3        # m
+    noise_quad: float = 1.5e-3        # 1/m (sd = base + quad z^2)
+    disparity_step: float = 3.0711e-3  # 1/m per raw disparity unit; 0 = no disparity steps
+    edge_jump: float = 0.1            # m; <= 0 keeps edge pixels
+    dropout: float = 0.002            # fraction of pixels randomly missing
+    noise_correlation: float = 1.5    # px: sd of the Gaussian that correlates the noise
+
+    def __post_init__(self) -> None:
+        if self.width < 1 or self.height < 1:
+            msg = f'camera size must be at least 1 x 1, got {self.width} x {self.height}'
+            raise ConfigError(msg)
+        for name in ('fx', 'fy', 'cx', 'cy', 'min_depth', 'max_depth', 'noise_base',
+                     'noise_quad', 'disparity_step', 'edge_jump', 'dropout',
+                     'noise_correlation'):
+            v = float(getattr(self, name))
+            if not math.isfinite(v):
+                msg = f'Kinect model field {name!r} must be finite, got {v!r}'
+                raise ConfigError(msg)
+        if self.fx <= 0 or self.fy <= 0:
+            msg = f'Kinect focal lengths must be > 0, got fx {self.fx!r}, fy {self.fy!r}'
+            raise ConfigError(msg)
+        if not 0.0 <= self.min_depth < self.max_depth:
+            msg = (f'Kinect depth limits must satisfy 0 <= min_depth < max_depth, got '
+                   f'{self.min_depth!r}, {self.max_depth!r}')
+            raise ConfigError(msg)
+        if self.max_depth > 65.0:
+            msg = f'Kinect max_depth must be <= 65 m (16-bit millimetres), got {self.max_depth!r}'
+            raise ConfigError(msg)
+        for name in ('noise_base', 'noise_quad', 'disparity_step', 'noise_correlation'):
+            if float(getattr(self, name)) < 0.0:
+                msg = f'Kinect model field {name!r} must be >= 0, got {getattr(self, name)!r}'
+                raise ConfigError(msg)
+        if not 0.0 <= self.dropout < 1.0:
+            msg = f'Kinect model field \'dropout\' must be in [0, 1), got {self.dropout!r}'
+            raise ConfigError(msg)
+
+    def ideal(self) -> KinectModel:
+        """The same camera with every error source off (exact depth, millimetre units)."""
+        from dataclasses import replace
+
+        return replace(self, noise_base=0.0, noise_quad=0.0, disparity_step=0.0,
+                       edge_jump=0.0, dropout=0.0)
+
+    @property
+    def horizontal_fov(self) -> tuple[float, float]:
+        """(right-most, left-most) bearing of the image columns of a level camera (rad)."""
+        return (-math.atan((self.width - 1 - self.cx) / self.fx), math.atan(self.cx / self.fx))
+
+
+class _PixelRays:
+    """Per-pixel ray geometry of a camera on a mount (computed once per camera)."""
+
+    def __init__(self, model: KinectModel, mount: Mount) -> None:
+        u = (np.arange(model.width, dtype=np.float64) - model.cx) / model.fx
+        v = (np.arange(model.height, dtype=np.float64) - model.cy) / model.fy
+        a, b = np.meshgrid(u, v)                       # (h, w)
+        ct, st = math.cos(mount.tilt), math.sin(mount.tilt)
+        fwd = ct - b * st
+        if (fwd <= 1e-6).any():
+            msg = f'camera tilt {mount.tilt!r} rad makes pixels look straight down'
+            raise ConfigError(msg)
+        left = -a
+        up = -(st + b * ct)
+        self.horiz = np.hypot(fwd, left)               # horizontal length per unit depth
+        self.slope = up / self.horiz                   # rise per metre of horizontal travel
+        az = np.arctan2(left, fwd)                     # bearing in the robot frame
+        if abs(mount.tilt) < 1e-12:
+            self.fan = az[0].copy()                    # one exact azimuth per column
+            self.index = np.broadcast_to(np.arange(model.width), az.shape)
+        else:
+            step = 0.25 / max(model.fx, 1.0)
+            lo, hi = float(az.min()), float(az.max())
+            n = int(math.ceil((hi - lo) / step)) + 1
+            self.fan = lo + step * np.arange(n)
+            self.index = np.clip(np.rint((az - lo) / step).astype(np.int64), 0, n - 1)
+        self.max_horiz = float(self.horiz.max())
+
+
+def trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float, angles: np.ndarray,
+               max_range: float, max_runs: int = MAX_RUNS
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Obstacle runs along 2-D rays through a height field (exact cell traversal).
+
+    Returns (s_in, s_out, h), each (len(angles), max_runs): the distances (m) where each ray
+    enters and leaves the k-th run of equal non-zero height, and that height (0 = no run).
+    Cells outside the grid are free.
+    """
+    res = spec.resolution
+    gx, gy = (x - spec.origin_x) / res, (y - spec.origin_y) / res
+    reach = max_range / res
+    dx, dy = np.cos(angles), np.sin(angles)
+    n = int(math.ceil(reach)) + 2
+    k = np.arange(1, n + 1, dtype=np.float64)
+
+    def crossings(g: float, d: np.ndarray) -> np.ndarray:
+        """Distances (in cells) to the grid lines a ray crosses along one axis."""
+        fl = math.floor(g)
+        first = np.where(d > 0, fl + 1.0 - g, 1.0 if g == fl else g - fl)
+        with np.errstate(divide='ignore'):
+            out = (first[:, None] + (k[None, :] - 1.0)) / np.abs(d)[:, None]
+        out[np.abs(d) < 1e-12] = np.inf
+        return out
+
+    s = np.concatenate([np.zeros((len(angles), 1)), crossings(gx, dx), crossings(gy, dy)],
+                       axis=1)
+    s.sort(axis=1)
+    s = np.minimum(s, reach)
+    mid = 0.5 * (s[:, :-1] + s[:, 1:])
+    col = np.floor(gx + mid * dx[:, None]).astype(np.int64)
+    row = np.floor(gy + mid * dy[:, None]).astype(np.int64)
+    inside = (row >= 0) & (row < spec.height) & (col >= 0) & (col < spec.width)
+    h = np.zeros(mid.shape, dtype=np.float32)
+    h[inside] = height[row[inside], col[inside]]
+    # A zero-length segment (a ray through a cell corner) belongs to no cell: it takes the
+    # height of the segment before it, so it neither splits a run nor invents one.
+    zero = s[:, 1:] <= s[:, :-1]
+    zr, zc = np.nonzero(zero[:, 1:])
+    h[zr, zc + 1] = h[zr, zc]
+    h[:, 0] = np.where(zero[:, 0], 0.0, h[:, 0])
+    h[s[:, :-1] >= reach] = 0.0
+    prev = np.concatenate([np.zeros((len(angles), 1), dtype=np.float32), h[:, :-1]], axis=1)
+    nxt = np.concatenate([h[:, 1:], np.zeros((len(angles), 1), dtype=np.float32)], axis=1)
+    starts = (h > 0) & (h != prev)
+    ends = (h > 0) & (h != nxt)
+    s_in = np.full((len(angles), max_runs), np.inf)
+    s_out = np.full((len(angles), max_runs), np.inf)
+    hh = np.zeros((len(angles), max_runs), dtype=np.float64)
+    for flags, target, offset in ((starts, s_in, 0), (ends, s_out, 1)):
+        rank = np.cumsum(flags, axis=1) - 1
+        keep = flags & (rank < max_runs)
+        r_idx, c_idx = np.nonzero(keep)
+        target[r_idx, rank[r_idx, c_idx]] = s[r_idx, c_idx + offset] * res
+        if offset == 0:
+            hh[r_idx, rank[r_idx, c_idx]] = h[r_idx, c_idx]
+    return s_in, s_out, hh
+
+
+class DepthRenderer:
+    """Renders ideal depth images (metres, 0 = nothing seen) of a world from robot poses."""
+
+    def __init__(self, world: World, model: KinectModel | None = None,
+                 mount: Mount | None = None) -> None:
+        self.world = world
+        self.model = model or KinectModel()
+        self.mount = mount or Mount()
+        self._rays = _PixelRays(self.model, self.mount)
+
+    def camera_position(self, pose: tuple[float, float, float]) -> tuple[float, float]:
+        x, y, yaw = pose
+        c, s = math.cos(yaw), math.sin(yaw)
+        return x + c * self.mount.x - s * self.mount.y, y + s * self.mount.x + c * self.mount.y
+
+    def render(self, pose: tuple[float, float, float]) -> np.ndarray:
+        """Exact depth along the optical axis (float64 metres, 0 where nothing within range)."""
+        rays = self._rays
+        cam_x, cam_y = self.camera_position(pose)
+        reach = self.model.max_depth * rays.max_horiz + self.world.spec.resolution
+        s_in, s_out, h = trace_runs(self.world.height, self.world.spec, cam_x, cam_y,
+                                    pose[2] + rays.fan, reach)
+        hc = self.mount.height
+        t = rays.slope[..., None]                       # (H, W, 1)
+        idx = rays.index
+        si, so, hh = s_in[idx], s_out[idx], h[idx]      # (H, W, K)
+        with np.errstate(invalid='ignore', over='ignore'):
+            z_in = hc + t * si
+            z_out = hc + t * so
+            front = (hh > 0) & (z_in >= 0.0) & (z_in <= hh)
+            with np.errstate(divide='ignore'):
+                top_s = np.where(t < 0, (hh - hc) / np.where(t < 0, t, -1.0), np.inf)
+            top = (hh > 0) & (t < 0) & (z_in > hh) & (z_out <= hh)
+            cand = np.where(front, si, np.where(top, top_s, np.inf))
+        s_hit = cand.min(axis=2)
+        slope = rays.slope
+        with np.errstate(divide='ignore'):
+            floor = np.where(slope < 0, -hc / np.where(slope < 0, slope, -1.0), np.inf)
+        s_hit = np.minimum(s_hit, floor)
+        depth = s_hit / rays.horiz
+        depth[~np.isfinite(depth) | (depth > self.model.max_depth)] = 0.0
+        return depth
+
+    def ideal_scan_ranges(self, pose: tuple[float, float, float], angles: np.ndarray,
+                          max_range: float) -> np.ndarray:
+        """Ranges of an ideal planar laser at the camera's position and height (m, +inf none).
+
+        The beam is level at the camera height: it hits the first obstacle taller than that.
+        """
+        cam_x, cam_y = self.camera_position(pose)
+        s_in, _s_out, h = trace_runs(self.world.height, self.world.spec, cam_x, cam_y,
+                                     pose[2] + np.asarray(angles), max_range + 0.01,
+                                     max_runs=MAX_RUNS)
+        tall = h >= self.mount.height
+        r = np.where(tall, s_in, np.inf).min(axis=1)
+        r[r > max_range] = np.inf
+        return r
+
+
+def kinect_measure(depth: np.ndarray, model: KinectModel, rng: np.random.Generator
+                   ) -> np.ndarray:
+    """The uint16 millimetre image a Kinect would return for an exact ``depth`` (0 = no data)."""
+    z = np.asarray(depth, dtype=np.float64)
+    valid = z > 0.0
+    if model.edge_jump > 0.0:
+        jump = np.zeros(z.shape, dtype=bool)
+        zz = np.where(valid, z, 0.0)
+        dv = np.abs(np.diff(zz, axis=0)) > model.edge_jump
+        dh = np.abs(np.diff(zz, axis=1)) > model.edge_jump
+        jump[:-1] |= dv
+        jump[1:] |= dv
+        jump[:, :-1] |= dh
+        jump[:, 1:] |= dh
+        valid &= ~jump
+    noise = rng.standard_normal(z.shape)
+    if model.noise_correlation > 0.0:
+        import cv2
+
+        noise = cv2.GaussianBlur(noise, (0, 0), model.noise_correlation,
+                                 borderType=cv2.BORDER_REFLECT)
+        noise /= max(float(noise.std()), 1e-12)
+    if model.noise_base > 0.0 or model.noise_quad > 0.0:
+        z = z + (model.noise_base + model.noise_quad * z * z) * noise
+    if model.disparity_step > 0.0:
+        with np.errstate(divide='ignore'):
+            w = np.where(z > 0, 1.0 / np.where(z > 0, z, 1.0), 0.0)
+        wq = np.rint(w / model.disparity_step) * model.disparity_step
+        z = np.where(wq > 0, 1.0 / np.where(wq > 0, wq, 1.0), 0.0)
+    drop = rng.random(z.shape) < model.dropout if model.dropout > 0 else False
+    valid &= (z >= model.min_depth) & (z <= model.max_depth) & ~drop
+    mm = np.where(valid, np.rint(z * 1000.0), 0.0)
+    return mm.astype(np.uint16)
+
+
+class OdometrySimulator:
+    """Noisy wheel odometry: the motion model applied to true increments, integrated."""
+
+    def __init__(self, model: OdometryMotionModel, start: tuple[float, float, float],
+                 rng: np.random.Generator, odom_start: tuple[float, float, float] = (0, 0, 0)
+                 ) -> None:
+        self.model = model
+        self.rng = rng
+        self._true = tuple(float(v) for v in start)
+        self.pose = np.array(odom_start, dtype=np.float64)
+
+    def step(self, true_pose: tuple[float, float, float]) -> np.ndarray:
+        """Advance to the next true pose; returns the odometry pose (x, y, yaw) in odom."""
+        # The increment is expressed in the robot's frame, so transform it from the map frame's
+        # true poses into the odom frame by starting the odometry at the same relative pose.
+        prev = self._true
+        cur = tuple(float(v) for v in true_pose)
+        rel = _relative(prev, cur)
+        moved = self.model.sample(np.array([[0.0, 0.0, 0.0]]), (0.0, 0.0, 0.0), rel, self.rng)
+        dx, dy, dth = moved[0]
+        x, y, th = self.pose
+        c, s = math.cos(th), math.sin(th)
+        self.pose = np.array([x + c * dx - s * dy, y + s * dx + c * dy,
+                              math.atan2(math.sin(th + dth), math.cos(th + dth))])
+        self._true = cur
+        return self.pose.copy()
+
+
+def _relative(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
+    """Pose b in the frame of pose a."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    dth = math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2]))
+    return c * dx + s * dy, -s * dx + c * dy, dth

@@ -206,3 +206,57 @@ def test_discrepancy_to_dict_is_json_ready() -> None:
     doc = json.loads(json.dumps(analyse(l0, post, counts, spec).to_dict()))
     assert doc['cells']['obstruction'] == 50 and doc['cells']['obstruction_regions'] == 1
     assert doc['regions'][0]['kind'] == 'obstruction' and len(doc['regions'][0]['bbox']) == 4
+
+
+def _run_dir(tmp_path):
+    from prior_slam.io.mapio import save_map_state
+
+    spec = GridSpec(0.05, 80, 60, origin_x=-1.0, origin_y=-1.0)
+    l0 = _room(spec)
+    l0[28:31, 10:70] = L_WALL
+    gap = np.zeros(spec.shape, bool)
+    gap[28:31, 30:50] = True
+    box = np.zeros(spec.shape, bool)
+    box[10:16, 50:60] = True
+    free = (l0 < 0) & ~box
+    post, counts = _observe(l0, {'free': (free | gap, 4), 'hit': (box, 4)})
+    run = tmp_path / 'run'
+    run.mkdir()
+    save_map_state(run / 'map_state.npz', post, l0, counts, spec)
+    return run
+
+
+def test_discrepancy_cli_writes_the_picture_and_the_regions(tmp_path, capsys) -> None:
+    import cv2
+
+    from prior_slam.cli import main
+
+    run = _run_dir(tmp_path)
+    assert main(['discrepancy', str(run)]) == 0
+    doc = json.loads((run / 'discrepancy.json').read_text())
+    assert sorted(r['kind'] for r in doc['regions']) == ['missing', 'obstruction']
+    assert doc['grid_values']['missing'] == 50 and doc['resolution'] == 0.05
+    img = cv2.imread(str(run / 'discrepancy.png'))
+    assert img is not None and img.shape[0] > 100
+    # Both kinds' colours are in the picture.
+    from prior_slam.core.discrepancy import KIND_COLOURS
+
+    for rgb in KIND_COLOURS.values():
+        bgr = np.array([round(255 * c) for c in rgb[::-1]])
+        assert (np.abs(img.astype(int) - bgr).sum(axis=2) < 12).any()
+    assert 'missing' in capsys.readouterr().out
+
+
+def test_discrepancy_cli_refuses_to_overwrite_and_reports_a_missing_state(tmp_path,
+                                                                          capsys) -> None:
+    from prior_slam.cli import main
+
+    run = _run_dir(tmp_path)
+    (run / 'discrepancy.json').write_text('mine')
+    assert main(['discrepancy', str(run)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and '--force' in err[0]
+    assert (run / 'discrepancy.json').read_text() == 'mine'
+    assert main(['discrepancy', str(run), '--force']) == 0
+    assert main(['discrepancy', str(tmp_path)]) == 2
+    assert 'map_state.npz' in capsys.readouterr().err

@@ -1,6 +1,7 @@
 # depth_to_scan_node: Kinect depth images -> sensor_msgs/LaserScan (the thesis's strip average).
 # Run: depth_to_scan_node --ros-args --params-file config/depth_to_scan.yaml \
-#        -r depth/image_raw:=/camera/depth/image_raw -r depth/camera_info:=/camera/depth/camera_info
+#        -r depth/image_raw:=/camera/depth/image_raw \
+#        -r depth/camera_info:=/camera/depth/camera_info
 depth_to_scan_node:
   ros__parameters:
     # --- the strip of rows reduced to one range per column ---

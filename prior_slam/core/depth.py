@@ -168,7 +168,7 @@ class DepthScanConfig:
 
 def strip_row_for_height(camera_height: float, wall_height: float, distance: float,
                          intrinsics: Intrinsics) -> int:
-    """The image row where a level camera at ``camera_height`` sees ``wall_height`` at ``distance``.
+    """The row where a level camera at ``camera_height`` sees ``wall_height`` at ``distance``.
 
     v = cy + fy * (camera_height - wall_height) / distance (METHOD section 5), rounded. A
     camera mounted low sees walls above its centre row; pick a wall height clear of furniture.
@@ -266,7 +266,7 @@ class DepthToScan:
         self.config = config.validate()
         self.intrinsics = intrinsics
         if intrinsics.width < 2:
-            msg = f'depth image width must be at least 2 columns for a scan, got {intrinsics.width}'
+            msg = f'depth image width must be at least 2 columns, got {intrinsics.width}'
             raise DepthImageError(msg)
         self.r0, self.r1 = strip_rows(config, intrinsics)
         _, self.angle_min, self.angle_increment = beam_geometry(intrinsics)

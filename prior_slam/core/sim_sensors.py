@@ -85,7 +85,7 @@ class KinectModel:
     disparity_step: float = 3.0711e-3  # 1/m per raw disparity unit; 0 = no disparity steps
     edge_jump: float = 0.1            # m; <= 0 keeps edge pixels
     dropout: float = 0.002            # fraction of pixels randomly missing
-    noise_correlation: float = 1.5    # px: sd of the Gaussian that correlates the noise
+    noise_correlation: float = 2.0    # px: sd of the Gaussian that correlates the noise
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.height < 1:
@@ -305,8 +305,9 @@ def kinect_measure(depth: np.ndarray, model: KinectModel, rng: np.random.Generat
             w = np.where(z > 0, 1.0 / np.where(z > 0, z, 1.0), 0.0)
         wq = np.rint(w / model.disparity_step) * model.disparity_step
         z = np.where(wq > 0, 1.0 / np.where(wq > 0, wq, 1.0), 0.0)
-    drop = rng.random(z.shape) < model.dropout if model.dropout > 0 else False
-    valid &= (z >= model.min_depth) & (z <= model.max_depth) & ~drop
+    valid &= (z >= model.min_depth) & (z <= model.max_depth)
+    if model.dropout > 0:
+        valid &= rng.random(z.shape) >= model.dropout
     mm = np.where(valid, np.rint(z * 1000.0), 0.0)
     return mm.astype(np.uint16)
 

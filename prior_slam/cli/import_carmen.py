@@ -1,0 +1,162 @@
+"""`prior-slam import-carmen LOG -o BAG`: a CARMEN laser log as a rosbag2 bag.
+
+Written topics, stamped with the log's ipc timestamps (bag time = stamp):
+
+- ``/scan`` (sensor_msgs/LaserScan, frame ``laser``): every FLASER / ROBOTLASER1 line. Readings
+  at or beyond the no-return range (``--max-range``, or the ROBOTLASER1 line's own maximum) are
+  +inf, negative ones NaN (REP 117). ``range_max`` is that limit.
+- ``/odom`` (nav_msgs/Odometry, odom -> base_link): the ODOM lines when the log has them (with
+  their velocities), otherwise the odometry pose each laser line carries.
+- ``/tf_static`` (base_link -> laser): when ROBOTLASER1 lines give the laser's pose and the
+  robot's, their median offset (the mounting).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from prior_slam.errors import LogFileError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('log', help='CARMEN log (.clf / .log, optionally .gz)')
+    parser.add_argument('-o', '--output', required=True, help='bag directory to write')
+    parser.add_argument('--force', action='store_true', help='replace an existing bag')
+    parser.add_argument('--storage', choices=('sqlite3', 'mcap'), default='sqlite3')
+    parser.add_argument('--max-range', type=float, default=80.0,
+                        help='readings at or beyond this are "no return" (+inf), m (80: '
+                             "SICK LMS logs mark no return with 81.83 m)")
+    parser.add_argument('--odom-source', choices=('auto', 'odom', 'laser'), default='auto',
+                        help='ODOM lines, the odometry in the laser lines, or ODOM lines when '
+                             'the log has them (auto)')
+    parser.add_argument('--laser-frame', default='laser')
+    parser.add_argument('--quiet', action='store_true')
+
+
+def _offset(robot: tuple[float, float, float], laser: tuple[float, float, float]
+            ) -> tuple[float, float, float]:
+    """The laser pose in the robot's frame."""
+    c, s = math.cos(robot[2]), math.sin(robot[2])
+    dx, dy = laser[0] - robot[0], laser[1] - robot[1]
+    dth = math.atan2(math.sin(laser[2] - robot[2]), math.cos(laser[2] - robot[2]))
+    return c * dx + s * dy, -s * dx + c * dy, dth
+
+
+def laser_mounting(scans: list) -> tuple[float, float, float] | None:  # noqa: ANN001
+    """Median base_link -> laser offset of the ROBOTLASER1 lines, or None without any."""
+    offs = [_offset(s.odometry, s.laser_pose) for s in scans if s.kind == 'ROBOTLASER1']
+    if not offs:
+        return None
+    a = np.asarray(offs)
+    yaw = math.atan2(float(np.median(np.sin(a[:, 2]))), float(np.median(np.cos(a[:, 2]))))
+    return float(np.median(a[:, 0])), float(np.median(a[:, 1])), yaw
+
+
+def run(args: argparse.Namespace) -> int:
+    from prior_slam.conversions.family import ROSBAGS
+    from prior_slam.conversions.pose import (odometry_msg, quaternion_from_yaw,
+                                             transform_stamped_msg)
+    from prior_slam.conversions.scan import scan_to_msg
+    from prior_slam.core.scan import Scan
+    from prior_slam.errors import ConfigError, OutputExistsError
+    from prior_slam.io.atomic import refuse_existing
+    from prior_slam.io.bag import BagWriter
+    from prior_slam.io.carmen import read_carmen
+
+    if not (math.isfinite(args.max_range) and args.max_range > 0):
+        msg = f'--max-range must be > 0 m, got {args.max_range!r}'
+        raise ConfigError(msg)
+    bag = refuse_existing(args.output, args.force, what='bag')
+    if bag.exists() and not (bag / 'metadata.yaml').is_file():
+        msg = f'output {str(bag)!r} exists and is not a bag; refusing to replace it'
+        raise OutputExistsError(msg)
+    log = read_carmen(args.log, no_return_range=args.max_range)
+    source = args.odom_source
+    if source == 'auto':
+        source = 'odom' if log.odometry else 'laser'
+    if source == 'odom' and not log.odometry:
+        msg = f'CARMEN log {args.log!r} has no ODOM line (use --odom-source laser)'
+        raise LogFileError(msg)
+
+    def ns(stamp: float) -> int:
+        if not (math.isfinite(stamp) and stamp >= 0):
+            msg = f'CARMEN log {args.log!r}: timestamp must be >= 0, got {stamp!r}'
+            raise LogFileError(msg)
+        return int(round(stamp * 1e6)) * 1000   # CARMEN stamps are microseconds
+
+    events: list[tuple[int, int, object]] = []
+    for i, s in enumerate(log.scans):
+        events.append((ns(s.stamp), 1, i))
+    if source == 'odom':
+        events.extend((ns(o.stamp), 0, i) for i, o in enumerate(log.odometry))
+    else:
+        events.extend((ns(s.stamp), 0, -1 - i) for i, s in enumerate(log.scans))
+    events.sort(key=lambda e: (e[0], e[1]))
+    mounting = laser_mounting(log.scans)
+    frame = args.laser_frame
+    bag.parent.mkdir(parents=True, exist_ok=True)
+    tmp_parent = Path(tempfile.mkdtemp(prefix=f'.{bag.name}.', dir=bag.parent))
+    counts = {'/scan': 0, '/odom': 0, '/tf_static': 0}
+    try:
+        tmp = tmp_parent / bag.name
+        with BagWriter(tmp, storage=args.storage, compress=True) as writer:
+            writer.add_topic('/scan', 'sensor_msgs/msg/LaserScan')
+            writer.add_topic('/odom', 'nav_msgs/msg/Odometry')
+            if mounting is not None:
+                writer.add_topic('/tf_static', 'tf2_msgs/msg/TFMessage')
+                t0 = events[0][0]
+                tf = transform_stamped_msg((mounting[0], mounting[1], 0.0),
+                                           quaternion_from_yaw(mounting[2]), 'base_link',
+                                           frame, t0, ROSBAGS)
+                writer.write('/tf_static', t0,
+                             ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
+                counts['/tf_static'] += 1
+            prev: tuple[int, tuple[float, float, float]] | None = None
+            for stamp, kind, idx in events:
+                if kind == 1:
+                    s = log.scans[idx]  # type: ignore[index]
+                    limit = min(args.max_range, s.max_range)
+                    ranges = np.asarray(s.ranges, dtype=np.float32).copy()
+                    with np.errstate(invalid='ignore'):
+                        ranges[ranges >= limit] = np.inf
+                    scan = Scan(ranges=ranges, angle_min=float(s.angle_min),
+                                angle_increment=float(s.angle_increment), range_min=0.0,
+                                range_max=float(limit), stamp_ns=stamp, frame_id=frame)
+                    writer.write('/scan', stamp, scan_to_msg(scan, ROSBAGS))
+                    counts['/scan'] += 1
+                    continue
+                if idx >= 0:  # type: ignore[operator]
+                    o = log.odometry[idx]  # type: ignore[index]
+                    pose, vel = o.pose, (o.tv, o.rv)
+                else:
+                    pose = log.scans[-1 - idx].odometry  # type: ignore[operator]
+                    vel = (0.0, 0.0)
+                    if prev is not None and stamp > prev[0]:
+                        dt = (stamp - prev[0]) * 1e-9
+                        rel = _offset(prev[1], pose)
+                        vel = (rel[0] / dt, rel[2] / dt)
+                    prev = (stamp, pose)
+                if not all(math.isfinite(v) for v in pose):
+                    msg = f'CARMEN log {args.log!r}: odometry pose must be finite, got {pose!r}'
+                    raise LogFileError(msg)
+                writer.write('/odom', stamp, odometry_msg(pose, vel, 'odom', 'base_link',
+                                                          stamp, ROSBAGS))
+                counts['/odom'] += 1
+        if bag.exists():
+            shutil.rmtree(bag)
+        os.replace(tmp, bag)
+    finally:
+        shutil.rmtree(tmp_parent, ignore_errors=True)
+    if not args.quiet:
+        skipped = ', '.join(f'{k} {v}' for k, v in sorted(log.skipped.items())) or 'none'
+        print(f'wrote {bag}: /scan {counts["/scan"]}, /odom {counts["/odom"]} (from {source} '
+              f'lines), /tf_static {counts["/tf_static"]}; skipped lines: {skipped}',
+              file=sys.stderr)
+    return 0

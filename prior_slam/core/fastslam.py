@@ -489,7 +489,7 @@ class FastSlam:
         self._map.integrate_beams(beams.angles, beams.lengths, beams.hit, beams.max_range,
                                   est_sensor)
         if self._grids is None:
-            self._field.refresh(self._map.spec, self._map.occupied(), self._map.last_window)
+            self._field.refresh(self._map.spec, self._map.logodds, self._map.flip_window)
             return
         grids = self._grids
         if grids.spec != self._map.spec:

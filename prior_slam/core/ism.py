@@ -120,12 +120,21 @@ def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: 
 
 
 def grown_spec(spec: GridSpec, row_min: int, row_max: int, col_min: int, col_max: int,
-               chunk: int) -> tuple[GridSpec, int, int]:
+               chunk: int, margin: int = 0) -> tuple[GridSpec, int, int]:
     """A spec on the same cell lattice holding cells [row_min..row_max] x [col_min..col_max].
 
-    It grows by whole ``chunk``-cell blocks (so patch grids stay aligned) and returns the new
+    It grows by whole ``chunk``-cell blocks (so patch grids stay aligned), ``margin`` cells
+    beyond what is needed on each side that grows (so growing is rare), and returns the new
     spec with the (row, col) offset of the old grid inside it.
     """
+    if row_min < 0:
+        row_min -= margin
+    if col_min < 0:
+        col_min -= margin
+    if row_max >= spec.height:
+        row_max += margin
+    if col_max >= spec.width:
+        col_max += margin
     lo_r = min(0, (row_min // chunk) * chunk)
     lo_c = min(0, (col_min // chunk) * chunk)
     hi_r = max(spec.height, -(-(row_max + 1) // chunk) * chunk)
@@ -174,13 +183,16 @@ class OccupancyGridMap:
         self.version = 0
         # (row0, row1, col0, col1) of the cells the last integrate changed (exclusive ends)
         self.last_window: tuple[int, int, int, int] | None = None
+        # the same for the cells whose occupancy (log-odds > 0) flipped
+        self.flip_window: tuple[int, int, int, int] | None = None
 
     def ensure_cells(self, row_min: int, row_max: int, col_min: int, col_max: int) -> bool:
         """Grow so the given cell range (in current indexes) fits; True if the grid grew."""
         s = self.spec
         if row_min >= 0 and col_min >= 0 and row_max < s.height and col_max < s.width:
             return False
-        new, dr, dc = grown_spec(s, row_min, row_max, col_min, col_max, self.grow_chunk)
+        margin = max(s.width, s.height) // 4
+        new, dr, dc = grown_spec(s, row_min, row_max, col_min, col_max, self.grow_chunk, margin)
         for name, fill in (('l0', 0.0), ('logodds', 0.0), ('counts', 0)):
             old = getattr(self, name)
             arr = np.full(new.shape, fill, dtype=old.dtype)
@@ -203,6 +215,7 @@ class OccupancyGridMap:
         rows, cols, delta = scan_cells(self.spec, sensor_pose, angles, lengths, hit, max_range,
                                        self.sensor_model)
         self.version += 1
+        self.flip_window = None
         if rows.size == 0:
             self.last_window = None
             return
@@ -212,10 +225,18 @@ class OccupancyGridMap:
             rows, cols, delta = scan_cells(self.spec, sensor_pose, angles, lengths, hit,
                                            max_range, self.sensor_model)
             r0, r1, c0, c1 = int(rows.min()), int(rows.max()), int(cols.min()), int(cols.max())
-        self.logodds[rows, cols] = apply_update(self.logodds[rows, cols], self.l0[rows, cols],
-                                                delta, self.update_rule, self.clamp)
+        before = self.logodds[rows, cols]
+        after = apply_update(before, self.l0[rows, cols], delta, self.update_rule, self.clamp)
+        self.logodds[rows, cols] = after
         self.counts[rows, cols] += 1
         self.last_window = (r0, r1 + 1, c0, c1 + 1)
+        flipped = (before > 0.0) != (after > 0.0)
+        if flipped.any():
+            fr, fc = rows[flipped], cols[flipped]
+            self.flip_window = (int(fr.min()), int(fr.max()) + 1, int(fc.min()),
+                                int(fc.max()) + 1)
+        else:
+            self.flip_window = None
 
     def probability(self) -> np.ndarray:
         """P(occupied) of every cell."""

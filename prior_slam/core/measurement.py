@@ -34,12 +34,13 @@ class LikelihoodField:
         self.dist = distance_transform(occupied, spec.resolution, self.max_dist)
         self.has_obstacles = bool(occupied.any())
 
-    def refresh(self, spec: GridSpec, occupied: np.ndarray,
+    def refresh(self, spec: GridSpec, logodds: np.ndarray,
                 window: tuple[int, int, int, int] | None) -> None:
-        """Follow a map that may have grown and whose cells changed inside ``window``.
+        """Follow a map that may have grown and whose occupancy changed inside ``window``.
 
-        Only the window grown by the cap distance is recomputed: cells further away keep their
-        distance, because no change can reach them within ``max_dist``.
+        ``logodds`` is the map (occupied = log-odds > 0). Only the window grown by the cap
+        distance is recomputed: cells further away keep their distance, because no change can
+        reach them within ``max_dist``.
         """
         if spec != self.spec:
             dr = int(round((self.spec.origin_y - spec.origin_y) / spec.resolution))
@@ -56,7 +57,7 @@ class LikelihoodField:
         ic0, ic1 = max(c0 - m, 0), min(c1 + m, spec.width)
         or0, or1 = max(ir0 - m, 0), min(ir1 + m, spec.height)
         oc0, oc1 = max(ic0 - m, 0), min(ic1 + m, spec.width)
-        block = occupied[or0:or1, oc0:oc1]
+        block = logodds[or0:or1, oc0:oc1] > 0.0
         d = distance_transform(block, spec.resolution, self.max_dist)
         self.dist[ir0:ir1, ic0:ic1] = d[ir0 - or0:ir1 - or0, ic0 - oc0:ic1 - oc0]
         self.has_obstacles = self.has_obstacles or bool(block.any())
@@ -74,36 +75,44 @@ def bilinear(field: np.ndarray, spec: GridSpec, x: np.ndarray, y: np.ndarray,
     the points reads layer ``layers[i]``: one gather for many particles' own fields.
     """
     h, w = field.shape[-2:]
-    fx = (np.asarray(x) - spec.origin_x) / spec.resolution - 0.5
-    fy = (np.asarray(y) - spec.origin_y) / spec.resolution - 0.5
+    fx = (np.asarray(x, dtype=np.float32) - np.float32(spec.origin_x)) \
+        * np.float32(1.0 / spec.resolution) - np.float32(0.5)
+    fy = (np.asarray(y, dtype=np.float32) - np.float32(spec.origin_y)) \
+        * np.float32(1.0 / spec.resolution) - np.float32(0.5)
     c0 = np.floor(fx)
     r0 = np.floor(fy)
-    tx = (fx - c0).astype(np.float32)
-    ty = (fy - r0).astype(np.float32)
+    tx = fx - c0
+    ty = fy - r0
     c0 = c0.astype(np.int64)
     r0 = r0.astype(np.int64)
-    inside = (c0 >= 0) & (r0 >= 0) & (c0 < w - 1) & (r0 < h - 1)
+    outside_mask = (c0 < 0) | (r0 < 0) | (c0 >= w - 1) | (r0 >= h - 1)
+    np.clip(c0, 0, w - 2, out=c0)
+    np.clip(r0, 0, h - 2, out=r0)
     flat = field.reshape(-1)
     idx = r0 * w + c0
     if layers is not None:
-        idx = idx + (np.asarray(layers, dtype=np.int64) * (h * w))[:, None]
-    idx = np.where(inside, idx, 0)
+        idx += (np.asarray(layers, dtype=np.int64) * (h * w))[:, None]
     v00 = flat[idx]
     v01 = flat[idx + 1]
     v10 = flat[idx + w]
-    v11 = flat[idx + w + 1]
+    v11 = flat[idx + (w + 1)]
     top = v00 + (v01 - v00) * tx
     bot = v10 + (v11 - v10) * tx
     out = top + (bot - top) * ty
-    return np.where(inside, out, np.float32(outside))
+    if outside_mask.any():
+        out[outside_mask] = outside
+    return out
 
 
 def transform_points(poses: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World x, y (N, B) of robot-frame ``points`` (B, 2) seen from each of ``poses`` (N, 3)."""
-    c = np.cos(poses[:, 2])[:, None]
-    s = np.sin(poses[:, 2])[:, None]
-    px, py = points[None, :, 0], points[None, :, 1]
-    return poses[:, 0:1] + c * px - s * py, poses[:, 1:2] + s * px + c * py
+    c = np.cos(poses[:, 2]).astype(np.float32)[:, None]
+    s = np.sin(poses[:, 2]).astype(np.float32)[:, None]
+    pts = np.asarray(points, dtype=np.float32)
+    px, py = pts[None, :, 0], pts[None, :, 1]
+    x0 = poses[:, 0:1].astype(np.float32)
+    y0 = poses[:, 1:2].astype(np.float32)
+    return x0 + c * px - s * py, y0 + s * px + c * py
 
 
 def likelihood_field_log_likelihood(field: LikelihoodField, poses: np.ndarray,

@@ -31,17 +31,21 @@ def score(distances: DistanceFn, poses: np.ndarray, points: np.ndarray, rows: np
 
 def hill_climb(distances: DistanceFn, poses: np.ndarray, points: np.ndarray, sigma: float,
                linear_step: float, angular_step: float, levels: int = 5,
-               iterations: int = 6) -> tuple[np.ndarray, np.ndarray]:
+               iterations: int = 6, anneal: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Refined (N, 3) poses and their scores, starting from ``poses``.
 
-    ``points`` (B, 2) are the beam end points in the robot frame.
+    ``points`` (B, 2) are the beam end points in the robot frame. With ``anneal`` the score's
+    spread follows the step (sigma_level = max(sigma, linear step)), which widens the basin
+    of the coarse levels so a particle a few steps off still climbs towards the walls.
     """
     poses = np.array(poses, dtype=np.float64, copy=True)
     n = len(poses)
     idx = np.arange(n)
-    best = score(distances, poses, points, idx, sigma)
     lin, ang = float(linear_step), float(angular_step)
+    best = np.zeros(n)
     for _ in range(levels):
+        sig = max(sigma, lin) if anneal else sigma
+        best = score(distances, poses, points, idx, sig)
         scale = np.array([lin, lin, ang])
         active = np.ones(n, dtype=bool)
         for _ in range(iterations):
@@ -49,7 +53,7 @@ def hill_climb(distances: DistanceFn, poses: np.ndarray, points: np.ndarray, sig
             if act.size == 0:
                 break
             cand = (poses[act][:, None, :] + _MOVES[None, :, :] * scale).reshape(-1, 3)
-            s = score(distances, cand, points, np.repeat(act, 6), sigma).reshape(act.size, 6)
+            s = score(distances, cand, points, np.repeat(act, 6), sig).reshape(act.size, 6)
             k = np.argmax(s, axis=1)
             top = s[np.arange(act.size), k]
             better = top > best[act]
@@ -59,4 +63,6 @@ def hill_climb(distances: DistanceFn, poses: np.ndarray, points: np.ndarray, sig
             active[act[~better]] = False
         lin *= 0.5
         ang *= 0.5
+    if anneal:
+        best = score(distances, poses, points, idx, sigma)
     return poses, best

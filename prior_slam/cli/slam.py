@@ -1,0 +1,71 @@
+"""`prior-slam slam BAG -o DIR`: FastSLAM over a bag offline (no DDS), map and trajectory out."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from prior_slam.errors import ConfigError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('bag', help='rosbag2 directory (or ROS 1 .bag) with scans and odometry')
+    parser.add_argument('-o', '--output', required=True, metavar='DIR',
+                        help='output directory (refused if it exists, unless --force)')
+    parser.add_argument('--prior', metavar='YAML', help='prior made by `prior-slam prior`')
+    parser.add_argument('--initial-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
+                        default=(0.0, 0.0, 0.0), help='start pose in the map frame (m, m, rad)')
+    parser.add_argument('--config', metavar='YAML',
+                        help='fastslam parameter file (fastslam_node: ros__parameters: ...)')
+    parser.add_argument('--particles', type=int, help='number of particles')
+    parser.add_argument('--seed', type=int, help='random seed (runs are deterministic per seed)')
+    parser.add_argument('--map-mode', choices=('shared', 'per_particle'))
+    parser.add_argument('--scan-topic', default='/scan')
+    parser.add_argument('--odom-topic', default='/odom')
+    parser.add_argument('--depth-topic', default='/camera/depth/image_raw')
+    parser.add_argument('--camera-info-topic', default='/camera/depth/camera_info')
+    parser.add_argument('--ground-truth-topic', default='/ground_truth')
+    parser.add_argument('--sensor-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
+                        help='sensor pose on the robot (default: from /tf_static, else 0 0 0)')
+    parser.add_argument('--snapshot-every', type=int, default=10, metavar='N',
+                        help='write a map snapshot every N updates (0: only the last)')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--force', action='store_true', help='write into an existing DIR')
+
+
+def run(args: argparse.Namespace) -> int:
+    from prior_slam.core.fastslam import FastSlamConfig
+    from prior_slam.offline import load_config_file, run_slam
+
+    values = load_config_file(args.config) if args.config else {}
+    if args.particles is not None:
+        values['particles'] = args.particles
+    if args.seed is not None:
+        values['seed'] = args.seed
+    if args.map_mode is not None:
+        values['map_mode'] = args.map_mode
+    if args.snapshot_every < 0:
+        msg = f'--snapshot-every must be >= 0, got {args.snapshot_every}'
+        raise ConfigError(msg)
+    config = FastSlamConfig.from_mapping(values)
+    prior = None
+    if args.prior:
+        from prior_slam.io.prior_file import load_prior
+        prior = load_prior(args.prior)
+    result = run_slam(args.bag, args.output, config=config, prior=prior,
+                      initial_pose=tuple(args.initial_pose), scan_topic=args.scan_topic,
+                      odom_topic=args.odom_topic, depth_topic=args.depth_topic,
+                      camera_info_topic=args.camera_info_topic,
+                      ground_truth_topic=args.ground_truth_topic,
+                      sensor_pose=tuple(args.sensor_pose) if args.sensor_pose else None,
+                      force=args.force, progress=not args.no_progress and sys.stderr.isatty(),
+                      snapshot_every=args.snapshot_every)
+    m = result.metrics
+    line = (f'{m["scans"]} scans, {m["updates"]} updates, {m["particles"]} particles, '
+            f'{m["run_seconds"]:.1f} s -> {result.out_dir}')
+    if 'ate' in m:
+        line += f' (ATE {m["ate"]["rmse"]:.3f} m)'
+    print(line)
+    if m.get('skipped'):
+        print('skipped: ' + json.dumps(m['skipped']), file=sys.stderr)
+    return 0

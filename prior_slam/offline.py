@@ -1,0 +1,305 @@
+"""FastSLAM over a recorded bag without DDS: the engine of ``prior-slam slam``.
+
+The bag's odometry is read first and interpolated to each scan's stamp; the scans (or depth
+images turned into scans by core/depth.DepthToScan when the bag has no scan topic) are then fed
+to the core in stamp order, as fast as the machine allows. The sensor's pose on the robot comes
+from /tf_static (base frame -> the scan's frame) when the bag has it. Outputs (see
+:func:`run_slam`) are written file by file, each atomically.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from prior_slam.conversions.pose import pose2d_from_pose, yaw_from_quaternion
+from prior_slam.conversions.scan import scan_from_msg
+from prior_slam.conversions.time import stamp_to_ns
+from prior_slam.core.fastslam import FastSlam, FastSlamConfig, compose
+from prior_slam.core.scan import Scan
+from prior_slam.errors import BagError, ConfigError, PoseError, PriorSlamError
+from prior_slam.io.atomic import atomic_path, refuse_existing, write_text_atomic
+from prior_slam.io.bag import BagReader
+from prior_slam.io.mapio import read_yaml_mapping, save_map
+from prior_slam.io.trajectory import write_tum
+
+SCAN_TOPIC = '/scan'
+ODOM_TOPIC = '/odom'
+DEPTH_TOPIC = '/camera/depth/image_raw'
+CAMERA_INFO_TOPIC = '/camera/depth/camera_info'
+GROUND_TRUTH_TOPIC = '/ground_truth'
+BASE_FRAMES = ('base_link', 'base_footprint')
+
+
+def load_config_file(path: str | os.PathLike[str], node: str = 'fastslam_node'
+                     ) -> dict[str, Any]:
+    """The core's keys from a fastslam parameter file (``node: ros__parameters: {...}``).
+
+    Keys the core does not know (topics, frames: the node's) are left out; a file without the
+    node section, or a non-mapping, is a ConfigError.
+    """
+    doc = read_yaml_mapping(path, 'fastslam parameter file')
+    section = doc.get(node, doc.get(f'/{node}', doc.get('/**')))
+    params = section.get('ros__parameters') if isinstance(section, dict) else None
+    if not isinstance(params, dict):
+        msg = (f'fastslam parameter file {str(path)!r} has no {node}: ros__parameters: '
+               f'section')
+        raise ConfigError(msg)
+    known = set(FastSlamConfig.field_names())
+    return {k: v for k, v in params.items() if k in known}
+
+
+def interpolate_odometry(odom: np.ndarray, t_ns: int, tolerance_ns: int = 200_000_000
+                         ) -> tuple[float, float, float] | None:
+    """Odometry pose at ``t_ns`` from (n, 4) rows (t_ns, x, y, yaw); None if out of span.
+
+    Between samples the pose is linear in x, y and in the shortest yaw difference; a stamp
+    within ``tolerance_ns`` of either end takes the end pose.
+    """
+    t = odom[:, 0]
+    if len(t) == 0 or t_ns < t[0] - tolerance_ns or t_ns > t[-1] + tolerance_ns:
+        return None
+    i = int(np.searchsorted(t, t_ns))
+    if i <= 0:
+        return tuple(odom[0, 1:])  # type: ignore[return-value]
+    if i >= len(t):
+        return tuple(odom[-1, 1:])  # type: ignore[return-value]
+    a, b = odom[i - 1], odom[i]
+    span = b[0] - a[0]
+    f = 0.0 if span <= 0 else (t_ns - a[0]) / span
+    dyaw = math.atan2(math.sin(b[3] - a[3]), math.cos(b[3] - a[3]))
+    yaw = a[3] + f * dyaw
+    return (a[1] + f * (b[1] - a[1]), a[2] + f * (b[2] - a[2]),
+            math.atan2(math.sin(yaw), math.cos(yaw)))
+
+
+def _pose_of(msg: Any) -> tuple[float, float, float]:
+    """(x, y, yaw) of an Odometry, PoseStamped or PoseWithCovarianceStamped message."""
+    pose = msg.pose
+    if hasattr(pose, 'pose'):
+        pose = pose.pose
+    return pose2d_from_pose(pose)
+
+
+def _static_transforms(reader: BagReader) -> dict[str, tuple[str, tuple[float, float, float]]]:
+    """child frame -> (parent frame, planar transform) from /tf_static."""
+    out: dict[str, tuple[str, tuple[float, float, float]]] = {}
+    if '/tf_static' not in reader.topics:
+        return out
+    for _, _, msg in reader.messages(['/tf_static']):
+        for tf in msg.transforms:
+            tr = tf.transform.translation
+            try:
+                yaw = yaw_from_quaternion(tf.transform.rotation)
+            except PoseError:
+                continue
+            out[str(tf.child_frame_id).lstrip('/')] = (
+                str(tf.header.frame_id).lstrip('/'), (float(tr.x), float(tr.y), yaw))
+    return out
+
+
+def sensor_pose_from_tf(static: dict[str, tuple[str, tuple[float, float, float]]],
+                        frame: str) -> tuple[float, float, float] | None:
+    """The pose of ``frame`` in the robot's base frame by chaining static transforms."""
+    frame = frame.lstrip('/')
+    if frame in BASE_FRAMES:
+        return (0.0, 0.0, 0.0)
+    chain = []
+    cur = frame
+    for _ in range(32):
+        if cur not in static:
+            return None
+        parent, tf = static[cur]
+        chain.append(tf)
+        if parent in BASE_FRAMES:
+            pose = (0.0, 0.0, 0.0)
+            for t in reversed(chain):
+                pose = compose(pose, t)
+            return pose
+        cur = parent
+    return None
+
+
+@dataclass
+class SlamResult:
+    out_dir: Path
+    metrics: dict[str, Any]
+    trajectory: np.ndarray       # (n, 4) t (s), x, y, yaw for every scan
+
+
+def _depth_scans(reader: BagReader, depth_topic: str, info_topic: str) -> Any:
+    """Yield (bag time, Scan) made from depth images with core/depth.DepthToScan."""
+    from prior_slam.conversions.image import (depth_from_compressed_msg, depth_from_image_msg,
+                                              intrinsics_from_camera_info)
+    from prior_slam.core.depth import DepthScanConfig, DepthToScan
+
+    converter = None
+    for topic, t, msg in reader.messages([depth_topic, info_topic]):
+        if topic == info_topic:
+            if converter is None:
+                converter = DepthToScan(DepthScanConfig(), intrinsics_from_camera_info(msg))
+            continue
+        if converter is None:
+            continue
+        if hasattr(msg, 'format'):
+            depth = depth_from_compressed_msg(msg)
+        else:
+            depth = depth_from_image_msg(msg)
+        stamp = stamp_to_ns(msg.header.stamp) or t
+        yield t, converter.convert(depth, stamp_ns=stamp, frame_id=str(msg.header.frame_id))
+
+
+def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
+             config: FastSlamConfig | None = None, prior: Any = None,
+             initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
+             scan_topic: str = SCAN_TOPIC, odom_topic: str = ODOM_TOPIC,
+             depth_topic: str = DEPTH_TOPIC, camera_info_topic: str = CAMERA_INFO_TOPIC,
+             ground_truth_topic: str = GROUND_TRUTH_TOPIC,
+             sensor_pose: tuple[float, float, float] | None = None, force: bool = False,
+             progress: bool = False, snapshot_every: int = 10) -> SlamResult:
+    """Run FastSLAM over ``bag`` and write, in ``out_dir``:
+
+    map.yaml + map.pgm (trinary nav2 map), map_probability.yaml + .pgm (graded), map.png,
+    trajectory.tum (one line per scan, map frame), metrics.json, and
+    snapshots/map_NNNNN.npz (p_occ bottom row first, resolution, origin_x, origin_y,
+    stamp_ns, update) every ``snapshot_every`` updates and after the last one.
+    """
+    t_start = time.perf_counter()
+    out = refuse_existing(out_dir, force=force, what='output directory')
+    config = config or FastSlamConfig()
+    with BagReader(bag) as reader:
+        topics = reader.topics
+        use_depth = scan_topic not in topics and depth_topic in topics \
+            and camera_info_topic in topics
+        reader.require_topics([odom_topic] + ([] if use_depth else [scan_topic]))
+        odom_rows = []
+        for _, t, msg in reader.messages([odom_topic]):
+            try:
+                x, y, yaw = _pose_of(msg)
+            except PriorSlamError:
+                continue
+            stamp = stamp_to_ns(msg.header.stamp) or t
+            odom_rows.append((stamp, x, y, yaw))
+        if not odom_rows:
+            msg = f'bag {str(bag)!r}: topic {odom_topic!r} holds no usable odometry'
+            raise BagError(msg)
+        odom = np.asarray(sorted(odom_rows), dtype=np.float64)
+        truth_rows = []
+        if ground_truth_topic in topics:
+            for _, t, msg in reader.messages([ground_truth_topic]):
+                try:
+                    x, y, yaw = _pose_of(msg)
+                except (PriorSlamError, AttributeError):
+                    continue
+                truth_rows.append(((stamp_to_ns(msg.header.stamp) or t) * 1e-9, x, y, yaw))
+        static = _static_transforms(reader)
+        total = reader.counts.get(depth_topic if use_depth else scan_topic, 0)
+        if use_depth:
+            source = _depth_scans(reader, depth_topic, camera_info_topic)
+        else:
+            source = ((t, msg) for _, t, msg in reader.messages([scan_topic]))
+        slam: FastSlam | None = None
+        rows: list[tuple[float, float, float, float]] = []
+        skipped: dict[str, int] = {}
+        snap_dir = out / 'snapshots'
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=total, unit='scan', desc='slam', leave=False)
+        sensor_source = 'argument' if sensor_pose is not None else 'none'
+        t_core = 0.0
+        for t_bag, item in source:
+            if bar is not None:
+                bar.update(1)
+            try:
+                scan = item if isinstance(item, Scan) else scan_from_msg(item)
+            except PriorSlamError:
+                skipped['bad_scan'] = skipped.get('bad_scan', 0) + 1
+                continue
+            stamp = scan.stamp_ns or t_bag
+            pose = interpolate_odometry(odom, stamp)
+            if pose is None:
+                skipped['no_odometry'] = skipped.get('no_odometry', 0) + 1
+                continue
+            if slam is None:
+                sp = sensor_pose
+                if sp is None:
+                    sp = sensor_pose_from_tf(static, scan.frame_id) if scan.frame_id else None
+                    sensor_source = 'tf_static' if sp is not None else 'none'
+                slam = FastSlam(config, np.random.default_rng(config.seed), prior=prior,
+                                initial_pose=initial_pose, sensor_pose=sp or (0.0, 0.0, 0.0))
+            c0 = time.perf_counter()
+            try:
+                updated = slam.process(pose, scan)
+            except PriorSlamError as err:
+                kind = type(err).__name__
+                skipped[kind] = skipped.get(kind, 0) + 1
+                continue
+            t_core += time.perf_counter() - c0
+            rows.append((stamp * 1e-9, *slam.pose))
+            if updated and snapshot_every > 0 and slam.stats['updates'] % snapshot_every == 0:
+                _write_snapshot(snap_dir, slam, stamp)
+        if bar is not None:
+            bar.close()
+    if slam is None or not rows:
+        msg = f'bag {str(bag)!r}: no scan could be processed (skipped: {skipped or "none"})'
+        raise BagError(msg)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_snapshot(snap_dir, slam, int(round(rows[-1][0] * 1e9)))
+    traj = np.asarray(rows, dtype=np.float64)
+    m = slam.map
+    p_occ = m.probability()
+    unknown = m.unknown()
+    save_map(out / 'map.yaml', p_occ, m.spec, mode='trinary', unknown=unknown)
+    save_map(out / 'map_probability.yaml', p_occ, m.spec, mode='scale', unknown=unknown)
+    _write_png(out / 'map.png', p_occ, unknown)
+    write_tum(out / 'trajectory.tum', traj)
+    metrics: dict[str, Any] = {
+        'bag': str(bag), 'source': 'depth' if use_depth else 'scan',
+        'scans': len(rows), 'updates': int(slam.stats['updates']),
+        'particles': int(config.particles), 'map_mode': config.map_mode,
+        'proposal': config.proposal, 'seed': int(config.seed),
+        'resamples': int(slam.stats['resamples']), 'skipped': skipped,
+        'sensor_pose': list(slam.sensor_pose), 'sensor_pose_source': sensor_source,
+        'map_size_cells': [m.spec.width, m.spec.height], 'resolution': m.spec.resolution,
+        'core_seconds': round(t_core, 3),
+        'ms_per_update': round(1000.0 * t_core / max(1, slam.stats['updates']), 3),
+    }
+    if truth_rows:
+        from prior_slam.core.trajectory_metrics import absolute_trajectory_error
+        try:
+            ate = absolute_trajectory_error(traj, np.asarray(sorted(truth_rows)), align=True)
+            metrics['ate'] = ate.as_dict()
+        except PriorSlamError as err:
+            metrics['ate_error'] = str(err)
+    metrics['run_seconds'] = round(time.perf_counter() - t_start, 3)
+    write_text_atomic(out / 'metrics.json', json.dumps(metrics, indent=2) + '\n')
+    return SlamResult(out, metrics, traj)
+
+
+def _write_snapshot(snap_dir: Path, slam: FastSlam, stamp_ns: int) -> None:
+    m = slam.map
+    update = int(slam.stats['updates'])
+    path = snap_dir / f'map_{update:05d}.npz'
+    snap_dir.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp, open(tmp, 'wb') as handle:
+        np.savez_compressed(handle, p_occ=m.probability().astype(np.float32),
+                            resolution=m.spec.resolution, origin_x=m.spec.origin_x,
+                            origin_y=m.spec.origin_y, stamp_ns=np.int64(stamp_ns),
+                            update=np.int64(update))
+
+
+def _write_png(path: Path, p_occ: np.ndarray, unknown: np.ndarray) -> None:
+    img = np.rint(255.0 * (1.0 - np.clip(p_occ, 0.0, 1.0))).astype(np.uint8)
+    img[unknown] = 205
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(np.flipud(img))):
+            msg = f'cannot write map picture {str(path)!r}'
+            raise BagError(msg)

@@ -1,0 +1,96 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from prior_slam.core.grid import GridSpec, logit
+from prior_slam.core.ism import OccupancyGridMap
+from prior_slam.core.particle_maps import PatchedGrids
+from prior_slam.core.scan import Scan
+from prior_slam.errors import ConfigError
+
+SPEC = GridSpec(0.1, 40, 40, -2.0, -2.0)
+
+
+def one_beam(r: float, range_max: float = 5.0) -> Scan:
+    return Scan(np.array([r], dtype=np.float64), 0.0, 0.01, 0.05, range_max)
+
+
+def test_a_prior_wall_cell_seen_free_updates_exactly_by_the_log_odds_rule() -> None:
+    l0 = np.zeros(SPEC.shape)
+    l0[20, 25] = float(logit(0.8))           # prior wall (p_wall 0.2 as P(empty))
+    m = OccupancyGridMap(SPEC, l0=l0)
+    m.integrate(one_beam(1.0), (0.0, 0.0, 0.0))   # passes through cell (20, 25) at x=0.5
+    m.integrate(one_beam(1.0), (0.0, 0.0, 0.0))
+    assert m.logodds[20, 25] == pytest.approx(logit(0.8) + 2 * logit(0.1))
+    assert m.probability()[20, 25] == pytest.approx(4 / 85)   # odds 4 * (1/9)^2
+    # the end cell (x = 1.0 .. 1.1) is all hit: two scans give 2 * logit(0.9)
+    assert m.logodds[20, 30] == pytest.approx(2 * logit(0.9))
+    assert m.counts[20, 25] == 2
+
+
+def test_literal_update_rule_follows_the_printed_equation() -> None:
+    l0 = np.zeros(SPEC.shape)
+    l0[20, 25] = float(logit(0.8))
+    m = OccupancyGridMap(SPEC, l0=l0, update_rule='literal')
+    m.integrate(one_beam(1.0), (0.0, 0.0, 0.0))
+    m.integrate(one_beam(1.0), (0.0, 0.0, 0.0))
+    # l1 = ism + l0 - l0 = ism ; l2 = ism + ism - l0
+    assert m.logodds[20, 25] == pytest.approx(2 * logit(0.1) - logit(0.8))
+
+
+def test_cells_outside_the_field_of_view_and_beyond_the_hit_are_untouched() -> None:
+    l0 = np.full(SPEC.shape, 0.7)
+    m = OccupancyGridMap(SPEC, l0=l0)
+    m.integrate(one_beam(1.0), (0.0, 0.0, 0.0))
+    assert m.logodds[20, 35] == 0.7          # beyond the hit
+    assert m.logodds[30, 20] == 0.7          # beside the beam
+    assert m.counts[20, 35] == 0
+
+
+def test_inf_marks_free_to_range_max_and_nan_marks_nothing() -> None:
+    m = OccupancyGridMap(SPEC)
+    scan = Scan(np.array([np.inf, np.nan, -1.0]), 0.0, math.pi / 2, 0.05, 1.5)
+    m.integrate(scan, (0.0, 0.0, 0.0))
+    row = m.logodds[20, 20:40]
+    assert np.all(row[:15] < 0) and np.all(row[15:] == 0)   # free up to 1.5 m, no hit
+    assert np.all(m.logodds[21:40, 20] == 0)                 # the NaN beam (+y) marks nothing
+
+
+def test_weak_sensor_model_uses_0_8_and_0_2() -> None:
+    m = OccupancyGridMap(SPEC, sensor_model='weak')
+    m.integrate(one_beam(1.0), (0.0, 0.0, 0.0))
+    assert m.logodds[20, 25] == pytest.approx(logit(0.2))
+    assert m.logodds[20, 30] == pytest.approx(logit(0.8))
+
+
+def test_the_map_grows_when_a_scan_leaves_it_and_keeps_the_frame() -> None:
+    m = OccupancyGridMap(GridSpec(0.1, 10, 10, 0.0, 0.0), grow_chunk=8)
+    m.integrate(one_beam(3.0), (0.5, 0.5, math.pi))        # towards -x, out of the grid
+    assert m.spec.origin_x < -2.5
+    row, col = m.spec.world_to_cell(-2.45, 0.55)
+    assert m.probability()[row, col] > 0.5                   # the hit at x = -2.5
+    x, _ = m.spec.cell_to_world(0, col)
+    assert (x - 0.05) / 0.1 == pytest.approx(round((x - 0.05) / 0.1))  # same lattice
+
+
+def test_unknown_sensor_model_raises_naming_the_field() -> None:
+    with pytest.raises(ConfigError, match='sensor_model'):
+        OccupancyGridMap(SPEC, sensor_model='perfect')
+
+
+def test_copy_on_write_never_changes_another_particles_map() -> None:
+    grids = PatchedGrids(GridSpec(0.1, 64, 64), 3, patch=16)
+    rows, cols = np.array([5, 6, 40]), np.array([5, 5, 40])
+    grids.update(0, rows, cols, np.array([1.0, 1.0, 1.0]))
+    grids.resample(np.array([0, 0, 0]))           # all three share particle 0's patches
+    stored = grids.stored_patches()
+    grids.update(1, np.array([5]), np.array([5]), np.array([2.0]))
+    assert grids.dense(0)[5, 5] == pytest.approx(1.0)
+    assert grids.dense(2)[5, 5] == pytest.approx(1.0)
+    assert grids.dense(1)[5, 5] == pytest.approx(3.0)
+    assert grids.dense(1)[40, 40] == pytest.approx(1.0)   # untouched patch still shared
+    assert grids.stored_patches() == stored + 1           # exactly one patch was copied
+    assert grids.patch_bytes() < grids.full_copy_bytes() / 4

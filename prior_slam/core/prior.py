@@ -185,17 +185,17 @@ def _fraction_axis(edges_px: np.ndarray, n_px: int) -> tuple[np.ndarray, np.ndar
     return np.concatenate(cells), np.concatenate(pix), np.concatenate(wts)
 
 
-def _area_fractions(mask_bottom_first: np.ndarray, px_size: float, x0: float, y0: float,
-                    spec: GridSpec) -> np.ndarray:
-    """Fraction of each cell's area covered by an axis-aligned raster of ``px_size`` pixels.
+def _area_fractions(mask_bottom_first: np.ndarray, px_w: float, px_h: float, x0: float,
+                    y0: float, spec: GridSpec) -> np.ndarray:
+    """Fraction of each cell's area covered by an axis-aligned raster of px_w x px_h pixels.
 
     The raster's pixel (row 0 = bottom, col 0) has its lower-left corner at (x0, y0). Exact
     (pixel-area weighted) for any ratio of pixel to cell size: rows are summed with per-cell
     overlap weights, then columns through the same weights on a running sum.
     """
     h, w = mask_bottom_first.shape
-    edges_y = (spec.origin_y + np.arange(spec.height + 1) * spec.resolution - y0) / px_size
-    edges_x = (spec.origin_x + np.arange(spec.width + 1) * spec.resolution - x0) / px_size
+    edges_y = (spec.origin_y + np.arange(spec.height + 1) * spec.resolution - y0) / px_h
+    edges_x = (spec.origin_x + np.arange(spec.width + 1) * spec.resolution - x0) / px_w
     m = mask_bottom_first
     cy, py, wy = _fraction_axis(edges_y, h)
     rows = np.zeros((spec.height, w), dtype=np.float64)
@@ -219,7 +219,7 @@ def _area_fractions(mask_bottom_first: np.ndarray, px_size: float, x0: float, y0
     t = ex - i
     at = csum[:, i] * (1.0 - t) + csum[:, np.minimum(i + 1, w)] * t
     covered = np.diff(at, axis=1)
-    cell_px = (spec.resolution / px_size) ** 2
+    cell_px = spec.resolution * spec.resolution / (px_w * px_h)
     return np.clip(covered / cell_px, 0.0, 1.0)
 
 
@@ -228,41 +228,51 @@ def rasterise_mask(mask_top_first: np.ndarray, plan: FloorPlan, spec: GridSpec,
     """Bool (H, W) grid cells of ``spec`` whose wall-pixel fraction is >= ``wall_fraction``.
 
     ``mask_top_first`` is a plan-pixel mask (h, w) in the drawing's row order. The plan's origin
-    (x, y, yaw) places it in the map frame; ``wall_fraction`` 0 means any wall pixel.
+    (x, y, yaw) places it in the map frame; ``wall_fraction`` 0 means any wall pixel. A mask of
+    another size is taken to cover the whole drawing (a shrunk or enlarged copy of it).
     """
-    if mask_top_first.shape != plan.shape:
-        msg = f'mask shape {mask_top_first.shape} does not match plan image {plan.shape}'
+    if mask_top_first.ndim != 2 or mask_top_first.size == 0:
+        msg = f'mask must be a non-empty 2-D array, got shape {mask_top_first.shape}'
         raise ConfigError(msg)
     if not 0.0 <= wall_fraction <= 1.0:
         msg = f"field 'wall_fraction' must be in [0, 1], got {wall_fraction!r}"
         raise ConfigError(msg)
-    res = plan.resolution
-    ox, oy, yaw = plan.origin
-    mask = np.flipud(np.asarray(mask_top_first, dtype=bool))
-    if abs(yaw) < 1e-12:
-        frac = _area_fractions(mask, res, ox, oy, spec)
-    else:
-        # Rotate the drawing into an axis-aligned raster at the plan's own resolution, then
-        # take exact area fractions of that raster.
-        corners = _plan_corners(plan)
-        lo = corners.min(axis=0)
-        hi = corners.max(axis=0)
-        rw = max(1, int(math.ceil((hi[0] - lo[0]) / res)))
-        rh = max(1, int(math.ceil((hi[1] - lo[1]) / res)))
-        c, s = math.cos(yaw), math.sin(yaw)
-        # Destination pixel (u, v) (v from the bottom) -> source plan pixel (bottom-first).
-        # world = R p_local + o; p_local = px * res (pixel corner coordinates).
-        # dst: world = lo + (u, v) * res.  So p_local/res = R^T ((lo - o)/res + (u, v)).
-        t = (lo - np.array([ox, oy])) / res
-        fwd = np.array([[c, s, c * t[0] + s * t[1]],
-                        [-s, c, -s * t[0] + c * t[1]]])
-        src = mask.astype(np.float32)
-        rot = cv2.warpAffine(src, fwd, (rw, rh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                             borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-        frac = _area_fractions(rot, res, float(lo[0]), float(lo[1]), spec)
+    frac = cell_fractions(mask_top_first, plan, spec)
     if wall_fraction <= 0.0:
         return frac > 1e-6
     return frac >= wall_fraction - 1e-9
+
+
+def cell_fractions(mask_top_first: np.ndarray, plan: FloorPlan, spec: GridSpec) -> np.ndarray:
+    """Float (H, W) fraction of each grid cell covered by the mask over the drawing."""
+    w_m, h_m = plan.size_m
+    mh, mw = mask_top_first.shape
+    px_w, px_h = w_m / mw, h_m / mh
+    ox, oy, yaw = plan.origin
+    mask = np.flipud(np.asarray(mask_top_first, dtype=bool))
+    if abs(yaw) < 1e-12:
+        return _area_fractions(mask, px_w, px_h, ox, oy, spec)
+    # Rotate the drawing into an axis-aligned raster at its own pixel size, then take exact
+    # area fractions of that raster (the rotation itself interpolates linearly).
+    px = min(px_w, px_h)
+    corners = _plan_corners(plan)
+    lo = corners.min(axis=0)
+    hi = corners.max(axis=0)
+    rw = max(1, int(math.ceil((hi[0] - lo[0]) / px - 1e-9)))
+    rh = max(1, int(math.ceil((hi[1] - lo[1]) / px - 1e-9)))
+    c, s = math.cos(yaw), math.sin(yaw)
+    # Destination pixel corner (u, v) (v up) is world lo + (u, v) px; the source pixel
+    # (bottom-first) of world point q is R^T (q - o) / (px_w, px_h).
+    t = lo - np.array([ox, oy])
+    inv = np.array([[c * px / px_w, s * px / px_w, (c * t[0] + s * t[1]) / px_w],
+                    [-s * px / px_h, c * px / px_h, (-s * t[0] + c * t[1]) / px_h]])
+    # OpenCV samples at pixel centres: shift by half a pixel on both sides.
+    half = np.array([0.5, 0.5])
+    inv[:, 2] += inv[:, :2] @ half - half
+    rot = cv2.warpAffine(mask.astype(np.float32), inv, (rw, rh),
+                         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    return _area_fractions(rot, px, px, float(lo[0]), float(lo[1]), spec)
 
 
 def _inside_outline(walls: np.ndarray, spec: GridSpec, max_door_width: float) -> np.ndarray:
@@ -304,7 +314,8 @@ def build_prior(plan: FloorPlan, config: PriorConfig | None = None,
     if cfg.mode == 'uninformative':
         return uninformative_prior(spec)
     if walls_top_first is None:
-        walls_top_first = extract_walls(plan, cfg.extraction, cfg.walls)
+        # The extraction's own (coarser) raster covers the same drawing: rasterise it directly.
+        walls_top_first = extract_walls(plan, cfg.extraction, cfg.walls, full_size=False)
     walls = rasterise_mask(walls_top_first, plan, spec, cfg.wall_fraction)
     inside = _inside_outline(walls, spec, cfg.max_door_width)
     p = np.full(spec.shape, cfg.p_occ_space, dtype=np.float64)

@@ -95,31 +95,45 @@ class WallConfig:
 
 
 def ink_strength(rgb: np.ndarray) -> np.ndarray:
-    """Ink strength in [0, 1] per pixel: 1 - the darkest colour channel / 255.
+    """Ink strength per pixel as uint8 0..255: 255 - the darkest colour channel.
 
     Unlike the grey level this makes saturated colours (a cyan or green wall line) as strong as
     black, and pale lines stay pale but above paper.
     """
     if rgb.ndim == 2:
-        return 1.0 - rgb.astype(np.float32) / 255.0
-    return 1.0 - rgb.min(axis=2).astype(np.float32) / 255.0
+        return cv2.bitwise_not(np.ascontiguousarray(rgb, dtype=np.uint8))
+    darkest = cv2.min(cv2.min(np.ascontiguousarray(rgb[:, :, 0]), np.ascontiguousarray(
+        rgb[:, :, 1])), np.ascontiguousarray(rgb[:, :, 2]))
+    return cv2.bitwise_not(darkest)
+
+
+def ink_threshold(strength: np.ndarray, config: WallConfig) -> int:
+    """The uint8 strength at and above which a pixel is line work."""
+    hist = cv2.calcHist([strength], [0], None, [256], [0, 256]).reshape(-1).astype(np.float64)
+    floor = int(math.ceil(config.min_ink * 255.0))
+    hist[:floor] = 0.0
+    total = hist.sum()
+    if total == 0:
+        return 256
+    if config.binarisation == 'otsu':
+        levels = np.arange(256, dtype=np.float64)
+        w0 = np.cumsum(hist)
+        m0 = np.cumsum(hist * levels)
+        w1 = total - w0
+        mu0 = np.divide(m0, w0, out=np.zeros(256), where=w0 > 0)
+        mu1 = np.divide(m0[-1] - m0, w1, out=np.zeros(256), where=w1 > 0)
+        between = w0 * w1 * (mu0 - mu1) ** 2
+        return max(int(np.argmax(between)) + 1, floor)
+    # Normalise by the drawing's own strong ink (99th percentile of inked pixels), so a pale
+    # plan binarises like a dark one.
+    top = int(np.searchsorted(np.cumsum(hist), 0.99 * total))
+    return max(int(math.ceil(config.ink_fraction * top)), floor)
 
 
 def binarise(rgb: np.ndarray, config: WallConfig) -> np.ndarray:
     """Bool mask of inked pixels (True = line work), robust to pale and coloured drawings."""
     s = ink_strength(rgb)
-    inked = s[s > config.min_ink]
-    if inked.size == 0:
-        return np.zeros(s.shape, dtype=bool)
-    if config.binarisation == 'otsu':
-        u8 = np.clip(np.rint(inked * 255.0), 0, 255).astype(np.uint8).reshape(-1, 1)
-        t, _ = cv2.threshold(u8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-        thresh = max(float(t) / 255.0, config.min_ink)
-    else:
-        # Normalise by the drawing's own strong ink, so a pale plan binarises like a dark one.
-        top = float(np.percentile(inked, 99.0))
-        thresh = max(config.ink_fraction * top, config.min_ink)
-    return s >= thresh
+    return s >= ink_threshold(s, config)
 
 
 def _px(metres: float, res: float, minimum: int = 1) -> int:
@@ -139,40 +153,32 @@ def _fill_enclosed_thin(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndar
     # Paper farther than half a max wall thickness from every stroke is not inside a wall.
     dist = cv2.distanceTransform(paper, cv2.DIST_L2, 3)
     wide = dist > 0.5 * cfg.max_wall_thickness / res + 1.0
-    bad = np.zeros(n, dtype=bool)
+    bad = np.bincount(labels[wide], minlength=n) > 0
     bad[0] = True                                     # label 0 is ink
-    bad[np.unique(labels[wide])] = True
     border = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
-    bad[np.unique(border)] = True                     # the paper around the drawing
+    bad[border] = True                                # the paper around the drawing
     return ~bad[labels]
 
 
 def _fill_parallel_pairs(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
     """Paper between two axis-parallel strokes a wall thickness apart, over a wall's length.
 
-    For every paper pixel the distances to the nearest ink up and down (and left and right) are
-    found with a running index; a gap that fits a wall thickness is kept where it runs on for at
-    least ``min_wall_length`` along the strokes (an opening with a line kernel).
+    A closing with a line kernel across the strokes fills every paper run up to that length
+    between two ink pixels; runs that fit a wall thickness (filled by the long kernel, not by
+    the short one) are kept where they go on for at least ``min_wall_length`` along the strokes.
     """
-    lo = max(1, int(math.floor(cfg.min_wall_thickness * 0.5 / res)))
-    hi = int(math.ceil(cfg.max_wall_thickness / res))
+    lo = max(2, int(math.floor(cfg.opening_fraction * cfg.min_wall_thickness / res)))
+    hi = int(math.ceil(cfg.max_wall_thickness / res)) + 2
     run = _px(cfg.min_wall_length, res, 3)
+    u8 = ink.view(np.uint8)
     out = np.zeros(ink.shape, dtype=bool)
-    for axis in (0, 1):
-        a = ink if axis == 0 else ink.T
-        h = a.shape[0]
-        idx = np.arange(h, dtype=np.int32)[:, None]
-        last = np.where(a, idx, -10 * h).astype(np.int32)
-        np.maximum.accumulate(last, axis=0, out=last)
-        nxt = np.where(a, idx, 10 * h).astype(np.int32)
-        nxt = np.minimum.accumulate(nxt[::-1], axis=0)[::-1]
-        gap = nxt - last - 1
-        cand = (~a) & (gap >= lo) & (gap <= hi)
-        del last, nxt, gap
-        # Both passes look along the array's rows (the second on the transpose).
-        k = cv2.getStructuringElement(cv2.MORPH_RECT, (run, 1))
-        cand = cv2.morphologyEx(cand.astype(np.uint8), cv2.MORPH_OPEN, k).astype(bool)
-        out |= cand if axis == 0 else cand.T
+    for across, along in (((1, hi), (run, 1)), ((hi, 1), (1, run))):
+        lo_k = (1, lo) if across[0] == 1 else (lo, 1)
+        wide = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, np.ones(across[::-1], np.uint8))
+        thin = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, np.ones(lo_k[::-1], np.uint8))
+        cand = cv2.subtract(wide, thin)
+        cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, np.ones(along[::-1], np.uint8))
+        out |= cand.view(bool)
     return out
 
 
@@ -240,8 +246,12 @@ def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> n
 
 
 def extract_walls(plan: FloorPlan, mode: str = 'extracted',
-                  config: WallConfig | None = None) -> np.ndarray:
-    """Bool (h, w) wall mask of ``plan`` in the image's row order (top first); True = wall."""
+                  config: WallConfig | None = None, full_size: bool = True) -> np.ndarray:
+    """Bool (h, w) wall mask of ``plan`` in the image's row order (top first); True = wall.
+
+    With ``full_size=False`` the mask may come at the (coarser) working resolution: it still
+    covers the whole drawing, top row first.
+    """
     if mode not in MODES:
         msg = f'wall extraction mode must be one of {list(MODES)}, got {mode!r}'
         raise ConfigError(msg)
@@ -252,15 +262,16 @@ def extract_walls(plan: FloorPlan, mode: str = 'extracted',
     h, w = plan.shape
     res = plan.resolution
     factor = min(1.0, res / cfg.work_resolution)
+    ink = binarise(plan.rgb, cfg)
     if factor < 0.999:
+        # Shrink the binary by area: a pixel holding a fifth of a stroke stays ink, so thin
+        # lines neither break nor vanish.
         sw, sh = max(1, round(w * factor)), max(1, round(h * factor))
-        small_rgb = cv2.resize(plan.rgb, (sw, sh), interpolation=cv2.INTER_AREA)
-        # Thin strokes fade when shrunk: binarise the shrunk picture, then keep any pixel that
-        # holds some ink from the full-size binary as well, so no stroke breaks.
-        full = binarise(plan.rgb, cfg).astype(np.float32)
-        cover = cv2.resize(full, (sw, sh), interpolation=cv2.INTER_AREA)
-        ink = (cover > 0.2) | binarise(small_rgb, cfg)
-        walls = extract_walls_from_ink(ink, res * w / sw, cfg)
-        return cv2.resize(walls.astype(np.uint8), (w, h),
-                          interpolation=cv2.INTER_NEAREST).astype(bool)
-    return extract_walls_from_ink(binarise(plan.rgb, cfg), res, cfg)
+        u8 = cv2.multiply(ink.view(np.uint8), 255)
+        cover = cv2.resize(u8, (sw, sh), interpolation=cv2.INTER_AREA)
+        walls = extract_walls_from_ink(cover >= 51, res * w / sw, cfg)
+        if not full_size:
+            return walls
+        return cv2.resize(walls.view(np.uint8), (w, h),
+                          interpolation=cv2.INTER_NEAREST).view(bool)
+    return extract_walls_from_ink(ink, res, cfg)

@@ -20,6 +20,10 @@ bringup:
       outputs: [/scan]
     fastslam_node:
       params_file: fastslam.yaml
+      parameters:
+        # The Kinect of a TurtleBot 2 (and of the bundled bags) sits 8.7 cm behind the base
+        # centre; used when tf2 is not installed (it is not on PyPI).
+        sensor_pose: [-0.087, 0.0, 0.0]
       inputs: [/scan, /odom]
       outputs: [/map, /map_probability, /pose, /trajectory, /particles, /map_to_odom]
 
@@ -43,5 +47,8 @@ bringup:
     params_file: bag_player.yaml
 
   supervisor:
+    # Fast DDS profile with shared memory big enough for depth images and UDP on the loopback
+    # only (used with localhost discovery when no profile of your own is set).
+    dds_large_data: true
     stop_timeout: 30.0   # s a node has to save its map after SIGINT before SIGTERM
     linger: 1.5          # s after the bag ends before the nodes are stopped (queued scans)

@@ -263,10 +263,15 @@ class Supervisor:
 
     def __init__(self, specs: Sequence[ProcessSpec], env: Mapping[str, str] | None = None,
                  out: IO[str] | None = None, stop_timeout: float = 30.0,
-                 linger: float = 1.0, python: str = sys.executable) -> None:
+                 linger: float = 1.0, python: str = sys.executable,
+                 large_data: bool = True) -> None:
         self.specs = list(specs)
         self.env = dict(os.environ if env is None else env)
         ensure_localhost_discovery(self.env)
+        if large_data:
+            from prior_slam.player import ensure_large_data_transport
+
+            ensure_large_data_transport(self.env)
         self.env.setdefault('PYTHONUNBUFFERED', '1')
         self.env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
         self.out = out if out is not None else sys.stdout
@@ -439,5 +444,6 @@ def run_bringup(choices: BringupChoices, config_path: str | os.PathLike[str] | N
         return 0
     sup = Supervisor(specs, env=env, out=stream,
                      stop_timeout=float(settings.get('stop_timeout', 30.0)),
-                     linger=float(settings.get('linger', 1.0)))
+                     linger=float(settings.get('linger', 1.0)),
+                     large_data=bool(settings.get('dds_large_data', True)))
     return sup.run(should_stop)

@@ -32,6 +32,71 @@ from prior_slam.io.bag import BagReader, typestore
 
 DEFAULT_LATCH_TOPICS = ('/tf_static', '/map')
 
+# Fast DDS carries a message in shared memory only if it fits the writer's segment (512 KiB by
+# default); a 640 x 480 depth image (600 KiB) then goes over UDP in fragments that a best-effort
+# reader (sensor-data QoS, as camera subscribers use) loses whenever the socket buffer (208 KiB
+# by default) overflows: on this machine three images in four. This profile gives SHM a 16 MiB
+# segment and keeps UDP on the loopback interface only (so traffic never leaves the host).
+_LARGE_DATA_PROFILE = '''<?xml version="1.0" encoding="UTF-8"?>
+<!-- prior_slam: shared memory large enough for depth images; UDP on the loopback only -->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>prior_slam_shm</transport_id>
+      <type>SHM</type>
+      <segment_size>16777216</segment_size>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>prior_slam_udp_loopback</transport_id>
+      <type>UDPv4</type>
+      <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+      <receiveBufferSize>4194304</receiveBufferSize>
+      <sendBufferSize>4194304</sendBufferSize>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="prior_slam_large_data" is_default_profile="true">
+    <rtps>
+      <userTransports>
+        <transport_id>prior_slam_shm</transport_id>
+        <transport_id>prior_slam_udp_loopback</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+'''
+_PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+
+
+def ensure_large_data_transport(env: dict[str, str] | None = None) -> dict[str, str]:
+    """Point Fast DDS at the large-data, loopback-only profile unless the user chose one.
+
+    Only for localhost discovery (the profile would cut a robot off its network otherwise) and
+    for Fast DDS (the default RMW); any user profile or other RMW is left alone.
+    """
+    import hashlib
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from prior_slam.io.atomic import write_text_atomic
+
+    target = os.environ if env is None else env
+    if any(target.get(v) for v in _PROFILE_VARS):
+        return target  # type: ignore[return-value]
+    if target.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST') != 'LOCALHOST':
+        return target  # type: ignore[return-value]
+    if target.get('ROS_LOCALHOST_ONLY') == '0':
+        return target  # type: ignore[return-value]
+    if target.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp':
+        return target  # type: ignore[return-value]
+    digest = hashlib.sha256(_LARGE_DATA_PROFILE.encode()).hexdigest()[:12]
+    path = Path(tempfile.gettempdir()) / f'prior_slam_fastdds_{digest}.xml'
+    if not path.is_file():
+        write_text_atomic(path, _LARGE_DATA_PROFILE)
+    target['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
+    return target  # type: ignore[return-value]
+
 
 def _absolute(name: str, what: str) -> str:
     name = name.strip()
@@ -412,5 +477,5 @@ def config_from_parameters(values: dict[str, Any]) -> PlayerConfig:
         ack_timeout=float(values['ack_timeout']))
 
 
-__all__ = ['DEFAULT_LATCH_TOPICS', 'BagPlayer', 'PlayerConfig', 'Track', 'config_from_parameters',
+__all__ = ['DEFAULT_LATCH_TOPICS', 'BagPlayer', 'ensure_large_data_transport', 'PlayerConfig', 'Track', 'config_from_parameters',
            'parse_remaps', 'rclpy_message_class']

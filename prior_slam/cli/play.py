@@ -44,7 +44,7 @@ def parameters(args: argparse.Namespace) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     from prior_slam.nodes.bag_player_node import make_node
     from prior_slam.nodes.common import run_node
-    from prior_slam.player import PlayerConfig
+    from prior_slam.player import PlayerConfig, ensure_large_data_transport
     from prior_slam.rosenv import ensure_localhost_discovery
 
     values = parameters(args)
@@ -58,4 +58,5 @@ def run(args: argparse.Namespace) -> int:
         return make_node(parameter_overrides=overrides)
 
     ensure_localhost_discovery()
+    ensure_large_data_transport()
     return run_node(factory, ['prior-slam-play'])

@@ -83,6 +83,11 @@ def make_node(**kwargs: Any) -> Any:
 
 
 def main(args: Sequence[str] | None = None) -> int:
+    from prior_slam.player import ensure_large_data_transport
+    from prior_slam.rosenv import ensure_localhost_discovery
+
+    ensure_localhost_discovery()
+    ensure_large_data_transport()  # depth images reach best-effort subscribers whole
     return run_node(make_node, args)
 
 

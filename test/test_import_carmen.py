@@ -1,0 +1,115 @@
+"""`prior-slam import-carmen`: CARMEN logs (FLASER, ROBOTLASER1, ODOM) as bags."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from prior_slam.cli import main as cli_main
+from prior_slam.io.bag import BagReader
+
+from conftest import dataset_file
+
+
+def _flaser(n: int, stamp: float, odom: tuple[float, float, float]) -> str:
+    ranges = [1.0 + 0.01 * i for i in range(n)]
+    ranges[0] = 81.91                                        # the SICK's "no return"
+    x, y, th = odom
+    vals = ' '.join(f'{r:.2f}' for r in ranges)
+    return f'FLASER {n} {vals} {x} {y} {th} {x} {y} {th} {stamp:.6f} host {stamp:.6f}\n'
+
+
+def _robotlaser(stamp: float) -> str:
+    n = 181
+    ranges = ' '.join(['2.00'] * (n - 1) + ['30.00'])
+    # laser 0.1 m ahead of a robot at (1, 2) facing +y: laser at (1, 2.1)
+    return (f'ROBOTLASER1 0 -1.5708 3.14159 0.017453 20.0 0.01 0 {n} {ranges} 0 '
+            f'1.0 2.1 1.5708 1.0 2.0 1.5708 0.0 0.0 0.0 0.0 0.0 {stamp:.6f} host {stamp:.6f}\n')
+
+
+def _bag(path: Path) -> dict[str, list]:
+    out: dict[str, list] = {}
+    with BagReader(path) as reader:
+        for topic, t, msg in reader.messages():
+            out.setdefault(topic, []).append((t, msg))
+    return out
+
+
+@pytest.mark.parametrize('beams', [180, 181, 360, 361])
+def test_import_carmen_writes_flaser_scans_with_their_beam_count(tmp_path, beams) -> None:
+    log = tmp_path / 'a.clf'
+    log.write_text('# a comment\nPARAM robot_width 0.5 host 0\n'
+                   + _flaser(beams, 100.25, (0.0, 0.0, 0.0))
+                   + _flaser(beams, 100.5, (0.1, 0.0, 0.05)))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
+    msgs = _bag(tmp_path / 'b')
+    assert set(msgs) == {'/scan', '/odom'}                   # FLASER has no mounting
+    (t0, scan), (t1, _scan1) = msgs['/scan']
+    assert (t0, t1) == (100_250_000_000, 100_500_000_000)
+    assert scan.header.frame_id == 'laser' and len(scan.ranges) == beams
+    assert math.isinf(scan.ranges[0]) and scan.ranges[1] == pytest.approx(1.01)
+    assert scan.angle_min == pytest.approx(-math.pi / 2)
+    span = math.pi if beams % 2 else math.pi * (beams - 1) / beams
+    assert scan.angle_max - scan.angle_min == pytest.approx(span, abs=1e-6)
+    odom = msgs['/odom']
+    assert [t for t, _ in odom] == [t0, t1]                  # from the laser lines
+    assert odom[1][1].pose.pose.position.x == pytest.approx(0.1)
+    assert (odom[1][1].header.frame_id, odom[1][1].child_frame_id) == ('odom', 'base_link')
+
+
+def test_import_carmen_uses_odom_lines_and_robotlaser_mounting(tmp_path) -> None:
+    log = tmp_path / 'r.log'
+    log.write_text('ODOM 1.0 2.0 1.5708 0.3 0.1 0.0 10.000000 host 10.0\n'
+                   + _robotlaser(10.05)
+                   + 'ODOM 1.0 2.03 1.5708 0.3 0.1 0.0 10.100000 host 10.1\n')
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
+    msgs = _bag(tmp_path / 'b')
+    assert [t for t, _ in msgs['/odom']] == [10_000_000_000, 10_100_000_000]
+    assert msgs['/odom'][0][1].twist.twist.linear.x == pytest.approx(0.3)
+    scan = msgs['/scan'][0][1]
+    assert len(scan.ranges) == 181 and scan.range_max == pytest.approx(20.0)
+    assert math.isinf(scan.ranges[-1])                       # 30 m beyond its 20 m max range
+    tf = msgs['/tf_static'][0][1].transforms[0]
+    assert (tf.header.frame_id, tf.child_frame_id) == ('base_link', 'laser')
+    assert tf.transform.translation.x == pytest.approx(0.1, abs=1e-4)
+    assert tf.transform.translation.y == pytest.approx(0.0, abs=1e-4)
+
+
+def test_import_carmen_reports_a_bad_line_by_number_and_exits_2(tmp_path, capsys) -> None:
+    log = tmp_path / 'bad.clf'
+    log.write_text(_flaser(180, 1.0, (0, 0, 0)) + 'FLASER 180 1.0 2.0 oops\n')
+    out = tmp_path / 'b'
+    assert cli_main(['import-carmen', str(log), '-o', str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'line 2' in err[0]
+    assert not out.exists()
+
+
+def test_import_carmen_refuses_to_overwrite_without_force(tmp_path, capsys) -> None:
+    log = tmp_path / 'a.clf'
+    log.write_text(_flaser(181, 1.0, (0, 0, 0)))
+    out = tmp_path / 'b'
+    assert cli_main(['import-carmen', str(log), '-o', str(out), '--quiet']) == 0
+    assert cli_main(['import-carmen', str(log), '-o', str(out), '--quiet']) == 2
+    assert '--force' in capsys.readouterr().err
+    assert cli_main(['import-carmen', str(log), '-o', str(out), '--quiet', '--force']) == 0
+
+
+def test_import_carmen_converts_the_mit_csail_log(datasets, tmp_path) -> None:
+    log = dataset_file(datasets, 'carmen_mit_csail_raw/mit-csail.clf')
+    out = tmp_path / 'csail'
+    assert cli_main(['import-carmen', str(log), '-o', str(out), '--quiet',
+                     '--storage', 'mcap']) == 0
+    with BagReader(out) as reader:
+        assert reader.counts == {'/scan': 1988, '/odom': 1988}
+        stamps = []
+        for n, (topic, t, msg) in enumerate(reader.messages(['/scan'])):
+            stamps.append(t)
+            if n == 0:
+                r = np.asarray(msg.ranges)
+                assert len(r) == 361 and np.isinf(r).any() and np.isfinite(r).sum() > 200
+                assert r[np.isfinite(r)].max() < 80.0
+    assert (np.diff(stamps) > 0).all()
+    assert stamps[0] == 1134864629_895182000

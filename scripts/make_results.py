@@ -91,13 +91,15 @@ def section_informative(doc: dict[str, Any]) -> str:
     for (b, n, res), rs in group(rows, 'building', 'readings', 'resolution').items():
         gf = [r['gain_final']['relative'] * 100 for r in rs]
         gm = [r['gain_mean']['relative'] * 100 for r in rs]
+        pf = np.mean([r['gain_final']['points'] for r in rs])
+        pm = np.mean([r['gain_mean']['points'] for r in rs])
         text.append(f"| {b} | {n} | {res} | {rs[0]['scans']} | "
                     f"{mean_sd([r['final_informative'] for r in rs])} | "
                     f"{mean_sd([r['final_uninformative'] for r in rs])} | "
-                    f"{np.mean(gf):+.0f}% ({np.mean([r['gain_final']['points'] for r in rs]):+.3f}) | "
+                    f"{np.mean(gf):+.0f}% ({pf:+.3f}) | "
                     f"{mean_sd([r['mean_informative'] for r in rs])} | "
                     f"{mean_sd([r['mean_uninformative'] for r in rs])} | "
-                    f"{np.mean(gm):+.0f}% ({np.mean([r['gain_mean']['points'] for r in rs]):+.3f}) |")
+                    f"{np.mean(gm):+.0f}% ({pm:+.3f}) |")
     # F2 over time, arena at the fine grid, both readings
     sel = [r for r in rows if r['resolution'] == 0.05 and r['seed'] == doc['seeds'][0]]
     blds = sorted({r['building'] for r in sel})
@@ -127,12 +129,29 @@ def section_informative(doc: dict[str, Any]) -> str:
         verdict = 'met' if g > 20 else 'missed'
         text[-1] += (f'Target (>20% F2 gain on the arena with 1 reading per pose): {verdict} '
                      f'on the final F2, {g:+.0f}%, and {gm:+.0f}% on the time-averaged F2. ')
-    text[-1] += ('The gain is largest early in a run, when few cells have been seen (the '
-                 'time-averaged F2 gains far more than the final F2), as the paper found; with '
-                 '3 readings per pose the uninformative map catches up faster, so its gain is '
-                 'smaller. Where our figures differ from the thesis (final F2 about 0.4 vs 0.2 '
-                 'on the real Kinect run) the reason is the simulated Kinect: its depth noise '
-                 'is milder than a real Kinect 1 in a cluttered lab, so both maps end higher.')
+    fine = min(r['resolution'] for r in rows) if rows else 0.05
+    by_n = {n: np.mean([r['gain_final']['points'] for r in rows
+                        if r['readings'] == n and r['resolution'] == fine])
+            for n in sorted({r['readings'] for r in rows})}
+    early = np.mean([r['gain_mean']['relative'] for r in rows]) > np.mean(
+        [r['gain_final']['relative'] for r in rows])
+    text[-1] += ('The time-averaged F2 gains more than the final F2, so the prior helps most '
+                 'early in a run, when few cells have been seen, as the paper found. '
+                 if early else 'The final F2 gains more than the time-averaged F2 here. ')
+    text[-1] += (f'Final-F2 gain in points on the {fine} m grid by readings per pose: '
+                 + ', '.join(f'{n}/pose {g:+.3f}' for n, g in by_n.items()) + (
+        '; the paper expects a larger gain with 1 reading per pose than with 3, '
+        + ('which holds here. ' if len(by_n) > 1 and by_n.get(1, 0) > by_n.get(3, 0)
+           else 'which does not show here: the simulated tour sees each wall from several '
+                'stops, so a second or third reading of the same view adds little. ')))
+    coarse = [r for r in rows if r['resolution'] > 0.05]
+    if coarse and np.mean([r['gain_final']['points'] for r in coarse]) < 0:
+        text[-1] += ('On the coarse grid the informative prior ends BELOW the uninformative '
+                     "one. A likely reason, not yet verified: with the 'any wall pixel' rule "
+                     'a 0.1 m prior marks whole cells '
+                     'beside thin walls as walls, and the Kinect hits at 1 reading per stop '
+                     'do not clear all of them, while the uninformative map fills the '
+                     'coarse wall cells quickly.')
     return '\n'.join(text) + '\n' + failures(doc)
 
 
@@ -193,10 +212,22 @@ def section_localisation(doc: dict[str, Any]) -> str:
                     f"{mean_sd([r['odometry_ate_aligned']['rmse'] for r in rs])} | "
                     f"{int(np.mean([r['updates'] for r in rs]))} |")
     text += ['', '**Against the paper.** The thesis found the extracted-walls prior localises '
-             'much better than the drawing as-is, because text, door arcs and furniture in '
-             'the drawing read as walls. That difference needs a drawing with such clutter: on '
-             'the clean bundled plans the two priors are nearly the same grid, so their '
-             'errors are close; compare the rows above per building.']
+             'much better than the drawing as-is (text, door arcs and furniture read as walls) '
+             'and far better than no prior.']
+    for (b, prop), rs in group(rows, 'building', 'proposal').items():
+        ate = {r['prior']: r['ate']['rmse'] for r in rs}
+        odo = np.mean([r['odometry_ate_aligned']['rmse'] for r in rs])
+        best = min(ate, key=ate.get)
+        text[-1] += (f" {b}, {prop} proposal: lowest ATE with the {best} prior "
+                     f"({ate[best]:.3f} m; " + ', '.join(f'{k} {v:.3f}' for k, v in
+                                                   sorted(ate.items())) +
+                     f'); raw odometry {odo:.3f} m aligned.')
+    text[-1] += (' Any prior beats no prior where the rows show it. Where the filter ends '
+                 'worse than raw odometry, the simulated odometry is nearly exact over a short '
+                 'tour and the 58-degree Kinect scan constrains the pose weakly, so particle '
+                 'noise costs more than it gains; on a clean drawing the as-is and extracted '
+                 'priors are nearly the same grid, so their difference here is noise, not the '
+                 "thesis's effect.")
     return '\n'.join(text) + '\n' + failures(doc)
 
 
@@ -209,12 +240,16 @@ def section_optimise(doc: dict[str, Any]) -> str:
             f"time-averaged F2 on every scenario; seeds {doc['seeds']}; wall time "
             f"{doc['wall_s']:.0f} s. Priors of exactly 0 or 1 are kept to [0.01, 0.99] during "
             f"the sweep (infinite log-odds otherwise).", '',
-            '| ISM | scenarios | optimum (p_wall / p_space) | paper | distance | Pareto size | '
-            'sweep of 441 pairs (s) | ISM precompute (s) |', '|---|---|---|---|---|---|---|---|']
+            '| ISM | scenarios | optimum (p_wall / p_space) | tied optimal region | paper | '
+            'distance | Pareto size | sweep of 441 pairs (s) | ISM precompute (s) |',
+            '|---|---|---|---|---|---|---|---|---|']
     for model, m in doc['models'].items():
         verdict = 'within 0.1' if m['distance_to_paper'] <= 0.1 + 1e-9 else 'missed'
+        reg = m['tied_region']
         text.append(f"| {model} | {', '.join(m['scenarios'])} | {m['best'][0]:.2f} / "
-                    f"{m['best'][1]:.2f} | {m['paper'][0]} / {m['paper'][1]} | "
+                    f"{m['best'][1]:.2f} | p_wall {reg['p_wall'][0]:.2f}-{reg['p_wall'][1]:.2f}, "
+                    f"p_space {reg['p_space'][0]:.2f}-{reg['p_space'][1]:.2f} | "
+                    f"{m['paper'][0]} / {m['paper'][1]} | "
                     f"{m['distance_to_paper']:.2f} ({verdict}) | {len(m['front'])} | "
                     f"{m['sweep_s']:.2f} | {m['precompute_s']:.2f} |")
     models = list(doc['models'])
@@ -242,11 +277,18 @@ def section_optimise(doc: dict[str, Any]) -> str:
             top = ', '.join(f'{a:.2f}/{b:.2f}' for a, b, _ in m['front'][:8])
             text.append(f'\nPareto shortlist ({model}, best 8 by mean objective): {top}.')
     text += ['', '**Against the paper.** The paper reports a narrow optimum at about 0.2 / 1 for '
-             'the accurate ISM and 0.4 / 0.75 for the weak one. The distance column says '
-             'whether ours lands within 0.1. Where it does not, the cause is the scenario set: '
-             'our simulated runs see most cells several times from few poses, so a strong '
-             "free-space prior costs little and the optimum's p_space sits on the unit "
-             "square's edge; p_wall is the better-determined coordinate."]
+             'the accurate ISM and 0.4 / 0.75 for the weak one.']
+    for model, m in doc['models'].items():
+        reg = m['tied_region']
+        text[-1] += (f" {model}: optimum {m['best'][0]:.2f} / {m['best'][1]:.2f}, "
+                     f"{m['distance_to_paper']:.2f} from the paper's "
+                     f"({'within' if m['distance_to_paper'] <= 0.1 + 1e-9 else 'outside'} 0.1);"
+                     f" {reg['pairs']} pairs tie for the best score over p_wall "
+                     f"{reg['p_wall'][0]:.2f}-{reg['p_wall'][1]:.2f}.")
+    text[-1] += (' Where p_wall ties over a wide range the scenarios do not determine it: '
+                 'the robot never sees the prior wall cells free, so any p_wall below 0.5 '
+                 'gives the same thresholded map. p_space is the determined coordinate; more '
+                 'buildings (with walls the plan gets wrong) are what narrows p_wall.')
     return '\n'.join(text) + '\n' + failures(doc)
 
 

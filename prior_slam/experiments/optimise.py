@@ -4,7 +4,8 @@ For each inverse sensor model (accurate 0.9/0.1, weak 0.8/0.2), every pair of a 
 the unit square is scored by known-pose mapping on every scenario (building x readings per
 pose, averaged over seeds) by final and time-averaged F2; the non-dominated pairs are the
 Pareto shortlist, and the reported optimum is the shortlisted pair with the highest mean of
-all objectives. The 441 pairs cost little more than one run each: see experiments/sweep.py.
+all objectives (when several pairs tie for it, the centroid of the tied region, reported with
+the region's extent). The 441 pairs cost little more than one run each: see experiments/sweep.py.
 """
 from __future__ import annotations
 
@@ -50,12 +51,16 @@ def shortlist(final: np.ndarray, mean: np.ndarray) -> dict[str, Any]:
     obj = np.concatenate([final.reshape(len(final), n), mean.reshape(len(mean), n)]).T
     front = pareto_front(obj)
     score = obj.mean(axis=1)
-    best = int(np.argmax(np.where(front, score, -np.inf)))
-    i, j = divmod(best, final.shape[2])
+    top = float(np.max(np.where(front, score, -np.inf)))
+    tied = np.flatnonzero(front & (score >= top - 1e-9))
+    ti, tj = np.divmod(tied, final.shape[2])
+    region = {'p_wall': [float(GRID[ti].min()), float(GRID[ti].max())],
+              'p_space': [float(GRID[tj].min()), float(GRID[tj].max())], 'pairs': len(tied)}
     members = [(float(GRID[k // final.shape[2]]), float(GRID[k % final.shape[2]]),
                 float(score[k])) for k in np.flatnonzero(front)]
     members.sort(key=lambda m: -m[2])
-    return {'best': [float(GRID[i]), float(GRID[j])], 'best_score': float(score[best]),
+    return {'best': [float(np.round(GRID[ti].mean(), 3)), float(np.round(GRID[tj].mean(), 3))],
+            'best_score': top, 'tied_region': region,
             'front': members, 'score': score.reshape(final.shape[1:]).tolist()}
 
 

@@ -39,3 +39,31 @@ fastslam_node:
     log_odds_clamp: 10.0
     initial_map_size: 20.0
     patch_size: 32
+    # --- fastslam_node only (topics are remapped with -r, e.g. -r scan:=/camera/scan) ---
+    # Frames (REP 105)
+    map_frame: 'map'
+    odom_frame: 'odom'
+    base_frame: 'base_link'
+    # Publishing
+    map_update_interval: 2.0          # s between map / discrepancy publications
+    transform_publish_period: 0.05    # s between map -> odom publications (0 = after each scan)
+    publish_particles: true
+    # Odometry buffer
+    odom_buffer_duration: 5.0         # s of odometry kept to interpolate scans
+    transform_timeout: 0.5            # s a scan may lead the newest odometry before it is dropped
+    odom_max_jump: 1.0                # m between consecutive odometry messages read as a jump
+    # Robot and start
+    sensor_pose: [0.0, 0.0, 0.0]      # scan frame in base_frame [x, y, yaw] (tf2 wins if present)
+    initial_pose: [0.0, 0.0, 0.0]     # robot in the map frame at the first scan [x, y, yaw]
+    # Prior
+    prior_file: ''                    # a prior YAML from `prior-slam prior`; '' = prior_map topic
+    wait_for_prior: false
+    # Saving (save_map service and shutdown)
+    output_dir: 'prior_slam_map'
+    overwrite: false
+    # Discrepancy map (published with a prior)
+    discrepancy.min_observations: 3
+    discrepancy.evidence_threshold: 3.0
+    discrepancy.tolerance: 0.1
+    discrepancy.merge_distance: 0.1
+    discrepancy.min_region_area: 0.03

@@ -261,6 +261,10 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
     save_map(out / 'map_probability.yaml', p_occ, m.spec, mode='scale', unknown=unknown)
     _write_png(out / 'map.png', p_occ, unknown)
     write_tum(out / 'trajectory.tum', traj)
+    # The log-odds behind the map, for `prior-slam discrepancy RUN_DIR`.
+    from prior_slam.io.mapio import save_map_state
+
+    save_map_state(out / 'map_state.npz', m.logodds, m.l0, m.counts, m.spec)
     metrics: dict[str, Any] = {
         'bag': str(bag), 'source': 'depth' if use_depth else 'scan',
         'scans': len(rows), 'updates': int(slam.stats['updates']),

@@ -2,14 +2,13 @@
 
 Topics written (all stamped with the simulated time; the bag's receive time equals the stamp):
 
-| topic | type | frame | when |
-|---|---|---|---|
-| /camera/depth/image_raw | sensor_msgs/Image 16UC1 (mm) | camera_depth_optical_frame | at ``rate`` while driving, or only at stops with ``readings_per_pose`` |
-| /camera/depth/camera_info | sensor_msgs/CameraInfo | camera_depth_optical_frame | with every image |
-| /odom | nav_msgs/Odometry (noisy wheel odometry) | odom -> base_link | ``odom_rate`` |
-| /ground_truth | nav_msgs/Odometry (the true pose) | map -> base_link | ``odom_rate`` |
-| /scan (optional) | sensor_msgs/LaserScan, ideal level laser | laser | with every image |
-| /tf_static | tf2_msgs/TFMessage | base_link -> camera_depth_optical_frame (and laser) | once |
+- /camera/depth/image_raw: sensor_msgs/Image 16UC1 (mm), frame camera_depth_optical_frame, at
+  ``rate`` while driving, or ``readings_per_pose`` images at each stop (stop-and-read);
+- /camera/depth/camera_info: sensor_msgs/CameraInfo, with every image;
+- /odom: nav_msgs/Odometry from noisy wheel odometry, odom -> base_link, at ``odom_rate``;
+- /ground_truth: nav_msgs/Odometry, the true pose, map -> base_link, at ``odom_rate``;
+- /scan (optional): sensor_msgs/LaserScan of an ideal level laser at the camera, frame laser;
+- /tf_static: tf2_msgs/TFMessage, base_link -> camera_depth_optical_frame (and -> laser), once.
 
 Beside the bag: ``<bag>_truth.yaml`` + ``.pgm`` (nav2 trinary map of the building as built, in
 the plan's map frame) and ``<bag>_truth.npy`` (the same grid as bool, bottom row first).

@@ -15,7 +15,8 @@ PS="${1:-.venv/bin/prior-slam}"
 # The first 16 s of that drive (the robot turns a circle in room A): the end-to-end test's bag.
 "$PS" simulate config/plans/arena.yaml -o bags/arena_short --tour --readings-per-pose 1 \
     --seed 1 --duration 16 --force --quiet
-# A 12 x 8 m office floor (corridor and seven rooms), 1 reading per pose, stops 1.5 m apart.
+# A 12 x 8 m office floor (corridor and seven rooms), 1 reading per pose: a quick pass through
+# every room without turning circles, stops 1.5 m apart and within every 120 deg of turning.
 "$PS" simulate config/plans/office.yaml -o bags/office_1pp --tour --readings-per-pose 1 \
-    --stop-spacing 1.5 --seed 2 --force --quiet
+    --no-spin --stop-spacing 1.5 --stop-angle 120 --seed 2 --force --quiet
 du -sh bags

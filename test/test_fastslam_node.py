@@ -452,10 +452,17 @@ def test_fastslam_node_saves_the_map_on_sigint(ros_context, spin_until, tmp_path
         assert spin_until(ex, lambda: feeder.scan.get_subscription_count() > 0
                           and feeder.odom.get_subscription_count() > 0, 30.0)
         for k in range(8):
-            feeder.send(spec, occ, _path(60)[k], T0 + k * DT)
-            assert spin_until(ex, lambda: len(feeder.poses) > 0
-                              and feeder.poses[-1].header.stamp.sec * 10**9
-                              + feeder.poses[-1].header.stamp.nanosec == T0 + k * DT, 10.0)
+            def used(k=k) -> bool:
+                return len(feeder.poses) > 0 and (feeder.poses[-1].header.stamp.sec * 10**9
+                                                  + feeder.poses[-1].header.stamp.nanosec
+                                                  == T0 + k * DT)
+            # Discovery is asymmetric: the first messages may go out before the node's
+            # subscriptions match, so resend (a repeated stamp is dropped by the node).
+            for _ in range(10):
+                feeder.send(spec, occ, _path(60)[k], T0 + k * DT)
+                if spin_until(ex, used, 2.0):
+                    break
+            assert used(), f'scan {k} not used'
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
         assert proc.returncode == 0, err

@@ -265,13 +265,11 @@ def _publish_output(tmp: Path, output: Path) -> None:
 def run_demo(opts: DemoOptions, out: IO[str] | None = None) -> int:
     from prior_slam.evaluation import load_truth
     from prior_slam.io.trajectory import write_tum
-    from prior_slam.player import ensure_large_data_transport
     from prior_slam.rosenv import claim_domain_id, ensure_localhost_discovery
 
     stream = out if out is not None else sys.stdout
     opts.validate()
-    ensure_localhost_discovery()
-    ensure_large_data_transport()
+    ensure_localhost_discovery()  # bringup gives the nodes the large-data profile
     if not os.environ.get('ROS_DOMAIN_ID'):
         # A domain of its own: a demo never mixes with another run on this machine.
         os.environ['ROS_DOMAIN_ID'] = str(claim_domain_id())

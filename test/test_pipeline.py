@@ -1,0 +1,79 @@
+"""End to end: a short bag through prior_map_node, depth_to_scan_node and fastslam_node over DDS.
+
+`prior-slam demo` machinery on bags/arena_short (16 s: the robot turns a circle in room A of the
+arena, one depth image per pose): bringup starts the three nodes and the player as processes,
+the demo process scores every map on /map_probability live, and the saved map and trajectory
+are checked against the bag's true grid and /ground_truth.
+
+Thresholds, from measured runs of this bag at rate 2 (three runs; the online filter is not
+bit-for-bit repeatable because message timing varies):
+- informative prior: final F2 0.68 - 0.83, ATE in the map frame 0.12 - 0.22 m;
+- uninformative prior: final F2 0.12.
+The test asks F2 >= 0.5 with the plan's prior, at least 0.3 F2 points above the uninformative
+run, and ATE <= 0.4 m (the arena is 3 x 4 m; twice the worst measured error): a broken link in
+the chain (no scans, wrong frame, prior not received, a lost map) falls far below these.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+BAG = REPO / 'bags' / 'arena_short'
+
+
+@pytest.fixture(scope='module')
+def demo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    from prior_slam.demo import DemoOptions, run_demo
+
+    if not (BAG / 'metadata.yaml').is_file():
+        pytest.skip(f'{BAG} is not in this tree (scripts/make_bags.sh records it)')
+    out = tmp_path_factory.mktemp('pipeline') / 'demo'
+    with open(out.parent / 'stdout.txt', 'w', encoding='utf-8') as stream:
+        code = run_demo(DemoOptions(bag=BAG, output=out, rate=2.0), out=stream)
+    text = (out.parent / 'stdout.txt').read_text()
+    assert code == 0, text + (out / 'nodes.log').read_text()
+    return out, json.loads((out / 'metrics.json').read_text())
+
+
+def test_pipeline_maps_the_short_bag_well_with_the_informative_prior(demo_run):
+    _out, metrics = demo_run
+    inf = metrics['runs']['informative']
+    assert inf['f2'] >= 0.5
+    assert inf['poses'] >= 5  # the filter updated at the stops, not only the prior was scored
+
+
+def test_pipeline_informative_prior_beats_the_uninformative_one(demo_run):
+    _out, metrics = demo_run
+    inf, uni = metrics['runs']['informative'], metrics['runs']['uninformative']
+    assert uni['f2'] > 0.0  # the uninformative run mapped walls too
+    assert inf['f2'] - uni['f2'] >= 0.3
+    assert metrics['gain']['f2_points'] == pytest.approx(inf['f2'] - uni['f2'])
+
+
+def test_pipeline_pose_follows_ground_truth_with_the_informative_prior(demo_run):
+    _out, metrics = demo_run
+    assert metrics['runs']['informative']['ate_map_frame_m'] <= 0.4
+
+
+def test_pipeline_scores_maps_received_over_dds_during_the_run(demo_run):
+    _out, metrics = demo_run
+    for run in metrics['runs'].values():
+        series = run['f2_over_time']
+        assert run['maps_scored_live'] == len(series) >= 2
+        times = [t for t, _ in series]
+        assert times == sorted(times)
+        assert all(0.0 <= f2 <= 1.0 for _, f2 in series)
+
+
+def test_pipeline_leaves_maps_trajectories_and_the_figure(demo_run):
+    out, _metrics = demo_run
+    for prior in ('informative', 'uninformative'):
+        for name in ('map.yaml', 'map.pgm', 'map_probability.yaml', 'map.png',
+                     'trajectory.tum'):
+            assert (out / prior / name).is_file(), f'{prior}/{name}'
+    for name in ('ground_truth.tum', 'demo.png', 'metrics.json', 'nodes.log', '.prior_slam_demo'):
+        assert (out / name).is_file(), name
+    assert not list(out.parent.glob('.demo.*'))  # the temporary folder was renamed into place

@@ -34,7 +34,8 @@ def grid_from_msg(msg: Any) -> tuple[np.ndarray, GridSpec]:
     len(data) == width * height, and an axis-aligned origin (yaw 0).
     """
     info = msg.info
-    res = float(info.resolution)
+    # The message carries float32: 0.05 arrives as 0.05000000074505806; keep float32's digits.
+    res = float(f'{float(info.resolution):.7g}')
     w, h = int(info.width), int(info.height)
     if not (math.isfinite(res) and res > 0):
         m = f'occupancy grid resolution must be > 0, got {res!r}'

@@ -29,7 +29,16 @@ class FaultLog:
         repeats = self._suppressed.pop(kind, 0)
         suffix = f' ({repeats} more since last report)' if repeats else ''
         self._last[kind] = now
-        getattr(self._logger, level)(f'{message}{suffix}')
+        text = f'{message}{suffix}'
+        # rclpy refuses two severities from one call site, so each level has its own line.
+        if level == 'error':
+            self._logger.error(text)
+        elif level == 'warning' or level == 'warn':
+            self._logger.warning(text)
+        elif level == 'info':
+            self._logger.info(text)
+        else:
+            self._logger.debug(text)
 
 
 def declare(node: Any, name: str, default: Any, description: str,

@@ -171,28 +171,6 @@ class OdomBuffer:
 
 # -- the node --------------------------------------------------------------------------------
 
-class _LevelLogger:
-    """Calls each severity of an rclpy logger from its own line.
-
-    rclpy keys a logger's settings by call site and refuses a second severity from the same
-    line, which is what FaultLog.report would do when one node reports at several levels.
-    """
-
-    def __init__(self, logger: Any) -> None:
-        self._logger = logger
-
-    def info(self, text: str) -> None:
-        self._logger.info(text)
-
-    def warn(self, text: str) -> None:
-        self._logger.warning(text)
-
-    warning = warn
-
-    def error(self, text: str) -> None:
-        self._logger.error(text)
-
-
 def _make_node_class() -> type:
     from rclpy.node import Node
 
@@ -299,7 +277,7 @@ def _make_node_class() -> type:
         # ---- state -----------------------------------------------------------------------
         def _build_static(self) -> None:
             p = self.params
-            self.faults = FaultLog(_LevelLogger(self.get_logger()))
+            self.faults = FaultLog(self.get_logger())
             self.odom = OdomBuffer(p['odom_buffer_duration'], p['odom_max_jump'])
             self.slam: Any = None
             self.prior: Any = None

@@ -293,10 +293,18 @@ def _write_snapshot(snap_dir: Path, slam: FastSlam, stamp_ns: int) -> None:
     update = int(slam.stats['updates'])
     path = snap_dir / f'map_{update:05d}.npz'
     snap_dir.mkdir(parents=True, exist_ok=True)
+    # crop to the cells that carry information (observed or with a prior): snapshots stay
+    # small when long no-return beams have grown the grid far beyond the building
+    known = ~m.unknown()
+    rows, cols = np.flatnonzero(known.any(axis=1)), np.flatnonzero(known.any(axis=0))
+    r0, r1 = (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, 1)
+    c0, c1 = (int(cols[0]), int(cols[-1]) + 1) if cols.size else (0, 1)
+    res = m.spec.resolution
+    p = m.probability()[r0:r1, c0:c1].astype(np.float32)
     with atomic_path(path) as tmp, open(tmp, 'wb') as handle:
-        np.savez_compressed(handle, p_occ=m.probability().astype(np.float32),
-                            resolution=m.spec.resolution, origin_x=m.spec.origin_x,
-                            origin_y=m.spec.origin_y, stamp_ns=np.int64(stamp_ns),
+        np.savez_compressed(handle, p_occ=p, resolution=res,
+                            origin_x=m.spec.origin_x + c0 * res,
+                            origin_y=m.spec.origin_y + r0 * res, stamp_ns=np.int64(stamp_ns),
                             update=np.int64(update))
 
 

@@ -325,6 +325,13 @@ class FastSlam:
         self._last_odom = odom
         if self._update_odom is None:       # first scan: map it where the robot starts
             self._update_odom = odom
+            if self._field.has_obstacles and self._grids is None:
+                # A prior holds walls already: match the first scan against them before it
+                # is mapped, so a slightly wrong initial pose is corrected at once.
+                self._update(beams, odom, odom)
+                self._update_pose = self.pose
+                self.stats['updates'] += 1
+                return True
             self._integrate(beams, weights=None)
             self.stats['updates'] += 1
             return True

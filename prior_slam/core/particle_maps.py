@@ -54,8 +54,9 @@ class PatchedGrids:
         else:
             pid = len(self._data)
             self._data.append(data)
-            self._refs = np.concatenate([self._refs, np.zeros(max(16, len(self._refs)),
-                                                              dtype=np.int64)])
+            if pid >= len(self._refs):
+                self._refs = np.concatenate([self._refs, np.zeros(max(16, len(self._refs)),
+                                                                  dtype=np.int64)])
         self._refs[pid] = 1
         return pid
 

@@ -1,0 +1,148 @@
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from prior_slam.core.fastslam import FastSlam, FastSlamConfig
+from prior_slam.core.grid import GridSpec, cast_rays
+from prior_slam.core.scan import Scan
+from prior_slam.errors import ConfigError, PoseError, ScanError
+
+WORLD = GridSpec(0.05, 200, 160, -5.0, -4.0)       # a 10 m x 8 m room with a pillar and a wall
+
+
+def world() -> np.ndarray:
+    occ = np.zeros(WORLD.shape, dtype=bool)
+    occ[:2, :] = occ[-2:, :] = True
+    occ[:, :2] = occ[:, -2:] = True
+    occ[60:80, 120:130] = True                      # pillar
+    occ[100:102, 30:90] = True                      # inner wall
+    return occ
+
+
+@dataclass
+class PriorGrid:
+    p_occ: np.ndarray
+    spec: GridSpec
+
+
+def scan_at(occ: np.ndarray, pose: np.ndarray, stamp: int) -> Scan:
+    angles = np.radians(np.arange(-90, 90, 2.0))
+    r = cast_rays(occ, WORLD, pose[0], pose[1], pose[2] + angles, 8.0)
+    return Scan(r.astype(np.float32), float(angles[0]), math.radians(2.0), 0.05, 8.0,
+                stamp_ns=stamp)
+
+
+def path(n: int) -> np.ndarray:
+    t = np.linspace(0, 2 * math.pi, n)
+    return np.column_stack([2.5 * np.cos(t), 1.8 * np.sin(t), t + math.pi / 2])
+
+
+def test_filter_localises_on_the_prior_from_a_wrong_start() -> None:
+    occ = world()
+    prior = PriorGrid(np.where(occ, 0.8, 0.5), WORLD)
+    truth = path(40)
+    rng = np.random.default_rng(5)
+    cfg = FastSlamConfig(particles=20, seed=1, minimum_travel_distance=0.0,
+                         minimum_travel_heading=0.0)
+    start = truth[0] + np.array([0.2, -0.15, 0.06])         # 25 cm and 3.4 deg off
+    slam = FastSlam(cfg, np.random.default_rng(cfg.seed), prior=prior, initial_pose=start)
+    odom = truth[0].copy()
+    errors = []
+    for k, pose in enumerate(truth):
+        if k:   # odometry with 5 % scale error and a heading drift
+            d = pose - truth[k - 1]
+            odom = odom + np.array([1.05 * d[0], 1.05 * d[1], d[2] + 0.01])
+            odom = odom + rng.normal(0, [0.01, 0.01, 0.005])
+        slam.process(tuple(odom), scan_at(occ, pose, k + 1))
+        errors.append(math.hypot(slam.pose[0] - pose[0], slam.pose[1] - pose[1]))
+    # the start was 25 cm off; the first scan, matched against the prior's walls, fixes it
+    # bound: two cells, the level of a 2-degree scan's end point spacing at the far walls
+    assert max(errors) < 0.1
+    assert abs(math.remainder(slam.pose[2] - truth[-1][2], 2 * math.pi)) < math.radians(2)
+    assert slam.stats['updates'] == 40
+    assert slam.covariance.shape == (3, 3) and slam.particle_poses.shape == (20, 3)
+
+
+def test_per_particle_maps_build_a_map_and_share_most_patches() -> None:
+    occ = world()
+    truth = path(12)
+    cfg = FastSlamConfig(particles=8, map_mode='per_particle', seed=2, patch_size=16,
+                         minimum_travel_distance=0.0, minimum_travel_heading=0.0,
+                         initial_map_size=12.0)
+    slam = FastSlam(cfg, initial_pose=tuple(truth[0]))
+    for k, pose in enumerate(truth):
+        slam.process(tuple(pose), scan_at(occ, pose, k + 1))
+    m = slam.map
+    assert (m.probability() > 0.5).sum() > 200            # walls were mapped
+    assert slam.stats['map_bytes'] < 8 * m.spec.width * m.spec.height * 4 / 2
+    assert math.hypot(slam.pose[0] - truth[-1][0], slam.pose[1] - truth[-1][1]) < 0.1
+
+
+def test_scans_below_the_travel_gate_get_the_odometry_propagated_pose() -> None:
+    occ = world()
+    slam = FastSlam(FastSlamConfig(particles=5), initial_pose=(1.0, 0.0, math.pi / 2))
+    assert slam.process((0.0, 0.0, 0.0), scan_at(occ, np.array([1.0, 0.0, math.pi / 2]), 1))
+    gated = slam.process((0.05, 0.0, 0.0), scan_at(occ, np.array([1.0, 0.05, math.pi / 2]), 2))
+    assert gated is False
+    assert slam.pose == pytest.approx((1.0, 0.05, math.pi / 2))
+
+
+def test_same_seed_gives_the_same_trajectory() -> None:
+    occ = world()
+    truth = path(8)
+    runs = []
+    for _ in range(2):
+        slam = FastSlam(FastSlamConfig(particles=6, seed=9, minimum_travel_distance=0.0,
+                                       max_odometry_jump=5.0),
+                        initial_pose=tuple(truth[0]))
+        runs.append([(slam.process(tuple(p), scan_at(occ, p, k + 1)), slam.pose)
+                     for k, p in enumerate(truth)])
+    assert runs[0] == runs[1]
+
+
+def test_bad_scans_and_odometry_are_refused_with_named_errors() -> None:
+    occ = world()
+    slam = FastSlam(FastSlamConfig(particles=4))
+    good = scan_at(occ, np.zeros(3), 10)
+    slam.process((0.0, 0.0, 0.0), good)
+    all_nan = Scan(np.full(90, np.nan), -1.5, 0.03, 0.05, 8.0, stamp_ns=11)
+    with pytest.raises(ScanError, match='ranges'):
+        slam.process((0.0, 0.0, 0.0), all_nan)
+    with pytest.raises(PoseError, match='odometry pose'):
+        slam.process((float('nan'), 0.0, 0.0), good)
+    with pytest.raises(PoseError, match='jumped'):
+        slam.process((50.0, 0.0, 0.0), scan_at(occ, np.zeros(3), 12))
+    with pytest.raises(ScanError, match='backwards'):
+        slam.process((50.0, 0.0, 0.0), scan_at(occ, np.zeros(3), 5))
+    # after the jump the odometry is re-anchored: the filter carries on from its estimate
+    assert slam.process((50.1, 0.0, 0.0), scan_at(occ, np.zeros(3), 13)) is False
+    assert slam.pose[0] == pytest.approx(0.1, abs=1e-9)
+    mixed = np.asarray(good.ranges).copy()
+    mixed[::3] = np.nan
+    mixed[1::7] = -2.0
+    slam.process((50.3, 0.0, 0.0), Scan(mixed, good.angle_min, good.angle_increment, 0.05,
+                                         8.0, stamp_ns=14))
+    assert np.isfinite(slam.pose).all()
+
+
+def test_config_refuses_unknown_keys_and_out_of_range_values() -> None:
+    with pytest.raises(ConfigError, match='partikles'):
+        FastSlamConfig.from_mapping({'partikles': 10})
+    with pytest.raises(ConfigError, match='resample_threshold'):
+        FastSlamConfig.from_mapping({'resample_threshold': 1.5})
+    with pytest.raises(ConfigError, match='map_mode'):
+        FastSlamConfig.from_mapping({'map_mode': 'global'})
+    assert FastSlamConfig.from_mapping({'particles': 12.0, 'alpha1': 1}).particles == 12
+
+
+def test_reset_pose_moves_every_particle_there() -> None:
+    slam = FastSlam(FastSlamConfig(particles=50), np.random.default_rng(0))
+    slam.reset_pose(1.0, 2.0, 0.5, covariance=np.diag([0.01, 0.01, 0.001]))
+    assert slam.pose == (1.0, 2.0, 0.5)
+    assert np.std(slam.particle_poses[:, 0]) == pytest.approx(0.1, rel=0.3)
+    with pytest.raises(PoseError, match='covariance'):
+        slam.reset_pose(0.0, 0.0, 0.0, covariance=np.ones((2, 2)))

@@ -290,3 +290,43 @@ def test_play_cli_exits_2_with_one_line_for_a_missing_bag(tmp_path):
     assert proc.returncode == 2
     assert 'does not exist' in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_play_cli_delivers_every_kinect_sized_image_to_a_best_effort_subscriber(
+        tmp_path, ros_context, spin_until):
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    n = 20
+    times = [T0 + k * 100_000_000 for k in range(n)]
+    with BagWriter(tmp_path / 'bag', compress=False) as w:
+        w.add_topic('/camera/depth/image_raw', 'sensor_msgs/msg/Image')
+        for t in times:
+            w.write('/camera/depth/image_raw', t, ROSBAGS.new(
+                'sensor_msgs/msg/Image', header=header(ROSBAGS, t, 'camera'), height=480,
+                width=640, encoding='16UC1', step=1280,
+                data=np.full(640 * 480 * 2, t % 251, dtype=np.uint8)))
+    node = Node('camera_listener', context=ros_context)
+    got: list[int] = []
+    node.create_subscription(Image, '/camera/depth/image_raw',
+                             lambda m: got.append(len(m.data)), qos_profile_sensor_data)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    env = {k: v for k, v in os.environ.items() if 'PROFILES_FILE' not in k}
+    exe = Path(sys.executable).with_name('prior-slam')
+    proc = subprocess.Popen([str(exe), 'play', str(tmp_path / 'bag'), '--rate', '2',
+                             '--wait-for', '/camera/depth/image_raw'],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        assert spin_until(ex, lambda: len(got) == n or proc.poll() is not None, 30.0)
+        spin_until(ex, lambda: len(got) == n, 2.0)
+    finally:
+        out = proc.communicate(timeout=30)[0]
+        ex.shutdown()
+        node.destroy_node()
+    assert proc.returncode == 0, out
+    # 600 KiB images do not fit Fast DDS's default shared-memory segment; without the player's
+    # large-data profile most of them are lost to a best-effort reader.
+    assert got == [640 * 480 * 2] * n

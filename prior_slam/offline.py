@@ -239,8 +239,13 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
             try:
                 updated = slam.process(pose, scan)
             except PriorSlamError as err:
+                # the scan is dropped from the filter but keeps its trajectory line
                 kind = type(err).__name__
                 skipped[kind] = skipped.get(kind, 0) + 1
+                try:
+                    rows.append((stamp * 1e-9, *slam.propagate(pose)))
+                except PriorSlamError:
+                    pass
                 continue
             t_core += time.perf_counter() - c0
             rows.append((stamp * 1e-9, *slam.pose))

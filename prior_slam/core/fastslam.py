@@ -269,6 +269,13 @@ class FastSlam:
             return (0.0, 0.0, 0.0)
         return compose(self.pose, inverse(self._last_odom))
 
+    def propagate(self, odom_pose: tuple[float, float, float]) -> tuple[float, float, float]:
+        """The last estimate moved by the odometry since it (for scans the filter refused)."""
+        odom = check_pose(odom_pose, 'odometry pose')
+        if self._update_odom is None:
+            return self.pose
+        return compose(self._update_pose, compose(inverse(self._update_odom), odom))
+
     def reset_pose(self, x: float, y: float, yaw: float,
                    covariance: np.ndarray | None = None) -> None:
         """Put the particles at (x, y, yaw) in the map frame (RViz's 2D Pose Estimate).

@@ -1,0 +1,91 @@
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from prior_slam.cli import main as cli_main
+from prior_slam.conversions.family import ROSBAGS, header
+from prior_slam.conversions.pose import fill_pose
+from prior_slam.core.grid import GridSpec, cast_rays
+from prior_slam.io.bag import BagWriter
+from prior_slam.io.mapio import load_map
+from prior_slam.io.trajectory import read_tum
+
+WORLD = GridSpec(0.05, 160, 120, -4.0, -3.0)
+
+
+def write_bag(path, n: int = 16) -> None:
+    occ = np.zeros(WORLD.shape, dtype=bool)
+    occ[:2, :] = occ[-2:, :] = occ[:, :2] = occ[:, -2:] = True
+    occ[80:100, 100:110] = True
+    angles = np.radians(np.arange(-90, 90, 2.0))
+    with BagWriter(path, compress=False) as bag:
+        bag.add_topic('/scan', 'sensor_msgs/msg/LaserScan')
+        bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        bag.add_topic('/ground_truth', 'nav_msgs/msg/Odometry')
+        for k in range(n):
+            t = 1_000_000_000 + k * 200_000_000
+            x, y, yaw = -1.5 + 0.2 * k, 0.1 * math.sin(k / 3), 0.02 * k
+            r = cast_rays(occ, WORLD, x, y, yaw + angles, 6.0).astype(np.float32)
+            scan = ROSBAGS.new('sensor_msgs/msg/LaserScan', header=header(ROSBAGS, t, 'base_link'),
+                               angle_min=float(angles[0]), angle_max=float(angles[-1]),
+                               angle_increment=math.radians(2.0), range_min=0.05,
+                               range_max=6.0, ranges=r)
+            for topic, pose in (('/odom', (x * 1.03, y, yaw)), ('/ground_truth', (x, y, yaw))):
+                od = ROSBAGS.new('nav_msgs/msg/Odometry', header=header(ROSBAGS, t - 1000, 'odom'))
+                fill_pose(od.pose.pose, *pose)
+                bag.write(topic, t - 1000, od)
+            bag.write('/scan', t, scan)
+
+
+@pytest.fixture
+def small_bag(tmp_path):
+    path = tmp_path / 'bag'
+    write_bag(path)
+    return path
+
+
+def test_slam_cli_writes_every_output_and_is_deterministic(small_bag, tmp_path, capsys) -> None:
+    outs = [tmp_path / 'a', tmp_path / 'b']
+    for out in outs:
+        assert cli_main(['slam', str(small_bag), '-o', str(out), '--particles', '8',
+                         '--seed', '3', '--no-progress']) == 0
+    a = outs[0]
+    for name in ('map.yaml', 'map.pgm', 'map_probability.yaml', 'map_probability.pgm',
+                 'map.png', 'trajectory.tum', 'metrics.json'):
+        assert (a / name).is_file(), name
+    traj = read_tum(a / 'trajectory.tum')
+    assert len(traj) == 16                               # one line for every scan
+    metrics = json.loads((a / 'metrics.json').read_text())
+    assert metrics['scans'] == 16 and metrics['particles'] == 8
+    assert metrics['ate']['rmse'] < 0.1                  # odometry alone drifts 3 % (~9 cm)
+    snaps = sorted((a / 'snapshots').glob('map_*.npz'))
+    assert snaps
+    with np.load(snaps[-1]) as z:
+        assert z['p_occ'].ndim == 2 and float(z['resolution']) == pytest.approx(0.05)
+        assert int(z['update']) == metrics['updates']
+    m = load_map(a / 'map.yaml')
+    assert set(np.unique(m.data)) <= {-1, 0, 100} and (m.data == 100).any()
+    assert (a / 'trajectory.tum').read_bytes() == (outs[1] / 'trajectory.tum').read_bytes()
+    assert 'scans' in capsys.readouterr().out
+
+
+def test_slam_cli_refuses_an_existing_directory_without_force(small_bag, tmp_path, capsys) -> None:
+    out = tmp_path / 'out'
+    out.mkdir()
+    assert cli_main(['slam', str(small_bag), '-o', str(out), '--no-progress']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and '--force' in err[0]
+    assert cli_main(['slam', str(small_bag), '-o', str(out), '--no-progress', '--force',
+                     '--particles', '4']) == 0
+
+
+def test_slam_cli_exits_2_with_one_line_on_an_unreadable_bag(tmp_path, capsys) -> None:
+    bad = tmp_path / 'bad.bag'
+    bad.write_bytes(b'not a bag at all')
+    assert cli_main(['slam', str(bad), '-o', str(tmp_path / 'o'), '--no-progress']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'bad.bag' in err[0]

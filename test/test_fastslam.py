@@ -146,3 +146,45 @@ def test_reset_pose_moves_every_particle_there() -> None:
     assert np.std(slam.particle_poses[:, 0]) == pytest.approx(0.1, rel=0.3)
     with pytest.raises(PoseError, match='covariance'):
         slam.reset_pose(0.0, 0.0, 0.0, covariance=np.ones((2, 2)))
+
+
+def test_filter_beats_odometry_by_far_on_the_first_intel_scans(datasets) -> None:
+    """Real data: 200 scans of the Intel lab (raw odometry), relations inside that piece.
+
+    Bound: mean translational relation error under 0.2 m and under a quarter of raw
+    odometry's on the same relations (both computed here). A filter that loses track or
+    ignores the scans lands at odometry's level or above.
+    """
+    import gzip
+    import json
+
+    from prior_slam.core.trajectory_metrics import relations_error
+    from prior_slam.io.trajectory import read_relations
+
+    from conftest import dataset_file
+
+    raw = json.load(gzip.open(dataset_file(
+        datasets, 'carmen_intel_910scan_odom_and_corrected_json/intel_gfs.json.gz')))['map']
+    rel = read_relations(dataset_file(
+        datasets, 'carmen_slam_benchmark_relations/intel.relations'))
+    keys = sorted(raw, key=float)[:200]
+    stamps = np.array([float(k) for k in keys])
+    slam = FastSlam(FastSlamConfig(particles=10, scanmatch_beams=90))
+    traj = []
+    for k in keys:
+        r = np.array(raw[k]['range'], dtype=np.float32)
+        r[r >= 80.0] = np.inf
+        scan = Scan(r, -math.pi / 2, math.pi / 180, 0.0, 50.0, stamp_ns=int(float(k) * 1e9))
+        slam.process((raw[k]['x'], raw[k]['y'], raw[k]['theta']), scan)
+        traj.append((float(k), *slam.pose))
+
+    def covered(t: np.ndarray) -> np.ndarray:
+        return np.min(np.abs(stamps[:, None] - t[None, :]), axis=0) < 1e-3
+
+    rel = rel[covered(rel[:, 0]) & covered(rel[:, 1])]
+    err = relations_error(np.array(traj), rel, tolerance=1e-3)
+    odom = np.array([(float(k), raw[k]['x'], raw[k]['y'], raw[k]['theta']) for k in keys])
+    base = relations_error(odom, rel, tolerance=1e-3)
+    assert err.used >= 10
+    assert err.trans_mean < 0.2
+    assert err.trans_mean < 0.25 * base.trans_mean

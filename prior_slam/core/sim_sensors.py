@@ -226,6 +226,12 @@ class DepthRenderer:
         self.model = model or KinectModel()
         self.mount = mount or Mount()
         self._rays = _PixelRays(self.model, self.mount)
+        self._fan: _FanRays | None = None
+
+    def _fan_rays(self) -> _FanRays:
+        if self._fan is None:
+            self._fan = _FanRays(self.model, self.mount)
+        return self._fan
 
     def camera_position(self, pose: tuple[float, float, float]) -> tuple[float, float]:
         x, y, yaw = pose
@@ -279,6 +285,166 @@ class DepthRenderer:
 def kinect_measure(depth: np.ndarray, model: KinectModel, rng: np.random.Generator
                    ) -> np.ndarray:
     """The uint16 millimetre image a Kinect would return for an exact ``depth`` (0 = no data)."""
+    z = np.asarray(depth, dtype=np.float64)
+    valid = z > 0.0
+    if model.edge_jump > 0.0:
+        jump = np.zeros(z.shape, dtype=bool)
+        zz = np.where(valid, z, 0.0)
+        dv = np.abs(np.diff(zz, axis=0)) > model.edge_jump
+        dh = np.abs(np.diff(zz, axis=1)) > model.edge_jump
+        jump[:-1] |= dv
+        jump[1:] |= dv
+        jump[:, :-1] |= dh
+        jump[:, 1:] |= dh
+        valid &= ~jump
+    noise = rng.standard_normal(z.shape)
+    if model.noise_correlation > 0.0:
+        import cv2
+
+        noise = cv2.GaussianBlur(noise, (0, 0), model.noise_correlation,
+                                 borderType=cv2.BORDER_REFLECT)
+        noise /= max(float(noise.std()), 1e-12)
+    if model.noise_base > 0.0 or model.noise_quad > 0.0:
+        z = z + (model.noise_base + model.noise_quad * z * z) * noise
+    if model.disparity_step > 0.0:
+        with np.errstate(divide='ignore'):
+            w = np.where(z > 0, 1.0 / np.where(z > 0, z, 1.0), 0.0)
+        wq = np.rint(w / model.disparity_step) * model.disparity_step
+        z = np.where(wq > 0, 1.0 / np.where(wq > 0, wq, 1.0), 0.0)
+    valid &= (z >= model.min_depth) & (z <= model.max_depth)
+    if model.dropout > 0:
+        valid &= rng.random(z.shape) >= model.dropout
+    mm = np.where(valid, np.rint(z * 1000.0), 0.0)
+    return mm.astype(np.uint16)
+
+
+
+# -- the reference implementation (the original, slower code) ------------------------------
+
+class _FanRays:
+    """The reference renderer's rays: nearest of a fan of azimuths (a quarter pixel apart)."""
+
+    def __init__(self, model: KinectModel, mount: Mount) -> None:
+        u = (np.arange(model.width, dtype=np.float64) - model.cx) / model.fx
+        v = (np.arange(model.height, dtype=np.float64) - model.cy) / model.fy
+        a, b = np.meshgrid(u, v)                       # (h, w)
+        ct, st = math.cos(mount.tilt), math.sin(mount.tilt)
+        fwd = ct - b * st
+        if (fwd <= 1e-6).any():
+            msg = f'camera tilt {mount.tilt!r} rad makes pixels look straight down'
+            raise ConfigError(msg)
+        left = -a
+        up = -(st + b * ct)
+        self.horiz = np.hypot(fwd, left)               # horizontal length per unit depth
+        self.slope = up / self.horiz                   # rise per metre of horizontal travel
+        az = np.arctan2(left, fwd)                     # bearing in the robot frame
+        if abs(mount.tilt) < 1e-12:
+            self.fan = az[0].copy()                    # one exact azimuth per column
+            self.index = np.broadcast_to(np.arange(model.width), az.shape)
+        else:
+            step = 0.25 / max(model.fx, 1.0)
+            lo, hi = float(az.min()), float(az.max())
+            n = int(math.ceil((hi - lo) / step)) + 1
+            self.fan = lo + step * np.arange(n)
+            self.index = np.clip(np.rint((az - lo) / step).astype(np.int64), 0, n - 1)
+        self.max_horiz = float(self.horiz.max())
+
+
+def reference_trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float,
+                         angles: np.ndarray, max_range: float, max_runs: int = MAX_RUNS
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Obstacle runs along 2-D rays through a height field (exact cell traversal).
+
+    Returns (s_in, s_out, h), each (len(angles), max_runs): the distances (m) where each ray
+    enters and leaves the k-th run of equal non-zero height, and that height (0 = no run).
+    Cells outside the grid are free.
+    """
+    res = spec.resolution
+    gx, gy = (x - spec.origin_x) / res, (y - spec.origin_y) / res
+    reach = max_range / res
+    dx, dy = np.cos(angles), np.sin(angles)
+    n = int(math.ceil(reach)) + 2
+    k = np.arange(1, n + 1, dtype=np.float64)
+
+    def crossings(g: float, d: np.ndarray) -> np.ndarray:
+        """Distances (in cells) to the grid lines a ray crosses along one axis."""
+        fl = math.floor(g)
+        first = np.where(d > 0, fl + 1.0 - g, 1.0 if g == fl else g - fl)
+        with np.errstate(divide='ignore'):
+            out = (first[:, None] + (k[None, :] - 1.0)) / np.abs(d)[:, None]
+        out[np.abs(d) < 1e-12] = np.inf
+        return out
+
+    s = np.concatenate([np.zeros((len(angles), 1)), crossings(gx, dx), crossings(gy, dy)],
+                       axis=1)
+    s.sort(axis=1)
+    s = np.minimum(s, reach)
+    mid = 0.5 * (s[:, :-1] + s[:, 1:])
+    col = np.floor(gx + mid * dx[:, None]).astype(np.int64)
+    row = np.floor(gy + mid * dy[:, None]).astype(np.int64)
+    inside = (row >= 0) & (row < spec.height) & (col >= 0) & (col < spec.width)
+    h = np.zeros(mid.shape, dtype=np.float32)
+    h[inside] = height[row[inside], col[inside]]
+    # A zero-length segment (a ray through a cell corner) belongs to no cell: it takes the
+    # height of the segment before it, so it neither splits a run nor invents one.
+    zero = s[:, 1:] <= s[:, :-1]
+    zr, zc = np.nonzero(zero[:, 1:])
+    h[zr, zc + 1] = h[zr, zc]
+    h[:, 0] = np.where(zero[:, 0], 0.0, h[:, 0])
+    h[s[:, :-1] >= reach] = 0.0
+    prev = np.concatenate([np.zeros((len(angles), 1), dtype=np.float32), h[:, :-1]], axis=1)
+    nxt = np.concatenate([h[:, 1:], np.zeros((len(angles), 1), dtype=np.float32)], axis=1)
+    starts = (h > 0) & (h != prev)
+    ends = (h > 0) & (h != nxt)
+    s_in = np.full((len(angles), max_runs), np.inf)
+    s_out = np.full((len(angles), max_runs), np.inf)
+    hh = np.zeros((len(angles), max_runs), dtype=np.float64)
+    for flags, target, offset in ((starts, s_in, 0), (ends, s_out, 1)):
+        rank = np.cumsum(flags, axis=1) - 1
+        keep = flags & (rank < max_runs)
+        r_idx, c_idx = np.nonzero(keep)
+        target[r_idx, rank[r_idx, c_idx]] = s[r_idx, c_idx + offset] * res
+        if offset == 0:
+            hh[r_idx, rank[r_idx, c_idx]] = h[r_idx, c_idx]
+    return s_in, s_out, hh
+
+
+def reference_render(renderer: DepthRenderer, pose: tuple[float, float, float]) -> np.ndarray:
+    """The original renderer, kept to check and time :meth:`DepthRenderer.render` against.
+
+    Every pixel gathers its fan ray's runs as (H, W, MAX_RUNS) arrays (float64).
+    """
+    rays = renderer._fan_rays()
+    cam_x, cam_y = renderer.camera_position(pose)
+    reach = renderer.model.max_depth * rays.max_horiz + renderer.world.spec.resolution
+    s_in, s_out, h = reference_trace_runs(renderer.world.height, renderer.world.spec, cam_x,
+                                          cam_y, pose[2] + rays.fan, reach)
+    hc = renderer.mount.height
+    t = rays.slope[..., None]                       # (H, W, 1)
+    idx = rays.index
+    si, so, hh = s_in[idx], s_out[idx], h[idx]      # (H, W, K)
+    with np.errstate(invalid='ignore', over='ignore'):
+        z_in = hc + t * si
+        z_out = hc + t * so
+        front = (hh > 0) & (z_in >= 0.0) & (z_in <= hh)
+        with np.errstate(divide='ignore'):
+            top_s = np.where(t < 0, (hh - hc) / np.where(t < 0, t, -1.0), np.inf)
+        top = (hh > 0) & (t < 0) & (z_in > hh) & (z_out <= hh)
+        cand = np.where(front, si, np.where(top, top_s, np.inf))
+    s_hit = cand.min(axis=2)
+    slope = rays.slope
+    with np.errstate(divide='ignore'):
+        floor = np.where(slope < 0, -hc / np.where(slope < 0, slope, -1.0), np.inf)
+    s_hit = np.minimum(s_hit, floor)
+    depth = s_hit / rays.horiz
+    depth[~np.isfinite(depth) | (depth > renderer.model.max_depth)] = 0.0
+    return depth
+
+
+
+def reference_kinect_measure(depth: np.ndarray, model: KinectModel, rng: np.random.Generator
+                   ) -> np.ndarray:
+    """The original Kinect model (float64 NumPy throughout), kept as the reference."""
     z = np.asarray(depth, dtype=np.float64)
     valid = z > 0.0
     if model.edge_jump > 0.0:

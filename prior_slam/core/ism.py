@@ -23,13 +23,18 @@ import numpy as np
 
 from prior_slam.core.grid import LOG_ODDS_CLAMP, GridSpec, expit
 from prior_slam.core.scan import Scan
-from prior_slam.errors import ConfigError
+from prior_slam.errors import ConfigError, ScanError
 
 # sensor model -> (p_free, p_hit) in the thesis's P(empty) convention
 SENSOR_MODELS: dict[str, tuple[float, float]] = {
     'accurate': (0.9, 0.1), 'weak': (0.8, 0.2), 'thesis_exact': (0.9, 0.1)}
 UPDATE_RULES = ('bayes', 'literal')
 SAMPLES_PER_CELL = 2
+# Bounds that keep one hostile scan or pose (range_max 1e6 m, a pose 1e7 m away) from asking
+# for gigabytes: a map larger than MAX_MAP_CELLS (500 m x 500 m at 5 cm) or a scan needing more
+# than MAX_SCAN_SAMPLES beam samples is refused with a ScanError instead.
+MAX_MAP_CELLS = 100_000_000
+MAX_SCAN_SAMPLES = 50_000_000
 
 
 def check_choice(value: str, choices: tuple[str, ...] | list[str] | dict, name: str) -> str:
@@ -74,6 +79,7 @@ def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: 
     # free samples: d = (k + 0.5) step for d < length
     n_free = np.floor(lengths / step - 0.5).astype(np.int64) + 1
     n_free = np.maximum(n_free, 0)
+    _check_samples(int(n_free.sum()), lengths, max_range)
     beam = np.repeat(np.arange(len(angles)), n_free)
     start = np.cumsum(n_free) - n_free
     k = np.arange(beam.size) - np.repeat(start, n_free)
@@ -92,6 +98,7 @@ def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: 
     hcol = np.repeat(ecol[hb], SAMPLES_PER_CELL)
     if sensor_model == 'thesis_exact' and hb.size:
         n_b = np.maximum(np.floor((max_range - lengths[hb]) / step).astype(np.int64), 0)
+        _check_samples(int(n_b.sum()), lengths, max_range)
         bb = np.repeat(hb, n_b)
         st = np.cumsum(n_b) - n_b
         kk = np.arange(bb.size) - np.repeat(st, n_b) + 1
@@ -119,6 +126,14 @@ def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: 
     return obs // w + r0, obs % w + c0, delta
 
 
+def _check_samples(total: int, lengths: np.ndarray, max_range: float) -> None:
+    if total > MAX_SCAN_SAMPLES:
+        longest = float(np.max(lengths)) if len(lengths) else 0.0
+        msg = (f'scan needs {total} beam samples (more than {MAX_SCAN_SAMPLES}): usable range '
+               f'{max_range!r} m, longest beam {longest!r} m; set max_laser_range')
+        raise ScanError(msg)
+
+
 def grown_spec(spec: GridSpec, row_min: int, row_max: int, col_min: int, col_max: int,
                chunk: int, margin: int = 0) -> tuple[GridSpec, int, int]:
     """A spec on the same cell lattice holding cells [row_min..row_max] x [col_min..col_max].
@@ -139,6 +154,11 @@ def grown_spec(spec: GridSpec, row_min: int, row_max: int, col_min: int, col_max
     lo_c = min(0, (col_min // chunk) * chunk)
     hi_r = max(spec.height, -(-(row_max + 1) // chunk) * chunk)
     hi_c = max(spec.width, -(-(col_max + 1) // chunk) * chunk)
+    if (hi_r - lo_r) * (hi_c - lo_c) > MAX_MAP_CELLS:
+        msg = (f'the map would grow to {hi_c - lo_c} x {hi_r - lo_r} cells (more than '
+               f'{MAX_MAP_CELLS}) to hold cells rows {row_min}..{row_max}, cols '
+               f'{col_min}..{col_max}: a pose or range this far out is refused')
+        raise ScanError(msg)
     new = GridSpec(spec.resolution, int(hi_c - lo_c), int(hi_r - lo_r),
                    spec.origin_x + lo_c * spec.resolution, spec.origin_y + lo_r * spec.resolution)
     return new, int(-lo_r), int(-lo_c)

@@ -105,6 +105,9 @@ class GridSpec:
         return (row >= 0) & (row < self.height) & (col >= 0) & (col < self.width)
 
 
+CAST_RAYS_MAX_SAMPLES = 10_000_000  # bounds the memory one call may take (about 400 MB)
+
+
 def cast_rays(occupied: np.ndarray, spec: GridSpec, x: float, y: float, angles: np.ndarray,
               max_range: float, step: float | None = None) -> np.ndarray:
     """Range from (x, y) along each world angle to the first occupied cell (vectorised march).
@@ -118,7 +121,22 @@ def cast_rays(occupied: np.ndarray, spec: GridSpec, x: float, y: float, angles: 
         raise ConfigError(msg)
     step = spec.resolution / 4.0 if step is None else step
     angles = np.asarray(angles, dtype=np.float64)
+    for name, v in (('x', x), ('y', y), ('max_range', max_range), ('step', step)):
+        if not math.isfinite(v):
+            msg = f'cast_rays {name} must be finite, got {v!r}'
+            raise ConfigError(msg)
+    if not (max_range > 0 and step > 0):
+        msg = f'cast_rays max_range and step must be > 0, got {max_range!r}, {step!r}'
+        raise ConfigError(msg)
+    if not np.isfinite(angles).all():
+        raise ConfigError('cast_rays angles must be finite')
+    if max(angles.size, 1) * (max_range / step) > CAST_RAYS_MAX_SAMPLES:
+        msg = (f'cast_rays would take {angles.size} x {max_range / step:.0f} samples (more '
+               f'than {CAST_RAYS_MAX_SAMPLES}): max_range {max_range!r} m is too long')
+        raise ConfigError(msg)
     dists = np.arange(step, max_range + step * 0.5, step)
+    if angles.size == 0 or dists.size == 0:
+        return np.full(angles.size, np.inf)
     xs = x + np.cos(angles)[:, None] * dists[None, :]
     ys = y + np.sin(angles)[:, None] * dists[None, :]
     row, col = spec.world_to_cell(xs, ys)

@@ -112,7 +112,12 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
     from prior_slam.errors import PriorSlamError
 
     ensure_localhost_discovery()
-    rclpy.init(args=list(sys.argv if args is None else args))
+    try:
+        rclpy.init(args=list(sys.argv if args is None else args))
+    except _rcl_error() as err:  # a missing or malformed --params-file, a bad --ros-args
+        name = sys.argv[0].rsplit('/', 1)[-1] or 'node'
+        print(f'{name}: error: {rcl_reason(err)}', file=sys.stderr)
+        return 2
     node = None
     code = 0
     try:
@@ -136,3 +141,15 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _rcl_error() -> type[Exception]:
+    from rclpy.impl.implementation_singleton import rclpy_implementation
+
+    return rclpy_implementation.RCLError  # type: ignore[no-any-return]
+
+
+def rcl_reason(err: Exception) -> str:
+    """rcl's error text without its C source locations (', at /project/src/parse.c:782')."""
+    text = str(err).splitlines()[0] if str(err) else type(err).__name__
+    return text.split(', at /', 1)[0]

@@ -130,7 +130,14 @@ class KinectModel:
 
 
 class _PixelRays:
-    """Per-pixel ray geometry of a camera on a mount (computed once per camera)."""
+    """Per-pixel ray geometry of a camera on a mount (computed once per camera).
+
+    The fan of 2-D rays is the reference's (one per column for a level camera, a quarter of a
+    pixel apart for a tilted one), so the two renderers agree to the last bit. Per fan ray it
+    also keeps the steepest upward slope and the longest horizontal reach of its pixels, so a
+    trace can stop a ray at the first run every one of its pixels meets, and as soon as every
+    pixel is past the floor or beyond the maximum depth.
+    """
 
     def __init__(self, model: KinectModel, mount: Mount) -> None:
         u = (np.arange(model.width, dtype=np.float64) - model.cx) / model.fx
@@ -146,75 +153,165 @@ class _PixelRays:
         self.horiz = np.hypot(fwd, left)               # horizontal length per unit depth
         self.slope = up / self.horiz                   # rise per metre of horizontal travel
         az = np.arctan2(left, fwd)                     # bearing in the robot frame
-        if abs(mount.tilt) < 1e-12:
+        self.level = abs(mount.tilt) < 1e-12
+        if self.level:
             self.fan = az[0].copy()                    # one exact azimuth per column
-            self.index = np.broadcast_to(np.arange(model.width), az.shape)
+            index = np.broadcast_to(np.arange(model.width), az.shape)
         else:
             step = 0.25 / max(model.fx, 1.0)
             lo, hi = float(az.min()), float(az.max())
             n = int(math.ceil((hi - lo) / step)) + 1
             self.fan = lo + step * np.arange(n)
-            self.index = np.clip(np.rint((az - lo) / step).astype(np.int64), 0, n - 1)
+            index = np.clip(np.rint((az - lo) / step).astype(np.int64), 0, n - 1)
+        self.index = index
         self.max_horiz = float(self.horiz.max())
+        n_fan = len(self.fan)
+        flat = np.ascontiguousarray(index).ravel()
+        self.flat_index = flat
+        self.flat_slope = self.slope.ravel()
+        self.flat_down = self.flat_slope < 0
+        # Steepest rise and longest reach per unit depth among each fan ray's pixels (fan rays
+        # no pixel uses get -inf and 0: they stop at once).
+        self.fan_up = np.full(n_fan, -np.inf)
+        np.maximum.at(self.fan_up, flat, self.flat_slope)
+        self.fan_horiz = np.zeros(n_fan)
+        np.maximum.at(self.fan_horiz, flat, self.horiz.ravel())
+        self.used = np.zeros(n_fan, dtype=bool)
+        self.used[flat] = True
+        hc = mount.height
+        with np.errstate(divide='ignore'):
+            floor = np.where(self.slope < 0, -hc / np.where(self.slope < 0, self.slope, -1.0),
+                             np.inf)
+        self.floor_s = floor                           # horizontal distance to the floor
+        # Where every pixel of a fan ray that looks down meets the floor (or +inf).
+        self.fan_floor = np.where(self.fan_up < 0, -hc / np.where(self.fan_up < 0,
+                                                                  self.fan_up, -1.0), np.inf)
+        self.depth_floor = np.where(np.isfinite(floor), floor / self.horiz, 0.0)
+        self.depth_floor[self.depth_floor > model.max_depth] = 0.0
+
+
+def _grid_exit(gx: float, gy: float, dx: np.ndarray, dy: np.ndarray, width: int, height: int
+               ) -> np.ndarray:
+    """Distance (cells) along each ray from (gx, gy) to where it leaves the grid for good."""
+    out = np.full(dx.shape, np.inf)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        for g, d, n in ((gx, dx, width), (gy, dy, height)):
+            far = np.where(d > 0, (n - g) / d, np.where(d < 0, -g / d, np.inf))
+            out = np.minimum(out, far)
+    return np.maximum(out, 0.0)
 
 
 def trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float, angles: np.ndarray,
-               max_range: float, max_runs: int = MAX_RUNS
+               max_range: float | np.ndarray, max_runs: int | None = None,
+               opaque_from: np.ndarray | None = None, chunk_cells: int = 96
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Obstacle runs along 2-D rays through a height field (exact cell traversal).
 
-    Returns (s_in, s_out, h), each (len(angles), max_runs): the distances (m) where each ray
-    enters and leaves the k-th run of equal non-zero height, and that height (0 = no run).
-    Cells outside the grid are free.
+    Returns (s_in, s_out, h), each (len(angles), K): the distances (m) where each ray enters
+    and leaves the k-th run of equal non-zero height, and that height (0 = no run); K is the
+    largest number of runs a ray has (at least 1), or ``max_runs``. Cells outside the grid are
+    free. ``max_range`` is one distance or one per ray.
+
+    The rays are traced in chunks of ``chunk_cells`` cells along their length (the crossings
+    of one chunk computed and sorted at once, as :func:`reference_trace_runs` does for the
+    whole ray), and a ray stops where it leaves the grid, at ``max_range``, and, when
+    ``opaque_from`` (a (len(angles), 2) array of (rise per metre, height at 0 m)) is given, at
+    the first run at least as tall as ``height0 + rise * s_in``: the run every pixel of that
+    ray meets, so nothing behind it can be seen. Runs are the same as the reference's (a run
+    that spans a chunk boundary is continued, not split).
     """
     res = spec.resolution
+    n_rays = len(angles)
     gx, gy = (x - spec.origin_x) / res, (y - spec.origin_y) / res
-    reach = max_range / res
     dx, dy = np.cos(angles), np.sin(angles)
-    n = int(math.ceil(reach)) + 2
-    k = np.arange(1, n + 1, dtype=np.float64)
-
-    def crossings(g: float, d: np.ndarray) -> np.ndarray:
-        """Distances (in cells) to the grid lines a ray crosses along one axis."""
-        fl = math.floor(g)
-        first = np.where(d > 0, fl + 1.0 - g, 1.0 if g == fl else g - fl)
-        with np.errstate(divide='ignore'):
-            out = (first[:, None] + (k[None, :] - 1.0)) / np.abs(d)[:, None]
-        out[np.abs(d) < 1e-12] = np.inf
-        return out
-
-    s = np.concatenate([np.zeros((len(angles), 1)), crossings(gx, dx), crossings(gy, dy)],
-                       axis=1)
-    s.sort(axis=1)
-    s = np.minimum(s, reach)
-    mid = 0.5 * (s[:, :-1] + s[:, 1:])
-    col = np.floor(gx + mid * dx[:, None]).astype(np.int64)
-    row = np.floor(gy + mid * dy[:, None]).astype(np.int64)
-    inside = (row >= 0) & (row < spec.height) & (col >= 0) & (col < spec.width)
-    h = np.zeros(mid.shape, dtype=np.float32)
-    h[inside] = height[row[inside], col[inside]]
-    # A zero-length segment (a ray through a cell corner) belongs to no cell: it takes the
-    # height of the segment before it, so it neither splits a run nor invents one.
-    zero = s[:, 1:] <= s[:, :-1]
-    zr, zc = np.nonzero(zero[:, 1:])
-    h[zr, zc + 1] = h[zr, zc]
-    h[:, 0] = np.where(zero[:, 0], 0.0, h[:, 0])
-    h[s[:, :-1] >= reach] = 0.0
-    prev = np.concatenate([np.zeros((len(angles), 1), dtype=np.float32), h[:, :-1]], axis=1)
-    nxt = np.concatenate([h[:, 1:], np.zeros((len(angles), 1), dtype=np.float32)], axis=1)
-    starts = (h > 0) & (h != prev)
-    ends = (h > 0) & (h != nxt)
-    s_in = np.full((len(angles), max_runs), np.inf)
-    s_out = np.full((len(angles), max_runs), np.inf)
-    hh = np.zeros((len(angles), max_runs), dtype=np.float64)
-    for flags, target, offset in ((starts, s_in, 0), (ends, s_out, 1)):
-        rank = np.cumsum(flags, axis=1) - 1
-        keep = flags & (rank < max_runs)
-        r_idx, c_idx = np.nonzero(keep)
-        target[r_idx, rank[r_idx, c_idx]] = s[r_idx, c_idx + offset] * res
-        if offset == 0:
-            hh[r_idx, rank[r_idx, c_idx]] = h[r_idx, c_idx]
-    return s_in, s_out, hh
+    reach = np.broadcast_to(np.asarray(max_range, dtype=np.float64) / res, (n_rays,)).copy()
+    reach = np.minimum(reach, _grid_exit(gx, gy, dx, dy, spec.width, spec.height) + 1.0)
+    adx, ady = np.abs(dx), np.abs(dy)
+    fx_, fy_ = math.floor(gx), math.floor(gy)
+    first_x = np.where(dx > 0, fx_ + 1.0 - gx, 1.0 if gx == fx_ else gx - fx_)
+    first_y = np.where(dy > 0, fy_ + 1.0 - gy, 1.0 if gy == fy_ else gy - fy_)
+    cap = 8
+    s_in = np.full((n_rays, cap), np.inf)
+    s_out = np.full((n_rays, cap), np.inf)
+    hh = np.zeros((n_rays, cap), dtype=np.float64)
+    count = np.zeros(n_rays, dtype=np.int64)
+    h_prev = np.zeros(n_rays, dtype=np.float32)
+    active = np.flatnonzero(reach > 0)
+    start = np.zeros(n_rays)
+    step = np.arange(chunk_cells + 2, dtype=np.float64)
+    while active.size:
+        s0 = start[active]
+        s1 = np.minimum(s0 + chunk_cells, reach[active])
+        parts = [s0[:, None]]
+        for first, ad in ((first_x[active], adx[active]), (first_y[active], ady[active])):
+            with np.errstate(divide='ignore', invalid='ignore'):
+                k0 = np.maximum(np.ceil(s0 * ad - first), 0.0)
+                cr = (first[:, None] + (k0[:, None] + step[None, :])) / ad[:, None]
+            cr[ad < 1e-12] = np.inf
+            parts.append(cr)
+        s = np.concatenate(parts, axis=1)
+        s.sort(axis=1)
+        s = np.minimum(s, s1[:, None])
+        m = len(active)
+        dxa, dya = dx[active], dy[active]
+        mid = 0.5 * (s[:, :-1] + s[:, 1:])
+        col = np.floor(gx + mid * dxa[:, None]).astype(np.int64)
+        row = np.floor(gy + mid * dya[:, None]).astype(np.int64)
+        inside = (row >= 0) & (row < spec.height) & (col >= 0) & (col < spec.width)
+        h = np.zeros(mid.shape, dtype=np.float32)
+        h[inside] = height[row[inside], col[inside]]
+        zero = s[:, 1:] <= s[:, :-1]
+        zr, zc = np.nonzero(zero[:, 1:])
+        h[zr, zc + 1] = h[zr, zc]
+        hp = h_prev[active]
+        h[:, 0] = np.where(zero[:, 0], hp, h[:, 0])
+        tail = s[:, :-1] >= s1[:, None]
+        h[tail] = 0.0
+        prev = np.concatenate([hp[:, None], h[:, :-1]], axis=1)
+        nxt = np.concatenate([h[:, 1:], np.zeros((m, 1), dtype=np.float32)], axis=1)
+        starts = (h > 0) & (h != prev)
+        ends = (h > 0) & (h != nxt)
+        cont = (hp > 0) & (h[:, 0] == hp)            # a run goes on from the last chunk
+        base = count[active]
+        rank_s = np.cumsum(starts, axis=1) - 1
+        rank_e = np.cumsum(ends, axis=1) - 1 - cont[:, None]
+        n_new = rank_s[:, -1] + 1
+        need = int((base + n_new).max(initial=0))
+        if need > cap:
+            grow = max(need, 2 * cap) - cap
+            s_in = np.concatenate([s_in, np.full((n_rays, grow), np.inf)], axis=1)
+            s_out = np.concatenate([s_out, np.full((n_rays, grow), np.inf)], axis=1)
+            hh = np.concatenate([hh, np.zeros((n_rays, grow))], axis=1)
+            cap += grow
+        r_idx, c_idx = np.nonzero(starts)
+        rays = active[r_idx]
+        slot = base[r_idx] + rank_s[r_idx, c_idx]
+        s_in[rays, slot] = s[r_idx, c_idx] * res
+        hh[rays, slot] = h[r_idx, c_idx]
+        r_idx, c_idx = np.nonzero(ends)
+        s_out[active[r_idx], base[r_idx] + rank_e[r_idx, c_idx]] = s[r_idx, c_idx + 1] * res
+        count[active] = base + n_new
+        last = np.maximum((~tail).sum(axis=1) - 1, 0)
+        h_prev[active] = h[np.arange(m), last]
+        done = s1 >= reach[active]
+        if opaque_from is not None and len(rays):
+            rise, h0 = opaque_from[rays, 0], opaque_from[rays, 1]
+            with np.errstate(invalid='ignore'):
+                opaque = hh[rays, slot] >= h0 + rise * s_in[rays, slot]
+            closed = np.zeros(n_rays, dtype=bool)
+            closed[rays[opaque]] = True
+            done |= closed[active]
+        start[active] = s1
+        active = active[~done]
+    k = max(1, int(count.max(initial=0)))
+    if max_runs is not None:
+        k = max_runs
+        if k > cap:
+            extra = k - cap
+            s_in = np.concatenate([s_in, np.full((n_rays, extra), np.inf)], axis=1)
+            s_out = np.concatenate([s_out, np.full((n_rays, extra), np.inf)], axis=1)
+            hh = np.concatenate([hh, np.zeros((n_rays, extra))], axis=1)
+    return s_in[:, :k], s_out[:, :k], hh[:, :k]
 
 
 class DepthRenderer:
@@ -227,6 +324,13 @@ class DepthRenderer:
         self.mount = mount or Mount()
         self._rays = _PixelRays(self.model, self.mount)
         self._fan: _FanRays | None = None
+        rays = self._rays
+        self._opaque = np.stack([rays.fan_up, np.full(len(rays.fan), self.mount.height)],
+                                axis=1)
+        self._reach = np.minimum(
+            self.model.max_depth * rays.fan_horiz + self.world.spec.resolution,
+            rays.fan_floor + 2.0 * self.world.spec.resolution)
+        self._reach[~rays.used] = 0.0
 
     def _fan_rays(self) -> _FanRays:
         if self._fan is None:
@@ -239,30 +343,41 @@ class DepthRenderer:
         return x + c * self.mount.x - s * self.mount.y, y + s * self.mount.x + c * self.mount.y
 
     def render(self, pose: tuple[float, float, float]) -> np.ndarray:
-        """Exact depth along the optical axis (float64 metres, 0 where nothing within range)."""
+        """Exact depth along the optical axis (float64 metres, 0 where nothing within range).
+
+        The same geometry as :func:`reference_render`, in float64 with the same expressions
+        (so the same bits): the fan rays are traced once each, stopping at the first run all
+        their pixels meet, and each pixel then tests only the runs its ray has, pixels of rays
+        with fewer runs dropping out run by run.
+        """
         rays = self._rays
         cam_x, cam_y = self.camera_position(pose)
-        reach = self.model.max_depth * rays.max_horiz + self.world.spec.resolution
         s_in, s_out, h = trace_runs(self.world.height, self.world.spec, cam_x, cam_y,
-                                    pose[2] + rays.fan, reach)
+                                    pose[2] + rays.fan, self._reach, opaque_from=self._opaque)
         hc = self.mount.height
-        t = rays.slope[..., None]                       # (H, W, 1)
-        idx = rays.index
-        si, so, hh = s_in[idx], s_out[idx], h[idx]      # (H, W, K)
-        with np.errstate(invalid='ignore', over='ignore'):
-            z_in = hc + t * si
-            z_out = hc + t * so
-            front = (hh > 0) & (z_in >= 0.0) & (z_in <= hh)
-            with np.errstate(divide='ignore'):
-                top_s = np.where(t < 0, (hh - hc) / np.where(t < 0, t, -1.0), np.inf)
-            top = (hh > 0) & (t < 0) & (z_in > hh) & (z_out <= hh)
-            cand = np.where(front, si, np.where(top, top_s, np.inf))
-        s_hit = cand.min(axis=2)
-        slope = rays.slope
-        with np.errstate(divide='ignore'):
-            floor = np.where(slope < 0, -hc / np.where(slope < 0, slope, -1.0), np.inf)
-        s_hit = np.minimum(s_hit, floor)
-        depth = s_hit / rays.horiz
+        n_runs = (h > 0).sum(axis=1)
+        s_hit = rays.floor_s.ravel().copy()
+        fi, t, down = rays.flat_index, rays.flat_slope, rays.flat_down
+        pix = None                                     # None: every pixel
+        for k in range(int(n_runs.max(initial=0))):
+            if k > 0:                                  # only pixels whose ray has run k
+                keep = n_runs[fi] > k
+                pix = np.flatnonzero(keep) if pix is None else pix[keep]
+                fi, t, down = fi[keep], t[keep], down[keep]
+            si, so, hh = s_in[fi, k], s_out[fi, k], h[fi, k]
+            with np.errstate(invalid='ignore', over='ignore'):
+                z_in = hc + t * si
+                z_out = hc + t * so
+                front = (z_in >= 0.0) & (z_in <= hh)
+                top = down & (z_in > hh) & (z_out <= hh)
+                cand = np.where(front, si, np.inf)
+                if top.any():
+                    cand[top] = (hh[top] - hc) / t[top]
+            if pix is None:
+                np.minimum(s_hit, cand, out=s_hit)
+            else:
+                s_hit[pix] = np.minimum(s_hit[pix], cand)
+        depth = s_hit.reshape(rays.slope.shape) / rays.horiz
         depth[~np.isfinite(depth) | (depth > self.model.max_depth)] = 0.0
         return depth
 
@@ -270,12 +385,15 @@ class DepthRenderer:
                           max_range: float) -> np.ndarray:
         """Ranges of an ideal planar laser at the camera's position and height (m, +inf none).
 
-        The beam is level at the camera height: it hits the first obstacle taller than that.
+        The beam is level at the camera height: it hits the first obstacle taller than that
+        (every run before it counts, however many there are).
         """
         cam_x, cam_y = self.camera_position(pose)
+        angles = np.asarray(angles, dtype=np.float64)
+        level = np.stack([np.zeros(len(angles)), np.full(len(angles), self.mount.height)],
+                         axis=1)
         s_in, _s_out, h = trace_runs(self.world.height, self.world.spec, cam_x, cam_y,
-                                     pose[2] + np.asarray(angles), max_range + 0.01,
-                                     max_runs=MAX_RUNS)
+                                     pose[2] + angles, max_range + 0.01, opaque_from=level)
         tall = h >= self.mount.height
         r = np.where(tall, s_in, np.inf).min(axis=1)
         r[r > max_range] = np.inf

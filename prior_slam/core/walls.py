@@ -141,7 +141,9 @@ def _px(metres: float, res: float, minimum: int = 1) -> int:
 
 
 def _square(n: int) -> np.ndarray:
-    return np.ones((max(1, n), max(1, n)), dtype=np.uint8)
+    """An odd-sided square kernel (even kernels shift OpenCV's opening by a pixel)."""
+    n = max(1, n) | 1
+    return np.ones((n, n), dtype=np.uint8)
 
 
 def _fill_enclosed_thin(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
@@ -154,9 +156,28 @@ def _fill_enclosed_thin(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndar
     dist = cv2.distanceTransform(paper, cv2.DIST_L2, 3)
     wide = dist > 0.5 * cfg.max_wall_thickness / res + 1.0
     bad = np.bincount(labels[wide], minlength=n) > 0
+    # A gap against a wall already drawn solid (between it and a dimension line, a door leaf
+    # or a cupboard) is not the inside of an outlined wall.
+    lo = max(2, int(math.floor(cfg.opening_fraction * cfg.min_wall_thickness / res)))
+    thick = cv2.morphologyEx(ink.view(np.uint8), cv2.MORPH_OPEN, _square(lo))
+    if thick.any():
+        touch = cv2.dilate(thick, _square(3)).view(bool) & ~ink
+        bad |= np.bincount(labels[touch], minlength=n) > 0
     bad[0] = True                                     # label 0 is ink
     border = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
     bad[border] = True                                # the paper around the drawing
+    # What is left is thin. Keep the long ones (the inside of an outlined wall) and the small
+    # cells of a hatching; a compact pocket (between a door leaf, its arc and a dimension line)
+    # is not a wall.
+    cand = ~bad[labels]
+    lab = labels[cand]
+    maxd = np.zeros(n, dtype=np.float64)
+    np.maximum.at(maxd, lab, dist[cand])
+    area = np.bincount(lab, minlength=n).astype(np.float64)
+    width = 2.0 * maxd + 1.0
+    hatch_cell = width <= cfg.min_wall_thickness / res
+    long_thin = area >= 2.0 * width * width
+    bad |= ~(hatch_cell | long_thin)
     return ~bad[labels]
 
 
@@ -170,16 +191,30 @@ def _fill_parallel_pairs(ink: np.ndarray, res: float, cfg: WallConfig) -> np.nda
     lo = max(2, int(math.floor(cfg.opening_fraction * cfg.min_wall_thickness / res)))
     hi = int(math.ceil(cfg.max_wall_thickness / res)) + 2
     run = _px(cfg.min_wall_length, res, 3)
+    # Only thin strokes bound an outline wall: a wall already drawn solid next to a parallel
+    # dimension line or furniture edge is not the other half of a double line.
     u8 = ink.view(np.uint8)
-    out = np.zeros(ink.shape, dtype=bool)
+    u8 = cv2.subtract(u8, cv2.morphologyEx(u8, cv2.MORPH_OPEN, _square(lo)))
+    # Pad with paper so the closings do not fill against the picture's edge.
+    pad = hi + run
+    u8 = cv2.copyMakeBorder(u8, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    out = np.zeros(u8.shape, dtype=bool)
     for across, along in (((1, hi), (run, 1)), ((hi, 1), (1, run))):
         lo_k = (1, lo) if across[0] == 1 else (lo, 1)
-        wide = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, np.ones(across[::-1], np.uint8))
-        thin = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, np.ones(lo_k[::-1], np.uint8))
+        wide = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, np.ones(tuple(v | 1 for v in across[::-1]), np.uint8))
+        thin = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, np.ones(tuple(v | 1 for v in lo_k[::-1]), np.uint8))
         cand = cv2.subtract(wide, thin)
-        cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, np.ones(along[::-1], np.uint8))
-        out |= cand.view(bool)
-    return out
+        cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, np.ones(tuple(v | 1 for v in along[::-1]), np.uint8))
+        # Two straight parallel strokes bound a rectangle; curved or slanted pairs (a door
+        # swing against its leaf, furniture) give ragged shapes.
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=4)
+        box = stats[:, cv2.CC_STAT_WIDTH] * stats[:, cv2.CC_STAT_HEIGHT]
+        bw, bh = stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]
+        keep = (stats[:, cv2.CC_STAT_AREA] >= 0.6 * box) & (
+            np.maximum(bw, bh) >= 2.5 * np.minimum(bw, bh))
+        keep[0] = False
+        out |= keep[labels]
+    return out[pad:-pad, pad:-pad]
 
 
 def _reject_wide(fill: np.ndarray, ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:

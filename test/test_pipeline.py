@@ -5,8 +5,8 @@ arena, one depth image per pose): bringup starts the three nodes and the player 
 the demo process scores every map on /map_probability live, and the saved map and trajectory
 are checked against the bag's true grid and /ground_truth.
 
-Thresholds, from measured runs of this bag at rate 2 (three runs; the online filter is not
-bit-for-bit repeatable because message timing varies):
+Thresholds, from measured runs of this bag (three at rate 2, two at rate 4; the online filter
+is not bit-for-bit repeatable because message timing varies):
 - informative prior: final F2 0.68 - 0.83, ATE in the map frame 0.12 - 0.22 m;
 - uninformative prior: final F2 0.12.
 The test asks F2 >= 0.5 with the plan's prior, at least 0.3 F2 points above the uninformative

@@ -30,6 +30,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def one_line(err: BaseException) -> str:
+    """The error's text on one line (YAML and schema parsers put newlines in theirs)."""
+    return ' '.join(str(err).split()) or type(err).__name__
+
+
 def _load(name: str):  # noqa: ANN202
     return importlib.import_module(f'prior_slam.cli.{COMMANDS[name][0]}')
 
@@ -58,10 +63,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(_load(args.command).run(args) or 0)
     except PriorSlamError as err:
-        print(f'prior-slam {args.command}: error: {err}', file=sys.stderr)
+        print(f'prior-slam {args.command}: error: {one_line(err)}', file=sys.stderr)
         return 2
     except OSError as err:
-        print(f'prior-slam {args.command}: error: {err}', file=sys.stderr)
+        print(f'prior-slam {args.command}: error: {one_line(err)}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -127,7 +127,7 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
         pass
     except (PriorSlamError, InvalidParameterValueException, ParameterException, OSError) as err:
         name = getattr(node, 'get_name', lambda: sys.argv[0].rsplit('/', 1)[-1])()
-        print(f'{name}: error: {err}', file=sys.stderr)
+        print(f'{name}: error: {" ".join(str(err).split())}', file=sys.stderr)
         code = 2
     finally:
         if node is not None:

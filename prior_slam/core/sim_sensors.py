@@ -201,9 +201,21 @@ def _grid_exit(gx: float, gy: float, dx: np.ndarray, dy: np.ndarray, width: int,
     return np.maximum(out, 0.0)
 
 
+def _ranks(r_idx: np.ndarray, m: int) -> np.ndarray:
+    """Rank of each event within its row, for events sorted by row (as np.nonzero gives)."""
+    n_per = np.bincount(r_idx, minlength=m)
+    return np.arange(len(r_idx)) - (np.cumsum(n_per) - n_per)[r_idx]
+
+
+def pad_height(height: np.ndarray) -> np.ndarray:
+    """A height field with a border of two free cells, for :func:`trace_runs`'s ``padded``."""
+    return np.pad(np.asarray(height, dtype=np.float32), 2)
+
+
 def trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float, angles: np.ndarray,
                max_range: float | np.ndarray, max_runs: int | None = None,
-               opaque_from: np.ndarray | None = None, chunk_cells: int = 96
+               opaque_from: np.ndarray | None = None, chunk_cells: int = 64,
+               padded: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Obstacle runs along 2-D rays through a height field (exact cell traversal).
 
@@ -218,14 +230,22 @@ def trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float, angles: n
     ``opaque_from`` (a (len(angles), 2) array of (rise per metre, height at 0 m)) is given, at
     the first run at least as tall as ``height0 + rise * s_in``: the run every pixel of that
     ray meets, so nothing behind it can be seen. Runs are the same as the reference's (a run
-    that spans a chunk boundary is continued, not split).
+    that spans a chunk boundary is continued, not split). ``padded`` is
+    ``pad_height(height)``, for callers that trace the same world many times.
     """
     res = spec.resolution
     n_rays = len(angles)
+    if padded is None:
+        padded = pad_height(height)
+    flat_h = padded.ravel()
+    pw = padded.shape[1]
     gx, gy = (x - spec.origin_x) / res, (y - spec.origin_y) / res
     dx, dy = np.cos(angles), np.sin(angles)
     reach = np.broadcast_to(np.asarray(max_range, dtype=np.float64) / res, (n_rays,)).copy()
     reach = np.minimum(reach, _grid_exit(gx, gy, dx, dy, spec.width, spec.height) + 1.0)
+    if not (0.0 <= gx <= spec.width and 0.0 <= gy <= spec.height):
+        # Far outside the grid: the ray may cross it later; trace the plain way.
+        return _trace_outside(height, spec, x, y, angles, max_range, max_runs)
     adx, ady = np.abs(dx), np.abs(dy)
     fx_, fy_ = math.floor(gx), math.floor(gy)
     first_x = np.where(dx > 0, fx_ + 1.0 - gx, 1.0 if gx == fx_ else gx - fx_)
@@ -240,26 +260,37 @@ def trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float, angles: n
     start = np.zeros(n_rays)
     step = np.arange(chunk_cells + 2, dtype=np.float64)
     while active.size:
+        m = len(active)
         s0 = start[active]
         s1 = np.minimum(s0 + chunk_cells, reach[active])
-        parts = [s0[:, None]]
-        for first, ad in ((first_x[active], adx[active]), (first_y[active], ady[active])):
+        dxa, dya = dx[active], dy[active]
+        axes = ((first_x[active], adx[active]), (first_y[active], ady[active]))
+        # Crossings per axis in a chunk: at most chunk * |d| + 1 (one more for rounding).
+        widths = [min(len(step), int(math.ceil(chunk_cells * float(ad.max()))) + 2)
+                  for _f, ad in axes]
+        s = np.empty((m, 1 + sum(widths)))
+        s[:, 0] = s0
+        col0 = 1
+        for (first, ad), n_step in zip(axes, widths):
             with np.errstate(divide='ignore', invalid='ignore'):
                 k0 = np.maximum(np.ceil(s0 * ad - first), 0.0)
-                cr = (first[:, None] + (k0[:, None] + step[None, :])) / ad[:, None]
+                cr = s[:, col0:col0 + n_step]
+                np.divide(first[:, None] + (k0[:, None] + step[None, :n_step]), ad[:, None],
+                          out=cr)
             cr[ad < 1e-12] = np.inf
-            parts.append(cr)
-        s = np.concatenate(parts, axis=1)
+            col0 += n_step
         s.sort(axis=1)
-        s = np.minimum(s, s1[:, None])
-        m = len(active)
-        dxa, dya = dx[active], dy[active]
-        mid = 0.5 * (s[:, :-1] + s[:, 1:])
-        col = np.floor(gx + mid * dxa[:, None]).astype(np.int64)
-        row = np.floor(gy + mid * dya[:, None]).astype(np.int64)
-        inside = (row >= 0) & (row < spec.height) & (col >= 0) & (col < spec.width)
-        h = np.zeros(mid.shape, dtype=np.float32)
-        h[inside] = height[row[inside], col[inside]]
+        np.minimum(s, s1[:, None], out=s)
+        mid = s[:, :-1] + s[:, 1:]
+        mid *= 0.5
+        # Cells (in the padded grid: the border keeps every index inside).
+        cf = np.floor(gx + mid * dxa[:, None])
+        rf = np.floor(gy + mid * dya[:, None])
+        rf += 2.0
+        rf *= pw
+        cf += 2.0
+        rf += cf
+        h = flat_h.take(rf.astype(np.intp))
         zero = s[:, 1:] <= s[:, :-1]
         zr, zc = np.nonzero(zero[:, 1:])
         h[zr, zc + 1] = h[zr, zc]
@@ -267,15 +298,20 @@ def trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float, angles: n
         h[:, 0] = np.where(zero[:, 0], hp, h[:, 0])
         tail = s[:, :-1] >= s1[:, None]
         h[tail] = 0.0
-        prev = np.concatenate([hp[:, None], h[:, :-1]], axis=1)
-        nxt = np.concatenate([h[:, 1:], np.zeros((m, 1), dtype=np.float32)], axis=1)
-        starts = (h > 0) & (h != prev)
-        ends = (h > 0) & (h != nxt)
+        pos = h > 0
+        change = h[:, 1:] != h[:, :-1]
+        starts = np.empty(h.shape, dtype=bool)
+        starts[:, 0] = h[:, 0] != hp
+        starts[:, 1:] = change
+        starts &= pos
+        ends = np.empty(h.shape, dtype=bool)
+        ends[:, :-1] = change
+        ends[:, -1] = True
+        ends &= pos
         cont = (hp > 0) & (h[:, 0] == hp)            # a run goes on from the last chunk
         base = count[active]
-        rank_s = np.cumsum(starts, axis=1) - 1
-        rank_e = np.cumsum(ends, axis=1) - 1 - cont[:, None]
-        n_new = rank_s[:, -1] + 1
+        r_s, c_s = np.nonzero(starts)
+        n_new = np.bincount(r_s, minlength=m)
         need = int((base + n_new).max(initial=0))
         if need > cap:
             grow = max(need, 2 * cap) - cap
@@ -283,15 +319,15 @@ def trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float, angles: n
             s_out = np.concatenate([s_out, np.full((n_rays, grow), np.inf)], axis=1)
             hh = np.concatenate([hh, np.zeros((n_rays, grow))], axis=1)
             cap += grow
-        r_idx, c_idx = np.nonzero(starts)
-        rays = active[r_idx]
-        slot = base[r_idx] + rank_s[r_idx, c_idx]
-        s_in[rays, slot] = s[r_idx, c_idx] * res
-        hh[rays, slot] = h[r_idx, c_idx]
-        r_idx, c_idx = np.nonzero(ends)
-        s_out[active[r_idx], base[r_idx] + rank_e[r_idx, c_idx]] = s[r_idx, c_idx + 1] * res
+        rays = active[r_s]
+        slot = base[r_s] + _ranks(r_s, m)
+        s_in[rays, slot] = s[r_s, c_s] * res
+        hh[rays, slot] = h[r_s, c_s]
+        r_e, c_e = np.nonzero(ends)
+        slot_e = base[r_e] + _ranks(r_e, m) - cont[r_e]
+        s_out[active[r_e], slot_e] = s[r_e, c_e + 1] * res
         count[active] = base + n_new
-        last = np.maximum((~tail).sum(axis=1) - 1, 0)
+        last = np.maximum(h.shape[1] - tail.sum(axis=1) - 1, 0)
         h_prev[active] = h[np.arange(m), last]
         done = s1 >= reach[active]
         if opaque_from is not None and len(rays):
@@ -314,6 +350,21 @@ def trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float, angles: n
     return s_in[:, :k], s_out[:, :k], hh[:, :k]
 
 
+def _trace_outside(height: np.ndarray, spec: GridSpec, x: float, y: float,
+                   angles: np.ndarray, max_range: float | np.ndarray, max_runs: int | None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Runs seen from a point outside the grid (the reference traversal, every run kept)."""
+    reach = float(np.max(max_range))
+    n = max(1, max_runs or 0, int(math.ceil(reach / spec.resolution)) + 2)
+    s_in, s_out, h = reference_trace_runs(height, spec, x, y, angles, reach, max_runs=n)
+    cut = np.broadcast_to(np.asarray(max_range, dtype=np.float64), (len(angles),))
+    far = s_in >= cut[:, None]
+    s_in, s_out, h = s_in.copy(), s_out.copy(), h.copy()
+    s_in[far], s_out[far], h[far] = np.inf, np.inf, 0.0
+    k = max(1, int((h > 0).sum(axis=1).max(initial=0))) if max_runs is None else max_runs
+    return s_in[:, :k], s_out[:, :k], h[:, :k]
+
+
 class DepthRenderer:
     """Renders ideal depth images (metres, 0 = nothing seen) of a world from robot poses."""
 
@@ -331,6 +382,7 @@ class DepthRenderer:
             self.model.max_depth * rays.fan_horiz + self.world.spec.resolution,
             rays.fan_floor + 2.0 * self.world.spec.resolution)
         self._reach[~rays.used] = 0.0
+        self._padded = pad_height(self.world.height)
 
     def _fan_rays(self) -> _FanRays:
         if self._fan is None:
@@ -353,7 +405,8 @@ class DepthRenderer:
         rays = self._rays
         cam_x, cam_y = self.camera_position(pose)
         s_in, s_out, h = trace_runs(self.world.height, self.world.spec, cam_x, cam_y,
-                                    pose[2] + rays.fan, self._reach, opaque_from=self._opaque)
+                                    pose[2] + rays.fan, self._reach, opaque_from=self._opaque,
+                                    padded=self._padded)
         hc = self.mount.height
         n_runs = (h > 0).sum(axis=1)
         s_hit = rays.floor_s.ravel().copy()
@@ -393,7 +446,8 @@ class DepthRenderer:
         level = np.stack([np.zeros(len(angles)), np.full(len(angles), self.mount.height)],
                          axis=1)
         s_in, _s_out, h = trace_runs(self.world.height, self.world.spec, cam_x, cam_y,
-                                     pose[2] + angles, max_range + 0.01, opaque_from=level)
+                                     pose[2] + angles, max_range + 0.01, opaque_from=level,
+                                     padded=self._padded)
         tall = h >= self.mount.height
         r = np.where(tall, s_in, np.inf).min(axis=1)
         r[r > max_range] = np.inf
@@ -402,18 +456,24 @@ class DepthRenderer:
 
 def kinect_measure(depth: np.ndarray, model: KinectModel, rng: np.random.Generator
                    ) -> np.ndarray:
-    """The uint16 millimetre image a Kinect would return for an exact ``depth`` (0 = no data)."""
+    """The uint16 millimetre image a Kinect would return for an exact ``depth`` (0 = no data).
+
+    The same random draws and float64 arithmetic as :func:`reference_kinect_measure` (so the
+    same image for the same generator state), with fewer passes over the image: edges from
+    one pair of differences per axis, and the inverse-depth steps and range limits applied in
+    place.
+    """
     z = np.asarray(depth, dtype=np.float64)
     valid = z > 0.0
     if model.edge_jump > 0.0:
+        zz = z if bool(valid.all()) else np.where(valid, z, 0.0)
         jump = np.zeros(z.shape, dtype=bool)
-        zz = np.where(valid, z, 0.0)
-        dv = np.abs(np.diff(zz, axis=0)) > model.edge_jump
-        dh = np.abs(np.diff(zz, axis=1)) > model.edge_jump
-        jump[:-1] |= dv
-        jump[1:] |= dv
-        jump[:, :-1] |= dh
-        jump[:, 1:] |= dh
+        d = np.abs(zz[1:] - zz[:-1]) > model.edge_jump
+        jump[:-1] = d
+        jump[1:] |= d
+        d = np.abs(zz[:, 1:] - zz[:, :-1]) > model.edge_jump
+        jump[:, :-1] |= d
+        jump[:, 1:] |= d
         valid &= ~jump
     noise = rng.standard_normal(z.shape)
     if model.noise_correlation > 0.0:
@@ -423,18 +483,26 @@ def kinect_measure(depth: np.ndarray, model: KinectModel, rng: np.random.Generat
                                  borderType=cv2.BORDER_REFLECT)
         noise /= max(float(noise.std()), 1e-12)
     if model.noise_base > 0.0 or model.noise_quad > 0.0:
-        z = z + (model.noise_base + model.noise_quad * z * z) * noise
+        sd = z * z
+        sd *= model.noise_quad
+        sd += model.noise_base
+        sd *= noise
+        z = z + sd
     if model.disparity_step > 0.0:
-        with np.errstate(divide='ignore'):
-            w = np.where(z > 0, 1.0 / np.where(z > 0, z, 1.0), 0.0)
-        wq = np.rint(w / model.disparity_step) * model.disparity_step
-        z = np.where(wq > 0, 1.0 / np.where(wq > 0, wq, 1.0), 0.0)
-    valid &= (z >= model.min_depth) & (z <= model.max_depth)
+        pos = z > 0
+        w = np.divide(1.0, z, out=np.zeros(z.shape), where=pos)
+        w /= model.disparity_step
+        np.rint(w, out=w)
+        w *= model.disparity_step
+        z = np.divide(1.0, w, out=np.zeros(z.shape), where=w > 0)
+    valid &= z >= model.min_depth
+    valid &= z <= model.max_depth
     if model.dropout > 0:
         valid &= rng.random(z.shape) >= model.dropout
-    mm = np.where(valid, np.rint(z * 1000.0), 0.0)
+    mm = z * 1000.0
+    np.rint(mm, out=mm)
+    mm[~valid] = 0.0
     return mm.astype(np.uint16)
-
 
 
 # -- the reference implementation (the original, slower code) ------------------------------

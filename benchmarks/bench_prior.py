@@ -1,0 +1,73 @@
+"""Prior build time for a 9600 x 6800 px floor plan (target: under 5 s on this machine).
+
+The plan is synthesised (outlined and filled walls, doors, text, furniture at 5 mm per pixel,
+48 m x 34 m) so the benchmark runs anywhere; with --plan a real plan YAML is timed instead.
+Prints the build time of each stage, the total, the pixel throughput and, as a baseline in the
+same run, the as_is prior (binarise + rasterise only), so the ratio shows the extraction's cost.
+
+    .venv/bin/python benchmarks/bench_prior.py [--plan PLAN.yaml] [--repeat 3]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import cv2
+import numpy as np
+
+from prior_slam.core.prior import PriorConfig, build_prior
+from prior_slam.io.plan import FloorPlan, image_to_ink, load_plan
+
+
+def synthetic_plan(width: int = 9600, height: int = 6800, res: float = 0.005,
+                   seed: int = 0) -> FloorPlan:
+    rng = np.random.default_rng(seed)
+    img = np.full((height, width, 3), 255, np.uint8)
+    t = int(0.2 / res)
+    cv2.rectangle(img, (100, 100), (width - 100, height - 100), (0, 0, 0), t)
+    for x in range(1200, width - 200, 1600):                 # outlined partitions, 12 cm
+        cv2.rectangle(img, (x, 100), (x + 24, height - 100), (40, 160, 40), 2)
+        for y in range(700, height - 200, 1800):              # doorways with leaf and arc
+            img[y:y + 180, x - 2:x + 27] = 255
+            cv2.line(img, (x, y), (x - 180, y), (0, 0, 0), 2)
+            cv2.ellipse(img, (x, y), (180, 180), 0, 90, 180, (0, 0, 0), 1)
+    for _ in range(300):                                      # text and furniture
+        x, y = int(rng.integers(300, width - 600)), int(rng.integers(300, height - 300))
+        if rng.random() < 0.5:
+            cv2.putText(img, 'ROOM 12', (x, y), cv2.FONT_HERSHEY_SIMPLEX, 2.0, (0, 0, 0), 3)
+        else:
+            cv2.rectangle(img, (x, y), (x + 300, y + 200), (200, 0, 200), 2)
+    rgb, ink = image_to_ink(img)
+    return FloorPlan(path=None, image_path=None, rgb=rgb, ink=ink,  # type: ignore[arg-type]
+                     resolution=res, origin=(0.0, 0.0, 0.0))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--plan', default=None)
+    ap.add_argument('--repeat', type=int, default=3)
+    args = ap.parse_args(argv)
+    plan = load_plan(args.plan) if args.plan else synthetic_plan()
+    h, w = plan.shape
+    print(f'plan {w} x {h} px at {plan.resolution} m/px; best of {args.repeat} runs')
+    results = {}
+    for extraction in ('as_is', 'extracted'):
+        best = float('inf')
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            prior = build_prior(plan, PriorConfig(extraction=extraction))
+            best = min(best, time.perf_counter() - t0)
+        results[extraction] = best
+        s = prior.spec
+        print(f'{extraction:>10}: {best:6.2f} s  ({w * h / best / 1e6:6.1f} Mpx/s) -> '
+              f'{s.width} x {s.height} cells, {int(prior.walls.sum())} wall cells')
+    target = 5.0
+    ok = results['extracted'] < target
+    print(f'extracted / as_is time ratio: {results["extracted"] / results["as_is"]:.2f}')
+    print(f'target < {target} s for the extracted prior: {"met" if ok else "MISSED"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -125,6 +125,11 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        # A signal that shuts the context down while the executor takes a message makes
+        # rclpy's take raise (pybind11 "Unable to convert call argument"); that is a shutdown.
+        if rclpy.ok():
+            raise
     except (PriorSlamError, InvalidParameterValueException, ParameterException, OSError) as err:
         name = getattr(node, 'get_name', lambda: sys.argv[0].rsplit('/', 1)[-1])()
         print(f'{name}: error: {" ".join(str(err).split())}', file=sys.stderr)

@@ -345,7 +345,10 @@ class BagPlayer:
                     break
             self._wait_acked()
         except BaseException as err:  # noqa: BLE001 (reported by the node, never lost)
-            self.error = err
+            # A publish that fails because Ctrl-C / SIGTERM already shut the context down is
+            # the shutdown itself, not a playback error.
+            if self.node.context.ok():
+                self.error = err
         finally:
             done = not self._stop.is_set()
             self.finished.set()

@@ -11,7 +11,8 @@ import pytest
 from prior_slam.cli import main as cli_main
 from prior_slam.core.motion import OdometryMotionModel
 from prior_slam.core.sim_sensors import (DepthRenderer, KinectModel, Mount, OdometrySimulator,
-                                         kinect_measure)
+                                         kinect_measure, reference_kinect_measure,
+                                         reference_render, reference_trace_runs, trace_runs)
 from prior_slam.core.sim_trajectory import DriveConfig, PlanningGrid, room_points
 from prior_slam.core.sim_world import (Box, PlanFrame, World, build_world, parse_alterations)
 from prior_slam.errors import ConfigError
@@ -293,3 +294,89 @@ def test_simulate_cli_refuses_to_overwrite_and_reports_bad_options(small_bag, ca
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "'remove_wall'" in err[0] and 'a,b,c,d' in err[0]
     assert not out.exists()
+
+
+def _seeded_free_poses(world: World, n: int, seed: int) -> list[tuple[float, float, float]]:
+    """``n`` poses on free floor at least 0.25 m from anything, seeded."""
+    rng = np.random.default_rng(seed)
+    free = cv2.distanceTransform((~world.occupied).astype(np.uint8), cv2.DIST_L2, 5)
+    cells = np.argwhere(free * world.spec.resolution > 0.25)
+    picks = cells[rng.choice(len(cells), size=n, replace=False)]
+    xs, ys = world.spec.cell_to_world(picks[:, 0], picks[:, 1])
+    return [(float(x), float(y), float(a))
+            for x, y, a in zip(xs, ys, rng.uniform(-math.pi, math.pi, n))]
+
+
+@pytest.fixture(scope='module')
+def office_world() -> World:
+    """The bundled office plan with clutter: walls, doorways, boxes lower than the camera."""
+    scn = prepare(REPO / 'config' / 'plans' / 'office.yaml',
+                  SimConfig(seed=4, readings_per_pose=1, clutter=12,
+                            drive=DriveConfig(room_spin=False)))
+    return scn.world_with_clutter
+
+
+@pytest.mark.parametrize('tilt_deg', [0.0, 10.0, -6.0])
+def test_optimised_renderer_equals_the_reference_on_seeded_poses(office_world, tilt_deg) -> None:
+    model = KinectModel().ideal()
+    renderer = DepthRenderer(office_world, model, Mount(tilt=math.radians(tilt_deg)))
+    seen_box = False
+    for pose in _seeded_free_poses(office_world, 3, seed=int(abs(tilt_deg) * 10) + 11):
+        fast = renderer.render(pose)
+        ref = reference_render(renderer, pose, max_runs=12)
+        assert (ref > 0).mean() > 0.5
+        np.testing.assert_allclose(fast, ref, rtol=0.0, atol=1e-9)
+        # The original kept 6 runs per ray: it differs only where it ran out of runs and
+        # saw nothing.
+        orig = reference_render(renderer, pose)
+        differ = np.abs(fast - orig) > 1e-9
+        assert not (differ & (orig > 0)).any()
+        # Both see the same pixels, in exact geometry, after the Kinect model's mm steps.
+        np.testing.assert_array_equal(kinect_measure(fast, model, np.random.default_rng(0)),
+                                      kinect_measure(ref, model, np.random.default_rng(0)))
+        seen_box |= bool(((ref > 0) & (ref < 4.0)).any())
+    assert seen_box
+
+
+def test_trace_runs_gives_the_reference_runs_from_inside_and_outside_the_grid(
+        office_world) -> None:
+    spec = office_world.spec
+    angles = np.linspace(-math.pi, math.pi, 181)
+    for x, y in ((3.1, 2.05), (6.0, 4.0), (spec.origin_x - 1.0, 3.3), (30.0, 30.0)):
+        s_in, s_out, h = trace_runs(office_world.height, spec, x, y, angles, 6.0)
+        r_in, r_out, r_h = reference_trace_runs(office_world.height, spec, x, y, angles, 6.0,
+                                                max_runs=s_in.shape[1] + 2)
+        assert not r_h[:, s_in.shape[1]:].any()          # no run is lost
+        k = s_in.shape[1]
+        np.testing.assert_array_equal(h, r_h[:, :k])
+        np.testing.assert_allclose(s_in, r_in[:, :k], rtol=0.0, atol=1e-9)
+        # A run still open at the range ends there in both.
+        np.testing.assert_allclose(s_out, r_out[:, :k], rtol=0.0, atol=1e-9)
+    assert (h > 0).sum() == 0                            # from (30, 30) nothing is in range
+
+
+def test_trace_runs_stops_a_ray_at_the_first_run_all_its_pixels_meet(office_world) -> None:
+    spec = office_world.spec
+    angles = np.linspace(-math.pi, math.pi, 90)
+    full = trace_runs(office_world.height, spec, 6.0, 4.0, angles, 6.0)
+    # A level beam at 0.29 m stops at the first run at least that tall.
+    level = np.tile([0.0, 0.29], (len(angles), 1))
+    cut = trace_runs(office_world.height, spec, 6.0, 4.0, angles, 6.0, opaque_from=level)
+    for i in range(len(angles)):
+        runs = [k for k in range(full[2].shape[1]) if full[2][i, k] > 0]
+        tall = [k for k in runs if full[2][i, k] >= 0.29]
+        kept = runs if not tall else runs[:tall[0] + 1]
+        np.testing.assert_allclose(cut[0][i, :len(kept)], full[0][i, kept], atol=1e-12)
+        assert not cut[2][i, len(kept):].any()
+
+
+def test_kinect_measure_equals_the_reference_for_the_same_generator(office_world) -> None:
+    renderer = DepthRenderer(office_world, KinectModel().ideal(), Mount())
+    depth = renderer.render(_seeded_free_poses(office_world, 1, seed=2)[0])
+    depth[:40, :50] = -1.0                              # bad pixels count as no data
+    for model in (KinectModel(), KinectModel(dropout=0.05, noise_correlation=0.0),
+                  KinectModel().ideal()):
+        fast = kinect_measure(depth, model, np.random.default_rng(9))
+        np.testing.assert_array_equal(
+            fast, reference_kinect_measure(depth, model, np.random.default_rng(9)))
+        assert (fast[:40, :50] == 0).all() and (fast > 0).mean() > 0.3

@@ -255,6 +255,7 @@ def trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float, angles: n
     s_out = np.full((n_rays, cap), np.inf)
     hh = np.zeros((n_rays, cap), dtype=np.float64)
     count = np.zeros(n_rays, dtype=np.int64)
+    last_run = np.full(n_rays, np.iinfo(np.int64).max // 2)   # the run that hides the rest
     h_prev = np.zeros(n_rays, dtype=np.float32)
     active = np.flatnonzero(reach > 0)
     start = np.zeros(n_rays)
@@ -337,8 +338,13 @@ def trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float, angles: n
             closed = np.zeros(n_rays, dtype=bool)
             closed[rays[opaque]] = True
             done |= closed[active]
+            np.minimum.at(last_run, rays[opaque], slot[opaque])
         start[active] = s1
         active = active[~done]
+    # Runs behind the one that hides everything (found later in the same chunk) go.
+    count = np.minimum(count, last_run + 1)
+    behind = np.arange(cap)[None, :] >= count[:, None]
+    s_in[behind], s_out[behind], hh[behind] = np.inf, np.inf, 0.0
     k = max(1, int(count.max(initial=0)))
     if max_runs is not None:
         k = max_runs
@@ -595,16 +601,21 @@ def reference_trace_runs(height: np.ndarray, spec: GridSpec, x: float, y: float,
     return s_in, s_out, hh
 
 
-def reference_render(renderer: DepthRenderer, pose: tuple[float, float, float]) -> np.ndarray:
+def reference_render(renderer: DepthRenderer, pose: tuple[float, float, float],
+                     max_runs: int = MAX_RUNS) -> np.ndarray:
     """The original renderer, kept to check and time :meth:`DepthRenderer.render` against.
 
-    Every pixel gathers its fan ray's runs as (H, W, MAX_RUNS) arrays (float64).
+    Every pixel gathers its fan ray's runs as (H, W, max_runs) arrays (float64). The original
+    kept ``MAX_RUNS`` runs per ray, so a pixel whose first hit is a later run (a ray grazing a
+    rotated box's stepped edge makes many short runs) saw nothing; the optimised renderer keeps
+    every run up to the first one that hides the rest, and equals this with a larger
+    ``max_runs``.
     """
     rays = renderer._fan_rays()
     cam_x, cam_y = renderer.camera_position(pose)
     reach = renderer.model.max_depth * rays.max_horiz + renderer.world.spec.resolution
     s_in, s_out, h = reference_trace_runs(renderer.world.height, renderer.world.spec, cam_x,
-                                          cam_y, pose[2] + rays.fan, reach)
+                                          cam_y, pose[2] + rays.fan, reach, max_runs)
     hc = renderer.mount.height
     t = rays.slope[..., None]                       # (H, W, 1)
     idx = rays.index

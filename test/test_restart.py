@@ -1,0 +1,179 @@
+"""Restarting nodes: fastslam_node resumes from its last saved pose, the prior is re-latched.
+
+The nodes run as processes exactly as `prior-slam bringup` starts them (the same planned
+commands), so one of them can be killed and restarted while the others carry on.
+"""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from prior_slam.bringup import BringupChoices, bag_topics, config_dir, plan_bringup
+
+REPO = Path(__file__).resolve().parents[1]
+BAG = REPO / 'bags' / 'arena_3pp'
+
+pytestmark = [pytest.mark.dds, pytest.mark.slow]
+
+
+class Proc:
+    """One node process with its output collected line by line."""
+
+    def __init__(self, cmd: list[str]) -> None:
+        from prior_slam.player import ensure_large_data_transport
+
+        env = dict(os.environ)
+        ensure_large_data_transport(env)   # as bringup starts its nodes
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, env=env, stdin=subprocess.DEVNULL)
+        self.lines: list[str] = []
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip('\n'))
+
+    def wait_for(self, pattern: str, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if any(re.search(pattern, ln) for ln in list(self.lines)):
+                return True
+            if self.proc.poll() is not None:
+                self._t.join(2.0)
+                return any(re.search(pattern, ln) for ln in self.lines)
+            time.sleep(0.02)  # polling a condition with a timeout
+        return False
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            return self.proc.wait(timeout)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.wait()
+            self._t.join(5.0)
+
+    @property
+    def text(self) -> str:
+        return '\n'.join(self.lines)
+
+
+def _specs(out: Path, rate: float) -> dict[str, Any]:
+    specs, _ = plan_bringup(config_dir() / 'bringup.yaml',
+                            BringupChoices(bag=str(BAG), rate=rate, output_dir=str(out)),
+                            bag_topics(str(BAG)))
+    return {s.name: s for s in specs}
+
+
+@pytest.mark.skipif(not BAG.is_dir(), reason='bags/arena_3pp is not built')
+def test_fastslam_node_killed_mid_replay_resumes_mapping_from_its_last_saved_pose(
+        tmp_path: Path, ros_context: Any, spin_until: Any) -> None:
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    watcher = Node('pose_watcher', context=ros_context)
+    poses: list[Any] = []
+    watcher.create_subscription(PoseWithCovarianceStamped, '/pose', poses.append, 50)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(watcher)
+    first_out, second_out = tmp_path / 'first', tmp_path / 'second'
+    specs = _specs(first_out, rate=5.0)
+    procs: dict[str, Proc] = {}
+    try:
+        for name in ('prior_map_node', 'depth_to_scan_node', 'fastslam_node',
+                     'bag_player_node'):
+            procs[name] = Proc(specs[name].command())
+            if name == 'prior_map_node':
+                assert procs[name].wait_for(r'published prior', 60.0), procs[name].text
+        slam = procs['fastslam_node']
+        assert slam.wait_for(r'mapping started: .* with a prior', 60.0), slam.text
+        # let it map a few scans, then kill it (SIGTERM: it saves on the way out)
+        assert spin_until(ex, lambda: len(poses) >= 4, timeout=60.0), slam.text
+        assert slam.stop(signal.SIGTERM) == 0, slam.text
+        saved = yaml.safe_load((first_out / 'last_pose.yaml').read_text())
+        resume = [float(saved['x']), float(saved['y']), float(saved['yaw'])]
+        first_rows = np.loadtxt(first_out / 'trajectory.tum', ndmin=2)
+
+        spec = specs['fastslam_node']
+        spec.parameters = {**spec.parameters, 'initial_pose': resume,
+                           'output_dir': str(second_out)}
+        again = procs['fastslam_node'] = Proc(spec.command())
+        assert again.wait_for(r'prior received', 60.0), again.text
+        assert again.wait_for(r'mapping started: .* with a prior', 60.0), again.text
+        assert procs['bag_player_node'].proc.wait(120.0) == 0, procs['bag_player_node'].text
+        assert again.stop(signal.SIGINT) == 0, again.text
+    finally:
+        for p in procs.values():
+            p.stop()
+        ex.shutdown()
+        watcher.destroy_node()
+    rows = np.loadtxt(second_out / 'trajectory.tum', ndmin=2)
+    assert len(rows) >= 2, 'the restarted node mapped nothing'
+    # It started where the first one stopped (in the same map frame) and went on after it.
+    # The replay does not pause while the node restarts, so the robot drives on for a few
+    # seconds of bag time before the first scan: near, not at, the saved pose.
+    assert np.hypot(rows[0, 1] - resume[0], rows[0, 2] - resume[1]) < 0.75
+    assert rows[0, 0] > first_rows[-1, 0]
+    from prior_slam.io.mapio import load_map
+
+    m = load_map(second_out / 'map.yaml')
+    assert m.spec.shape[0] > 10 and m.spec.shape[1] > 10
+
+
+def test_prior_map_node_restarted_re_latches_the_prior_for_late_subscribers(
+        ros_context: Any, spin_until: Any, tmp_path: Path) -> None:
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    plan = REPO / 'config' / 'plans' / 'arena.yaml'
+    spec = _specs_prior(plan)
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    first = Proc(spec)
+    try:
+        assert first.wait_for(r'published prior', 60.0), first.text
+        first.stop(signal.SIGKILL)      # killed: no chance to say goodbye
+        second = Proc(spec)
+        try:
+            assert second.wait_for(r'published prior', 60.0), second.text
+            # a subscriber that joins only now, after the restart, still gets the prior
+            late = Node('late_subscriber', context=ros_context)
+            got: list[Any] = []
+            late.create_subscription(OccupancyGrid, 'prior_map', got.append, qos)
+            ex = SingleThreadedExecutor(context=ros_context)
+            ex.add_node(late)
+            try:
+                assert spin_until(ex, lambda: bool(got), timeout=20.0), 'prior not re-latched'
+            finally:
+                ex.shutdown()
+                late.destroy_node()
+            grid = got[0]
+            assert grid.info.width * grid.info.height == len(grid.data) > 100
+            data = np.asarray(grid.data, dtype=np.int8)
+            assert (data > 50).any() and ((data >= 0) & (data < 50)).any()
+        finally:
+            second.stop()
+    finally:
+        first.stop()
+
+
+def _specs_prior(plan: Path) -> list[str]:
+    specs, _ = plan_bringup(config_dir() / 'bringup.yaml', BringupChoices(plan=str(plan)))
+    return next(s for s in specs if s.name == 'prior_map_node').command()

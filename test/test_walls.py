@@ -195,11 +195,29 @@ def _accuracy_module():
     return walls_accuracy
 
 
+_SCORES: dict[tuple[str, str], tuple[float, float, float]] = {}
+
+
+def _score(datasets: Path, floor: str, mode: str) -> tuple[float, float, float]:
+    """(IoU, precision, recall) of one floor and mode, computed once per run."""
+    if (floor, mode) not in _SCORES:
+        acc = _accuracy_module()
+        floors, rects = acc.load_floors(datasets)
+        plan = acc.floor_plan(datasets, floors[floor])
+        truth = acc.truth_mask(plan.shape, rects, floor, float(floors[floor]['scale']))
+        _SCORES[(floor, mode)] = acc.scores(extract_walls(plan, mode), truth)
+    return _SCORES[(floor, mode)]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize('floor,target', [('748', 0.7), ('1058', 0.7)])
 def test_real_structural_plans_reach_the_iou_target(datasets, floor: str, target: float) -> None:
-    acc = _accuracy_module()
-    iou, precision, recall, _ = acc.evaluate(datasets, floor, 'extracted')
-    as_is = acc.evaluate(datasets, floor, 'as_is')[0]
+    iou, precision, recall = _score(datasets, floor, 'extracted')
     assert iou >= target, (iou, precision, recall)
-    assert iou > as_is
+
+
+@pytest.mark.slow
+def test_real_full_drawing_extracted_beats_as_is_clearly(datasets) -> None:
+    extracted = _score(datasets, '302', 'extracted')
+    as_is = _score(datasets, '302', 'as_is')
+    assert extracted[0] >= 2.0 * as_is[0] and extracted[2] >= 5.0 * as_is[2]

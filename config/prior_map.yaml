@@ -4,7 +4,7 @@
 prior_map_node:
   ros__parameters:
     # --- input
-    plan: config/plans/arena/plan.yaml   # floor-plan YAML: image, resolution, origin [x, y, yaw]
+    plan: config/plans/arena.yaml        # floor-plan YAML: image, resolution, origin [x, y, yaw]
     prior: ''                            # or a saved prior / nav2 map YAML, published as it is
     # --- prior (p_wall, p_space: probability the cell is EMPTY, as in the thesis)
     mode: informative                    # informative | uninformative (0.5 everywhere)

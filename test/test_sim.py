@@ -13,7 +13,7 @@ from prior_slam.core.motion import OdometryMotionModel
 from prior_slam.core.sim_sensors import (DepthRenderer, KinectModel, Mount, OdometrySimulator,
                                          kinect_measure, reference_kinect_measure,
                                          reference_render, reference_trace_runs, trace_runs)
-from prior_slam.core.sim_trajectory import DriveConfig, PlanningGrid, room_points
+from prior_slam.core.sim_trajectory import DriveConfig, PlanningGrid, order_tour, room_points
 from prior_slam.core.sim_world import (Box, PlanFrame, World, build_world, parse_alterations)
 from prior_slam.errors import ConfigError
 from prior_slam.io.bag import BagReader
@@ -380,3 +380,22 @@ def test_kinect_measure_equals_the_reference_for_the_same_generator(office_world
         np.testing.assert_array_equal(
             fast, reference_kinect_measure(depth, model, np.random.default_rng(9)))
         assert (fast[:40, :50] == 0).all() and (fast > 0).mean() > 0.3
+
+
+def test_order_tour_picks_the_nearest_room_by_path_length_not_straight_line() -> None:
+    # Two rooms side by side; the wall between them has its doorway at the far end, so the
+    # room behind the wall is near in a straight line but far by path.
+    frame = PlanFrame(0.05, (80, 120), (0.0, 0.0, 0.0))        # 6 x 4 m
+    mask = np.zeros(frame.shape, dtype=bool)
+    mask[[0, -1], :] = True
+    mask[:, [0, -1]] = True
+    mask[:, 58:61] = True                                       # wall at x = 2.9..3.05 m
+    mask[2:20, 58:61] = False                                   # doorway near the top
+    world = build_world(mask, frame)
+    cfg = DriveConfig()
+    grid = PlanningGrid.from_world(world.occupied, world.spec, cfg)
+    start = (2.0, 0.8)
+    behind_wall, same_room_far = (4.0, 0.8), (1.0, 3.0)
+    order = order_tour(grid, [behind_wall, same_room_far], start)
+    assert order == [same_room_far, behind_wall]
+    assert math.dist(start, behind_wall) < math.dist(start, same_room_far)

@@ -370,16 +370,27 @@ def room_points(grid: PlanningGrid, cfg: DriveConfig, reachable_from: tuple[int,
 
 def order_tour(grid: PlanningGrid, points: list[tuple[float, float]],
                start: tuple[float, float]) -> list[tuple[float, float]]:
-    """Greedy nearest-next order of visit points by path length from ``start``."""
+    """Greedy nearest-next order of visit points by path length from ``start``.
+
+    A path is never shorter than the straight line, so candidates are tried nearest first
+    and the search stops once the straight-line distance exceeds the shortest path found: the
+    same choice (ties to the earlier point) as routing to every point, with a few A* searches
+    per step instead of one per remaining point (which took minutes on a 30 x 20 m floor).
+    """
     left = list(points)
     order: list[tuple[float, float]] = []
     cur = start
     while left:
         best, best_len = 0, math.inf
-        for i, p in enumerate(left):
-            pts = [cur, *grid.route(cur, p)]
+        # A route ends at its goal's free cell: up to 0.5 m and a cell away from the goal.
+        slack = 0.5 + grid.spec.resolution
+        near = sorted(range(len(left)), key=lambda i: (math.dist(cur, left[i]), i))
+        for i in near:
+            if math.dist(cur, left[i]) - slack > best_len:
+                break
+            pts = [cur, *grid.route(cur, left[i])]
             length = sum(math.dist(pts[k], pts[k + 1]) for k in range(len(pts) - 1))
-            if length < best_len:
+            if length < best_len or (length == best_len and i < best):
                 best, best_len = i, length
         cur = left.pop(best)
         order.append(cur)

@@ -174,6 +174,7 @@ def main() -> int:
             except subprocess.TimeoutExpired:
                 p.kill()
         ex.shutdown()
+        spin.join(5.0)
         node.destroy_node()
         rclpy.try_shutdown()
     if len(rows) >= 4:

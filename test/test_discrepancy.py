@@ -260,3 +260,47 @@ def test_discrepancy_cli_refuses_to_overwrite_and_reports_a_missing_state(tmp_pa
     assert main(['discrepancy', str(run), '--force']) == 0
     assert main(['discrepancy', str(tmp_path)]) == 2
     assert 'map_state.npz' in capsys.readouterr().err
+
+
+def test_discrepancy_finds_exactly_a_removed_wall_and_a_box_in_a_simulated_arena(tmp_path,
+                                                                                 capsys) -> None:
+    """The whole path at known poses: simulate a bag of the altered arena (Kinect depth, a
+    few stop-and-read frames), make the prior of the unaltered plan, map the depth scans at
+    /ground_truth onto it and analyse: exactly the two alterations come out, each as its kind."""
+    from pathlib import Path
+
+    from prior_slam.cli import main
+
+    plan = Path(__file__).resolve().parents[1] / 'config' / 'plans' / 'arena.yaml'
+    removed = (2.0, 1.9, 2.6, 2.1)     # part of the wall between rooms A and C
+    box = (0.5, 0.9, 1.0, 1.3)         # a block in room A
+    waypoints = tmp_path / 'waypoints.yaml'
+    # Stand in room A and turn from the removed stretch towards the box.
+    waypoints.write_text('[[1.6, 0.4, 1.05], [1.6, 0.4, 2.6]]\n')
+    bag = tmp_path / 'arena_altered'
+    alter = (f'remove_wall:{",".join(map(str, removed))};'
+             f'add_box:{",".join(map(str, box))}')
+    assert main(['simulate', str(plan), '-o', str(bag), '--waypoints', str(waypoints),
+                 '--readings-per-pose', '3', '--alter', alter, '--quiet']) == 0
+    prior = tmp_path / 'prior' / 'arena'
+    assert main(['prior', str(plan), '-o', str(prior)]) == 0
+    run = tmp_path / 'run'
+    assert main(['discrepancy', str(run), '--known-poses', str(bag),
+                 '--prior', f'{prior}.yaml']) == 0
+    doc = json.loads((run / 'discrepancy.json').read_text())
+    regions = doc['regions']
+    assert sorted(r['kind'] for r in regions) == ['missing', 'obstruction'], regions
+
+    def overlaps(bbox, rect, margin=0.1):
+        return (bbox[0] <= rect[2] + margin and bbox[2] >= rect[0] - margin
+                and bbox[1] <= rect[3] + margin and bbox[3] >= rect[1] - margin)
+
+    by_kind = {r['kind']: r for r in regions}
+    assert overlaps(by_kind['missing']['bbox'], removed)
+    assert overlaps(by_kind['obstruction']['bbox'], box)
+    assert not overlaps(by_kind['missing']['bbox'], box)
+    assert (run / 'map_state.npz').is_file() and (run / 'discrepancy.png').is_file()
+    # The map state is the user's now: a second run without --force refuses to replace it.
+    assert main(['discrepancy', str(run), '--known-poses', str(bag),
+                 '--prior', f'{prior}.yaml']) == 2
+    assert '--force' in capsys.readouterr().err

@@ -3,6 +3,11 @@
 Reads RUN_DIR/map_state.npz (the prior and posterior log-odds and the observation counts, as
 ``prior-slam slam`` and fastslam_node's save_map write it) and writes discrepancy.png (the map
 with the changed regions coloured by kind and numbered) and discrepancy.json (the regions).
+
+With ``--known-poses BAG --prior PRIOR.yaml`` the map is made first, without localisation: the
+bag's scans (or depth images through the depth-to-scan core) are mapped onto the prior at the
+poses of ``--pose-topic`` (default /ground_truth: a simulator's truth, motion capture or a
+localiser one trusts), and RUN_DIR/map_state.npz is written from that map.
 """
 from __future__ import annotations
 
@@ -14,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from prior_slam.core.discrepancy import (CLASS_NAMES, GRID_VALUES, KIND_COLOURS, Discrepancy,
-                                         DiscrepancyConfig, analyse)
+                                         DiscrepancyConfig, analyse, known_pose_map)
 from prior_slam.core.grid import expit
-from prior_slam.errors import MapFileError
+from prior_slam.errors import BagError, ConfigError, MapFileError
 from prior_slam.io.atomic import atomic_path, refuse_existing, write_text_atomic
-from prior_slam.io.mapio import load_map_state
+from prior_slam.io.mapio import load_map_state, save_map_state
 
 _DEFAULTS = DiscrepancyConfig()
 
@@ -29,6 +34,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('-o', '--output-dir', type=Path, default=None,
                         help='where to write discrepancy.png/.json (default: RUN_DIR)')
     parser.add_argument('--force', action='store_true', help='replace existing outputs')
+    k = parser.add_argument_group('known poses (map a bag first, without localisation)')
+    k.add_argument('--known-poses', type=Path, metavar='BAG', default=None,
+                   help='map this bag at the poses of --pose-topic into RUN_DIR/map_state.npz')
+    k.add_argument('--prior', type=Path, metavar='YAML', default=None,
+                   help='the prior made by `prior-slam prior` (required with --known-poses)')
+    k.add_argument('--pose-topic', default='/ground_truth',
+                   help='nav_msgs/Odometry of the robot base in the map frame (%(default)s)')
+    k.add_argument('--scan-topic', default='/scan',
+                   help='LaserScan topic; without it the depth images are used (%(default)s)')
+    k.add_argument('--sensor-model', choices=('accurate', 'weak'), default='accurate',
+                   help='inverse sensor model: 0.9/0.1 or 0.8/0.2 (%(default)s)')
     parser.add_argument('--min-observations', type=int, default=_DEFAULTS.min_observations,
                         help='readings a cell needs before it is judged (default %(default)s)')
     parser.add_argument('--evidence-threshold', type=float,
@@ -94,21 +110,46 @@ def render_png(path: Path, disc: Discrepancy, logodds: np.ndarray, l0: np.ndarra
     return path
 
 
+def map_bag_at_known_poses(bag: Path, prior_yaml: Path, state_path: Path,
+                           pose_topic: str = '/ground_truth', scan_topic: str = '/scan',
+                           sensor_model: str = 'accurate') -> Path:
+    """Map ``bag`` onto the prior at the poses of ``pose_topic``; write ``state_path``."""
+    from prior_slam.experiments.data import read_run
+    from prior_slam.io.prior_file import load_prior
+
+    prior = load_prior(prior_yaml)
+    run = read_run(bag, scan_topic=scan_topic, truth_topic=pose_topic)
+    if run.truth is None:
+        msg = f'bag {str(bag)!r} has no poses on {pose_topic!r} (--pose-topic)'
+        raise BagError(msg)
+    grid = known_pose_map(prior.p_occ, prior.spec, run.scans, run.sensor_poses(), sensor_model)
+    state_path.parent.mkdir(parents=True, exist_ok=True)
+    return save_map_state(state_path, grid.logodds, grid.l0, grid.counts, grid.spec)
+
+
 def run(args: argparse.Namespace) -> int:
     run_dir: Path = args.run_dir
-    if not run_dir.is_dir():
-        msg = f'run directory {str(run_dir)!r} does not exist'
-        raise MapFileError(msg)
-    state = load_map_state(run_dir / 'map_state.npz')
     config = DiscrepancyConfig(min_observations=args.min_observations,
                                evidence_threshold=args.evidence_threshold,
                                tolerance=args.tolerance, merge_distance=args.merge_distance,
                                min_region_area=args.min_region_area)
+    out_dir: Path = args.output_dir or run_dir
+    if args.known_poses is not None:
+        if args.prior is None:
+            raise ConfigError('--known-poses needs --prior PRIOR.yaml (the drawing to compare)')
+        state_path = refuse_existing(run_dir / 'map_state.npz', args.force)
+        png = refuse_existing(out_dir / 'discrepancy.png', args.force)
+        js = refuse_existing(out_dir / 'discrepancy.json', args.force)
+        map_bag_at_known_poses(args.known_poses, args.prior, state_path, args.pose_topic,
+                               args.scan_topic, args.sensor_model)
+    elif not run_dir.is_dir():
+        msg = f'run directory {str(run_dir)!r} does not exist'
+        raise MapFileError(msg)
+    state = load_map_state(run_dir / 'map_state.npz')
     if not (np.abs(state.l0) > config.prior_margin).any():
         msg = (f'map state {str(run_dir / "map_state.npz")!r} has no prior (l0 is uninformative '
                f'everywhere): run with --prior to compare against a drawing')
         raise MapFileError(msg)
-    out_dir: Path = args.output_dir or run_dir
     png = refuse_existing(out_dir / 'discrepancy.png', args.force)
     js = refuse_existing(out_dir / 'discrepancy.json', args.force)
     disc = analyse(state.l0, state.logodds, state.counts, state.spec, config)

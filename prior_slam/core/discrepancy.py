@@ -31,12 +31,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
+from collections.abc import Iterable
 from typing import Any
 
 import cv2
 import numpy as np
 
 from prior_slam.core.grid import GridSpec, expit
+from prior_slam.core.ism import OccupancyGridMap
+from prior_slam.core.scan import Scan
 from prior_slam.errors import ConfigError
 
 UNOBSERVED = 0
@@ -259,6 +262,37 @@ def analyse(l0: np.ndarray, logodds: np.ndarray, counts: np.ndarray, spec: GridS
         regions.append(region)
     return Discrepancy(spec=spec, classes=classes, evidence=evidence, labels=labels,
                        regions=regions, config=cfg)
+
+
+def prior_logodds(p_occ: np.ndarray) -> np.ndarray:
+    """l0 of a prior's P(occupied), as the FastSLAM core makes it: 0 where the plan says 0.5."""
+    p = np.clip(np.asarray(p_occ, dtype=np.float64), 1e-4, 1.0 - 1e-4)
+    if not np.isfinite(p).all():
+        raise ConfigError('prior p_occ holds non-finite values')
+    l0 = np.log(p / (1.0 - p))
+    l0[np.abs(p - 0.5) < 1e-9] = 0.0
+    return l0
+
+
+def known_pose_map(prior_p_occ: np.ndarray, spec: GridSpec, scans: Iterable[Scan],
+                   sensor_poses: Iterable[tuple[float, float, float]],
+                   sensor_model: str = 'accurate', max_range: float = 0.0) -> OccupancyGridMap:
+    """Map ``scans`` at known map-frame sensor poses onto the prior (METHOD sections 3 and 4).
+
+    This is the discrepancy step without localisation: with poses from an external reference
+    (a simulator's ground truth, motion capture, a localiser one trusts) every difference left
+    is the building's, not the filter's. Scans of unequal number and poses raise ConfigError.
+    """
+    grid = OccupancyGridMap(spec, prior_logodds(prior_p_occ), sensor_model=sensor_model,
+                            max_range=max_range)
+    scans, poses = list(scans), list(sensor_poses)
+    if len(scans) != len(poses):
+        msg = f'known-pose mapping needs one pose per scan, got {len(scans)} scans and ' \
+              f'{len(poses)} poses'
+        raise ConfigError(msg)
+    for scan, pose in zip(scans, poses):
+        grid.integrate(scan, pose)
+    return grid
 
 
 def analyse_map(grid_map: Any, config: DiscrepancyConfig | None = None) -> Discrepancy:

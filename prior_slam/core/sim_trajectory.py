@@ -345,6 +345,11 @@ def room_points(grid: PlanningGrid, cfg: DriveConfig, reachable_from: tuple[int,
     import cv2
 
     free = grid.free
+    if reachable_from is None and free.any():
+        # Only the free space the first (clearest) visit point connects to: a real drawing
+        # has closed-off areas (shafts, stairs, other units) the robot cannot drive to.
+        i = int(np.argmax(np.where(free, grid.clearance, -1.0)))
+        reachable_from = divmod(i, free.shape[1])
     if reachable_from is not None:
         _n, labels = cv2.connectedComponents(free.astype(np.uint8), connectivity=8)
         free = free & (labels == labels[reachable_from])

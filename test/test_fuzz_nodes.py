@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -35,20 +34,29 @@ LATER_NS = 3_000_000_000_000_000_000 // 1000  # 3e15 ns: after every fuzzed stam
 
 
 class RecordingLogger:
-    """Forwards to the node's logger and remembers (level, text) of every line it wrote."""
+    """Forwards to the node's logger and remembers (level, text) of every line it wrote.
+
+    One method per severity, each calling the logger from its own line: rclpy keys a logger's
+    settings by call site and refuses two severities from one line.
+    """
 
     def __init__(self, inner: Any) -> None:
         self.inner = inner
         self.lines: list[tuple[str, str]] = []
 
-    def __getattr__(self, level: str) -> Callable[[str], None]:
-        target = getattr(self.inner, level)
+    def info(self, text: str) -> None:
+        self.lines.append(('info', text))
+        self.inner.info(text)
 
-        def write(text: str) -> None:
-            self.lines.append((level, text))
-            target(text)
+    def warn(self, text: str) -> None:
+        self.lines.append(('warn', text))
+        self.inner.warning(text)
 
-        return write
+    warning = warn
+
+    def error(self, text: str) -> None:
+        self.lines.append(('error', text))
+        self.inner.error(text)
 
 
 def watch_faults(faults: Any) -> RecordingLogger:

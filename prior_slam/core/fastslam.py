@@ -32,18 +32,24 @@ from prior_slam.core.grid import LOG_ODDS_CLAMP, GridSpec
 from prior_slam.core.ism import (SENSOR_MODELS, UPDATE_RULES, OccupancyGridMap, check_choice,
                                  scan_cells, usable_beams)
 from prior_slam.core.measurement import (LikelihoodField, beam_log_likelihood, bilinear,
-                                         distance_transform, likelihood_field_log_likelihood)
+                                         bilinear_with_gradient, distance_transform,
+                                         likelihood_field_log_likelihood, transform_points)
 from prior_slam.core.motion import OdometryMotionModel, check_pose, wrap
 from prior_slam.core.particle_maps import PatchedGrids
 from prior_slam.core.resample import (effective_sample_size, normalise_log_weights,
                                       systematic_resample)
 from prior_slam.core.scan import Scan
-from prior_slam.core.scanmatch import hill_climb
+from prior_slam.core.scanmatch import gauss_newton, hill_climb
 from prior_slam.errors import ConfigError, PoseError, ScanError
 
 MAP_MODES = ('shared', 'per_particle')
 PROPOSALS = ('scanmatch', 'motion')
 MEASUREMENT_MODELS = ('likelihood_field', 'beam')
+SCANMATCH_METHODS = ('gauss_newton', 'hill_climb')
+# Automatic usable range (max_laser_range 0): this percentile of the hit ranges seen so far.
+AUTO_RANGE_PERCENTILE = 99.0
+_RANGE_BIN = 0.05                          # m, histogram bin of the hit ranges
+_RANGE_BINS = 20000                        # up to 1 km; longer hits count in the last bin
 
 
 @dataclass
@@ -65,18 +71,21 @@ class FastSlamConfig:
     minimum_travel_heading: float = 0.2   # rad of odometry between updates
     sensor_model: str = 'accurate'
     update_rule: str = 'bayes'
-    max_laser_range: float = 0.0          # m; 0 = each scan's range_max
+    max_laser_range: float = 0.0          # m; 0 = automatic (see usable_range)
     resample_threshold: float = 0.5       # resample when N_eff < this * particles
     seed: int = 0
     sigma_hit: float = 0.1                # m, likelihood-field / beam model spread
     z_hit: float = 0.9
     z_rand: float = 0.1
     likelihood_max_dist: float = 0.5      # m, cap of the distance field
+    scanmatch_method: str = 'gauss_newton'
     scanmatch_sigma: float = 0.05         # m, spread of the scan-matching score
+    scanmatch_sigma_start: float = 0.3    # m, first spread of gauss_newton (its basin)
+    scanmatch_search_turn: float = 0.2    # rad, gauss_newton first tries headings +- this
     scanmatch_linear_step: float = 0.1    # m, first hill-climbing step
     scanmatch_angular_step: float = 0.05  # rad, first hill-climbing step
     scanmatch_levels: int = 6             # step halvings
-    scanmatch_iterations: int = 6         # moves per level at most
+    scanmatch_iterations: int = 6         # hill_climb: moves per level; gauss_newton: 2x
     estimate_fraction: float = 0.1        # share of best particles averaged into the estimate
     initial_map_size: float = 20.0        # m, side of the first map when there is no prior
     patch_size: int = 32                  # cells, per-particle map patch side
@@ -86,7 +95,8 @@ class FastSlamConfig:
     _INT = ('particles', 'beams', 'scanmatch_beams', 'seed', 'scanmatch_levels',
             'scanmatch_iterations', 'patch_size')
     _CHOICES = {'map_mode': MAP_MODES, 'proposal': PROPOSALS,
-                'measurement_model': MEASUREMENT_MODELS, 'sensor_model': tuple(SENSOR_MODELS),
+                'measurement_model': MEASUREMENT_MODELS,
+                'scanmatch_method': SCANMATCH_METHODS, 'sensor_model': tuple(SENSOR_MODELS),
                 'update_rule': UPDATE_RULES}
     # field -> (lowest, highest) allowed, inclusive
     _RANGES = {'particles': (1, 10000), 'beams': (1, 100000), 'scanmatch_beams': (0, 100000),
@@ -96,7 +106,9 @@ class FastSlamConfig:
                'max_laser_range': (0.0, 1000.0), 'resample_threshold': (0.0, 1.0),
                'seed': (0, 2 ** 63 - 1), 'sigma_hit': (1e-3, 10.0), 'z_hit': (0.0, 1.0),
                'z_rand': (1e-6, 1.0), 'likelihood_max_dist': (0.01, 10.0),
-               'scanmatch_sigma': (1e-3, 10.0), 'scanmatch_linear_step': (1e-4, 10.0),
+               'scanmatch_sigma': (1e-3, 10.0), 'scanmatch_sigma_start': (1e-3, 10.0),
+               'scanmatch_search_turn': (0.0, 3.2),
+               'scanmatch_linear_step': (1e-4, 10.0),
                'scanmatch_angular_step': (1e-4, 3.2), 'scanmatch_levels': (0, 20),
                'scanmatch_iterations': (1, 100), 'estimate_fraction': (0.0, 1.0),
                'initial_map_size': (0.1, 10000.0), 'patch_size': (4, 1024),
@@ -221,6 +233,7 @@ class FastSlam:
         self._update_odom: tuple[float, float, float] | None = None  # last update
         self._update_pose: tuple[float, float, float] = self.pose
         self._last_stamp: int | None = None
+        self._range_hist = np.zeros(_RANGE_BINS, dtype=np.int64)   # hit ranges seen so far
         self.stats: dict[str, Any] = {'scans': 0, 'updates': 0, 'resamples': 0,
                                       'n_eff': float(n), 'gated': 0, 'no_hits': 0,
                                       'odometry_jumps': 0}
@@ -357,9 +370,41 @@ class FastSlam:
         return True
 
     # -- one filter step -----------------------------------------------------------------------
+    def usable_range(self, scan: Scan) -> float:
+        """How far a no-return beam of ``scan`` (+inf, or beyond range_max) marks free space.
+
+        ``max_laser_range`` > 0 fixes it (never beyond the scan's range_max). With 0 it follows
+        the scans: the 99th percentile of every hit range seen so far (this scan included),
+        never beyond range_max. A 58 deg Kinect scan whose depth stops at 3 m keeps 3 m; a
+        SICK LMS reporting range_max 50-80 m in a building whose walls are at most ~15 m away
+        clears ~14 m, not 80 m (GMapping's maxUrange and slam_toolbox's max_laser_range do the
+        same by hand). Clearing further would grow the map by kilometres of cells no wall can
+        confirm, cost time, and erase walls the beam passed unseen between them. Hits keep
+        their full length up to range_max: long hits still match and map. (A fixed
+        ``max_laser_range`` bounds hits too, as slam_toolbox's does.)
+        """
+        if self.config.max_laser_range > 0:
+            return min(float(self.config.max_laser_range), scan.range_max)
+        r = np.asarray(scan.ranges, dtype=np.float64)
+        with np.errstate(invalid='ignore'):
+            hits = r[np.isfinite(r) & (r >= scan.range_min) & (r <= scan.range_max) & (r > 0)]
+        if hits.size:
+            bins = np.minimum((hits / _RANGE_BIN).astype(np.int64), _RANGE_BINS - 1)
+            self._range_hist += np.bincount(bins, minlength=_RANGE_BINS)
+        total = int(self._range_hist.sum())
+        if total == 0:
+            return scan.range_max
+        cum = np.cumsum(self._range_hist)
+        k = int(np.searchsorted(cum, AUTO_RANGE_PERCENTILE / 100.0 * total))
+        return min(scan.range_max, (k + 1) * _RANGE_BIN)
+
     def _prepare(self, scan: Scan) -> _Beams:
-        max_range = self._map.usable_range(scan)
-        angles, lengths, hit = usable_beams(scan, max_range)
+        max_range = self.usable_range(scan)
+        if self.config.max_laser_range > 0:     # a fixed range bounds hits too
+            angles, lengths, hit = usable_beams(scan, max_range)
+        else:
+            angles, lengths, hit = usable_beams(scan, scan.range_max, max_range)
+            max_range = max(max_range, float(lengths.max())) if lengths.size else max_range
         if angles.size == 0:
             msg = (f'scan field \'ranges\' holds no usable reading ({len(scan.ranges)} beams, '
                    f'all NaN, negative or below range_min {scan.range_min!r})')
@@ -387,12 +432,25 @@ class FastSlam:
         has_hits = len(beams.match_points) > 0
         if not has_hits:
             self.stats['no_hits'] += 1
-        distances = self._distance_fn(poses, beams) if has_hits else None
-        if distances is not None and cfg.proposal == 'scanmatch' and cfg.scanmatch_levels > 0:
-            poses, _ = hill_climb(distances, poses, beams.match_points, cfg.scanmatch_sigma,
-                                  cfg.scanmatch_linear_step, cfg.scanmatch_angular_step,
-                                  int(cfg.scanmatch_levels), int(cfg.scanmatch_iterations))
-        if distances is not None:
+        if has_hits and cfg.proposal == 'scanmatch' and cfg.scanmatch_levels > 0:
+            if cfg.scanmatch_method == 'gauss_newton':
+                poses, _ = gauss_newton(self._gradient_fn(poses, beams), poses,
+                                        beams.match_points, cfg.scanmatch_sigma,
+                                        cfg.scanmatch_sigma_start,
+                                        2 * int(cfg.scanmatch_iterations),
+                                        max_step=3.0 * cfg.scanmatch_linear_step,
+                                        max_turn=cfg.scanmatch_search_turn
+                                        + 2.0 * cfg.scanmatch_angular_step,
+                                        turn_search=cfg.scanmatch_search_turn,
+                                        turn_step=cfg.scanmatch_angular_step)
+                poses[:, 2] = wrap(poses[:, 2])
+            else:
+                poses, _ = hill_climb(self._distance_fn(poses, beams), poses,
+                                      beams.match_points, cfg.scanmatch_sigma,
+                                      cfg.scanmatch_linear_step, cfg.scanmatch_angular_step,
+                                      int(cfg.scanmatch_levels),
+                                      int(cfg.scanmatch_iterations))
+        if has_hits:
             self.log_weights = self.log_weights + self._log_likelihood(poses, beams)
         self.particle_poses = poses
         w = normalise_log_weights(self.log_weights)
@@ -431,7 +489,6 @@ class FastSlam:
         cfg = self.config
         if cfg.measurement_model == 'likelihood_field':
             x_dist = self._distance_fn(poses, beams, weights=True)
-            from prior_slam.core.measurement import transform_points
             x, y = transform_points(poses, beams.weight_points)
             d = x_dist(x, y, np.arange(len(poses)))
             p = cfg.z_hit * np.exp(-(d * d) / (2.0 * cfg.sigma_hit ** 2)) + cfg.z_rand
@@ -457,6 +514,14 @@ class FastSlam:
         stack, spec = self._particle_stack(poses, beams)
         cap = self.config.likelihood_max_dist
         return lambda x, y, rows: bilinear(stack, spec, x, y, cap, layers=rows)
+
+    def _gradient_fn(self, poses: np.ndarray, beams: _Beams):  # noqa: ANN202
+        if self._grids is None:
+            dist, spec, cap = self._field.dist, self._field.spec, self._field.max_dist
+            return lambda x, y, rows: bilinear_with_gradient(dist, spec, x, y, cap)
+        stack, spec = self._particle_stack(poses, beams)
+        cap = self.config.likelihood_max_dist
+        return lambda x, y, rows: bilinear_with_gradient(stack, spec, x, y, cap, layers=rows)
 
     def _particle_stack(self, poses: np.ndarray, beams: _Beams) -> tuple[np.ndarray, GridSpec]:
         """Every particle's distance field over the window its scan can reach (cached)."""

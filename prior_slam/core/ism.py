@@ -44,11 +44,14 @@ def check_choice(value: str, choices: tuple[str, ...] | list[str] | dict, name: 
     return value
 
 
-def usable_beams(scan: Scan, max_range: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def usable_beams(scan: Scan, max_range: float, free_range: float | None = None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(angles, lengths, hit) of the beams that observe anything.
 
-    ``lengths`` is the measured range for a hit, or ``max_range`` for a no-return beam (+inf,
-    or a finite reading beyond ``max_range``); beams that mark nothing are left out.
+    ``lengths`` is the measured range for a hit, or the free range for a no-return beam (+inf,
+    or a finite reading beyond ``max_range``); beams that mark nothing are left out. The free
+    range is ``free_range`` when given (a no-return beam then marks free space only that far,
+    while hits up to ``max_range`` keep their full length), else ``max_range``.
     """
     r = np.asarray(scan.ranges, dtype=np.float64)
     angles = scan.angles
@@ -56,7 +59,7 @@ def usable_beams(scan: Scan, max_range: float) -> tuple[np.ndarray, np.ndarray, 
         hit = np.isfinite(r) & (r >= scan.range_min) & (r <= max_range) & (r > 0)
         no_return = (r == np.inf) | (np.isfinite(r) & (r > max_range))
     keep = hit | no_return
-    lengths = np.where(hit, r, max_range)
+    lengths = np.where(hit, r, max_range if free_range is None else min(free_range, max_range))
     return angles[keep], lengths[keep], hit[keep]
 
 

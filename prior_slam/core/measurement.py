@@ -179,3 +179,44 @@ def beam_log_likelihood(field: LikelihoodField, poses: np.ndarray, sensor: tuple
     p = z_hit * p_hit + z_short * p_short + z_rand / max_range
     p = np.where(no_return, z_max + z_rand / max_range, p)
     return np.log(p).sum(axis=1)
+
+
+def bilinear_with_gradient(field: np.ndarray, spec: GridSpec, x: np.ndarray, y: np.ndarray,
+                           outside: float, layers: np.ndarray | None = None
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`bilinear` values and their world-frame gradient (d/dx, d/dy) from one gather.
+
+    The gradient is that of the bilinear interpolant inside the cell (exact, piecewise
+    linear); points outside the grid read ``outside`` with a zero gradient.
+    """
+    h, w = field.shape[-2:]
+    inv = np.float32(1.0 / spec.resolution)
+    fx = (np.asarray(x, dtype=np.float32) - np.float32(spec.origin_x)) * inv - np.float32(0.5)
+    fy = (np.asarray(y, dtype=np.float32) - np.float32(spec.origin_y)) * inv - np.float32(0.5)
+    c0f = np.floor(fx)
+    r0f = np.floor(fy)
+    tx = fx - c0f
+    ty = fy - r0f
+    c0 = c0f.astype(np.int64)
+    r0 = r0f.astype(np.int64)
+    outside_mask = (c0 < 0) | (r0 < 0) | (c0 >= w - 1) | (r0 >= h - 1)
+    np.clip(c0, 0, w - 2, out=c0)
+    np.clip(r0, 0, h - 2, out=r0)
+    flat = field.reshape(-1)
+    idx = r0 * w + c0
+    if layers is not None:
+        idx += (np.asarray(layers, dtype=np.int64) * (h * w))[:, None]
+    v00 = flat[idx]
+    v01 = flat[idx + 1]
+    v10 = flat[idx + w]
+    v11 = flat[idx + (w + 1)]
+    top = v00 + (v01 - v00) * tx
+    bot = v10 + (v11 - v10) * tx
+    out = top + (bot - top) * ty
+    gx = ((v01 - v00) + ((v11 - v10) - (v01 - v00)) * ty) * inv
+    gy = (bot - top) * inv
+    if outside_mask.any():
+        out[outside_mask] = outside
+        gx[outside_mask] = 0.0
+        gy[outside_mask] = 0.0
+    return out, gx, gy

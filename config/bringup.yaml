@@ -24,6 +24,9 @@ bringup:
         # The Kinect of a TurtleBot 2 (and of the bundled bags) sits 8.7 cm behind the base
         # centre; used when tf2 is not installed (it is not on PyPI).
         sensor_pose: [-0.087, 0.0, 0.0]
+        # prior_map_node is part of this bringup and always publishes a prior (0.5 everywhere
+        # when uninformative): wait for it, so the first scans are not mapped without it.
+        wait_for_prior: true
       inputs: [/scan, /odom]
       outputs: [/map, /map_probability, /pose, /trajectory, /particles, /map_to_odom]
 

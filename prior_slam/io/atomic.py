@@ -11,6 +11,12 @@ from pathlib import Path
 from prior_slam.errors import OutputExistsError
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def refuse_existing(path: str | os.PathLike[str], force: bool = False, what: str = 'output') -> Path:
     """Raise OutputExistsError if ``path`` exists and ``force`` is not set; return it as a Path."""
     p = Path(path)
@@ -33,6 +39,9 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
                                dir=target.parent)
     os.close(fd)
     tmp_path = Path(tmp)
+    # mkstemp creates the file readable by its owner only; give it the mode a plain open()
+    # would (0666 less the umask), so a saved map is as readable as any other output.
+    os.chmod(tmp_path, 0o666 & ~_umask())
     try:
         yield tmp_path
         with open(tmp_path, 'rb+') as handle:

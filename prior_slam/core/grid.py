@@ -1,6 +1,6 @@
 """Grid geometry and probability conventions shared by every module.
 
-Conventions (../shared/METHOD.md section 1):
+Conventions (docs/METHOD.md section 1):
 - A grid array has shape (height, width) and is indexed ``[row, col]``; row 0 is the BOTTOM
   row (smallest y), as in nav_msgs/OccupancyGrid. Image files are flipped on read and write only.
 - Inside the code occupancy is P(occupied) or its log-odds l = log(p / (1 - p)). The thesis's

@@ -1,4 +1,4 @@
-"""Map quality metrics (../shared/METHOD.md section 7)."""
+"""Map quality metrics (docs/METHOD.md section 7)."""
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass

@@ -1,4 +1,4 @@
-"""The informative prior grid of a floor plan (../shared/METHOD.md section 2).
+"""The informative prior grid of a floor plan (docs/METHOD.md section 2).
 
 A cell is a wall when the fraction of its area covered by wall pixels is at least
 ``wall_fraction`` (default: any wall pixel). Wall cells get P(empty) = p_wall, the rest of the

@@ -1,4 +1,4 @@
-"""Trajectory accuracy (../shared/METHOD.md section 9): ATE and the Kümmerle relations error.
+"""Trajectory accuracy (docs/METHOD.md section 9): ATE and the Kümmerle relations error.
 
 Trajectories are (n, 4) arrays of t, x, y, yaw sorted by t (io/trajectory.read_tum gives them).
 """

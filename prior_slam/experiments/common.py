@@ -21,6 +21,20 @@ PLANS = REPO / 'config' / 'plans'
 DATASETS = Path(os.environ.get('PRIOR_SLAM_DATASETS', REPO.parent / 'shared' / 'datasets'))
 WRS_BLUEPRINT = 'ros_maps/wrs2020_arena_map_and_blueprint/wrs-arena-blueprint.jpg'
 
+# The source each job's result depends on (runner.code_fingerprint): a change re-runs it.
+MAPPING_CODE = ('core/grid.py', 'core/ism.py', 'core/prior.py', 'core/walls.py',
+                'core/metrics.py', 'core/scan.py', 'core/depth.py', 'io/plan.py', 'io/bag.py',
+                'io/mapio.py', 'conversions/*.py', 'evaluation.py', 'experiments/common.py',
+                'experiments/data.py')
+CODE = {'simulate': ('core/sim_*.py', 'core/walls.py', 'core/grid.py', 'core/motion.py',
+                     'sim_record.py', 'cli/simulate.py', 'io/bag.py', 'io/plan.py',
+                     'io/mapio.py', 'conversions/*.py')}
+
+# How far a drawing placed by hand in the map frame is off (the 'misregistered' prior): a
+# wall's thickness and a degree or two, the registration a user gets by eye from a PDF.
+MISREGISTER_SHIFT = 0.1         # m, in a seeded random direction
+MISREGISTER_YAW = 1.5           # degrees, seeded random sign
+
 
 @dataclass
 class Options:
@@ -141,6 +155,59 @@ def prior_grid(plan_yaml: str | Path, resolution: float, mode: str = 'informativ
     return build_prior(plan, cfg, walls_top_first=walls)
 
 
+def misregistered(prior: Any, seed: int, shift: float = MISREGISTER_SHIFT,
+                  yaw_deg: float = MISREGISTER_YAW) -> Any:
+    """The prior moved rigidly by ``shift`` metres (seeded direction) and ``yaw_deg`` (seeded
+    sign) about the grid's centre, on the same cells: the prior of a drawing registered by eye.
+
+    In simulation the building is built from its drawing, so an informative prior that is
+    placed exactly equals the truth (F2 1.0 before the first scan). Real drawings are placed
+    by hand and are off by about a wall's thickness; this is that situation.
+    """
+    import cv2
+
+    from prior_slam.core.prior import PriorGrid
+
+    rng = np.random.default_rng(10_000 + int(seed))
+    ang = rng.uniform(0.0, 2.0 * np.pi)
+    yaw = float(yaw_deg) * (1.0 if rng.random() < 0.5 else -1.0)
+    res = prior.spec.resolution
+    h, w = prior.spec.shape
+    # cell (row up, col right) coordinates; cv2 works in (x=col, y=row)
+    m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), -yaw, 1.0)
+    m[0, 2] += shift * np.cos(ang) / res
+    m[1, 2] += shift * np.sin(ang) / res
+
+    def warp(a: np.ndarray, border: float) -> np.ndarray:
+        return cv2.warpAffine(a.astype(np.float32), m, (w, h), flags=cv2.INTER_NEAREST,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=border)
+
+    return PriorGrid(p_occ=warp(prior.p_occ, 0.5).astype(np.float64), spec=prior.spec,
+                     walls=warp(prior.walls, 0.0) > 0.5, inside=warp(prior.inside, 0.0) > 0.5,
+                     unknown=warp(prior.unknown, 1.0) > 0.5)
+
+
+def observed_box(run: Any, spec: GridSpec, margin: float = 0.5
+                 ) -> tuple[int, int, int, int]:
+    """(r0, r1, c0, c1) of the cells any scan of ``run`` observes, grown by ``margin`` metres
+    and kept on ``spec``: the region a partial tour of a large floor explored."""
+    from prior_slam.core.ism import scan_cells, usable_beams
+
+    lo = np.array([spec.height, spec.width])
+    hi = np.array([-1, -1])
+    for scan, pose in zip(run.scans, run.sensor_poses(), strict=True):
+        a, ln, hit = usable_beams(scan, scan.range_max)
+        rows, cols, _d = scan_cells(spec, pose, a, ln, hit, scan.range_max, 'accurate')
+        if rows.size:
+            lo = np.minimum(lo, [rows.min(), cols.min()])
+            hi = np.maximum(hi, [rows.max(), cols.max()])
+    if hi[0] < 0:
+        return 0, spec.height, 0, spec.width
+    g = int(np.ceil(margin / spec.resolution))
+    return (max(0, int(lo[0]) - g), min(spec.height, int(hi[0]) + g + 1),
+            max(0, int(lo[1]) - g), min(spec.width, int(hi[1]) + g + 1))
+
+
 def truth_on(spec: GridSpec, truth_file: str | Path) -> np.ndarray:
     """The true walls on ``spec``: a cell is a wall if any true wall cell falls in it."""
     from prior_slam.evaluation import Grid, load_truth, resample_to
@@ -150,8 +217,10 @@ def truth_on(spec: GridSpec, truth_file: str | Path) -> np.ndarray:
     return resample_to(g, spec).p_occ > 0.5
 
 
-def known_pose_f2(run: Any, prior: Any, truth: np.ndarray, sensor_model: str) -> list[float]:
-    """F2 after every scan of known-pose mapping (OccupancyGridMap at the true poses)."""
+def known_pose_f2(run: Any, prior: Any, truth: np.ndarray, sensor_model: str,
+                  box: tuple[int, int, int, int] | None = None) -> list[float]:
+    """F2 after every scan of known-pose mapping (OccupancyGridMap at the true poses), on the
+    cells ``box`` (r0, r1, c0, c1) of the prior's grid (default: all of them)."""
     from prior_slam.core.grid import logit
     from prior_slam.core.ism import OccupancyGridMap
     from prior_slam.core.metrics import f2_score
@@ -160,13 +229,15 @@ def known_pose_f2(run: Any, prior: Any, truth: np.ndarray, sensor_model: str) ->
     l0 = np.where(np.abs(p - 0.5) < 1e-9, 0.0, logit(p))
     m = OccupancyGridMap(prior.spec, l0=l0, sensor_model=sensor_model)
     spec = prior.spec
-    series = [f2_score(m.probability(), truth).f2]
+    b0, b1, a0, a1 = (0, spec.height, 0, spec.width) if box is None else box
+    t = truth[b0:b1, a0:a1]
+    series = [f2_score(m.probability()[b0:b1, a0:a1], t).f2]
     for scan, pose in zip(run.scans, run.sensor_poses(), strict=True):
         m.integrate(scan, pose)
         r0 = int(round((spec.origin_y - m.spec.origin_y) / spec.resolution))
         c0 = int(round((spec.origin_x - m.spec.origin_x) / spec.resolution))
-        pm = m.probability()[r0:r0 + spec.height, c0:c0 + spec.width]
-        series.append(f2_score(pm, truth).f2)
+        pm = m.probability()[r0 + b0:r0 + b1, c0 + a0:c0 + a1]
+        series.append(f2_score(pm, t).f2)
     return series
 
 
@@ -182,9 +253,23 @@ def gain(informative: float, uninformative: float) -> dict[str, float]:
 
 
 # `prior-slam simulate` options per readings-per-pose protocol (the thesis: stop, take 1 or 3
-# readings, move on).
-def sim_args(readings: int, full: bool) -> list[str]:
-    return ['--tour', '--readings-per-pose', str(readings), '--quiet']
+# readings, move on). The arena is toured whole (a circle in each room, as the bundled bags);
+# larger floors get a quick pass (no circles, stops further apart) and, for the MLSTRUCT
+# floors (tens of metres across), a time limit: a partial tour scored on the part it explored
+# (observed_box), which keeps one run to a minute or two.
+TOUR_ARGS = {
+    'arena': [],
+    'office': ['--no-spin', '--stop-spacing', '1.5', '--stop-angle', '120'],
+    'wrs_arena': ['--stop-spacing', '1.0'],
+}
+PARTIAL_TOUR = ['--no-spin', '--stop-spacing', '1.5', '--stop-angle', '120', '--duration', '90']
+
+
+def sim_args(readings: int, full: bool, building: str = 'arena') -> list[str]:
+    extra = TOUR_ARGS.get(building, PARTIAL_TOUR)
+    if full and building not in TOUR_ARGS:
+        extra = extra[:-2]
+    return ['--tour', '--readings-per-pose', str(readings), '--quiet', *extra]
 
 
 def simulate_all(opts: Options, plans: dict[str, Path], readings: list[int],
@@ -199,7 +284,7 @@ def simulate_all(opts: Options, plans: dict[str, Path], readings: list[int],
                 bag = opts.bags / f'{name}_{n}pp_s{seed}'
                 jobs.append(Job('prior_slam.experiments.common:simulate',
                                 {'plan': str(plan), 'bag': str(bag.resolve()), 'seed': seed,
-                                 'args': sim_args(n, opts.full), 'building': name,
+                                 'args': sim_args(n, opts.full, name), 'building': name,
                                  'readings': n},
                                 f'simulate {name} {n}pp seed {seed}'))
     report = run_jobs(jobs, opts.cache, opts.work, opts.jobs, opts.rerun,

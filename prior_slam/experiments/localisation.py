@@ -15,7 +15,11 @@ import numpy as np
 from prior_slam.experiments import common
 from prior_slam.experiments.runner import Job, print_progress, run_jobs
 
-VERSION = '1'
+VERSION = '2'
+CODE = {'slam_job': common.MAPPING_CODE + (
+    'core/fastslam.py', 'core/measurement.py', 'core/motion.py', 'core/particle_maps.py',
+    'core/resample.py', 'core/scanmatch.py', 'core/trajectory_metrics.py',
+    'experiments/localisation.py')}
 NAME = 'localisation'
 PRIORS = ('extracted', 'as_is', 'none')
 PROPOSALS = ('motion', 'scanmatch')

@@ -2,7 +2,8 @@
 
 For each inverse sensor model (accurate 0.9/0.1, weak 0.8/0.2), every pair of a 0.05 grid over
 the unit square is scored by known-pose mapping on every scenario (building x readings per
-pose, averaged over seeds) by final and time-averaged F2; the non-dominated pairs are the
+pose x the drawing placed exactly or misregistered, see common.misregistered; averaged over
+seeds) by final and time-averaged F2, on the cells the tour explored; the non-dominated pairs are the
 Pareto shortlist, and the reported optimum is the shortlisted pair with the highest mean of
 all objectives (when several pairs tie for it, the centroid of the tied region, reported with
 the region's extent). The 441 pairs cost little more than one run each: see experiments/sweep.py.
@@ -19,7 +20,9 @@ from prior_slam.experiments import common
 from prior_slam.experiments.runner import Job, print_progress, run_jobs
 from prior_slam.experiments.sweep import pareto_front, precompute, sweep
 
-VERSION = '1'
+VERSION = '2'
+CODE = {'sweep_job': common.MAPPING_CODE + ('experiments/sweep.py', 'experiments/optimise.py')}
+PLACEMENTS = ('exact', 'misregistered')
 NAME = 'optimise'
 SENSOR_MODELS = ('accurate', 'weak')
 PAPER_OPTIMUM = {'accurate': (0.2, 1.0), 'weak': (0.4, 0.75)}
@@ -30,19 +33,28 @@ def sweep_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     from prior_slam.experiments.data import read_run
 
     run = read_run(config['bag'])
-    prior = common.prior_grid(config['plan'], config['resolution'])
-    truth = common.truth_on(prior.spec, config['truth'])
-    cls = np.zeros(prior.spec.shape, dtype=np.int8)
-    cls[prior.inside] = 2
-    cls[prior.walls] = 1
+    exact = common.prior_grid(config['plan'], config['resolution'])
+    truth = common.truth_on(exact.spec, config['truth'])
     t0 = time.perf_counter()
-    contrib = precompute(prior.spec, zip(run.scans, run.sensor_poses(), strict=True),
+    contrib = precompute(exact.spec, zip(run.scans, run.sensor_poses(), strict=True),
                          config['sensor_model'])
     t1 = time.perf_counter()
-    res = sweep(contrib, cls, truth, GRID, GRID)
-    t2 = time.perf_counter()
-    return {'final': res.final.tolist(), 'mean': res.mean.tolist(), 'scans': len(run.scans),
-            'precompute_s': t1 - t0, 'sweep_s': t2 - t1}
+    b0, b1, a0, a1 = common.observed_box(run, exact.spec)
+    scored = np.zeros(exact.spec.shape, dtype=bool)
+    scored[b0:b1, a0:a1] = True
+    out: dict[str, Any] = {'scans': len(run.scans), 'precompute_s': t1 - t0, 'sweep_s': 0.0}
+    for placement in PLACEMENTS:
+        prior = exact if placement == 'exact' else common.misregistered(exact,
+                                                                         int(config['seed']))
+        cls = np.zeros(prior.spec.shape, dtype=np.int8)
+        cls[prior.inside] = 2
+        cls[prior.walls] = 1
+        t2 = time.perf_counter()
+        res = sweep(contrib, cls, truth, GRID, GRID, scored=scored)
+        out['sweep_s'] += time.perf_counter() - t2
+        out[placement] = {'final': res.final.tolist(), 'mean': res.mean.tolist()}
+    out['sweep_s'] /= len(PLACEMENTS)
+    return out
 
 
 def shortlist(final: np.ndarray, mean: np.ndarray) -> dict[str, Any]:
@@ -81,7 +93,10 @@ def run(opts: common.Options) -> dict[str, Any]:
         for r in report.results:
             c = r.job.config
             if r.ok and c['sensor_model'] == model:
-                scen.setdefault((c['building'], c['readings']), []).append(r.result)
+                for placement in PLACEMENTS:
+                    scen.setdefault((c['building'], c['readings'], placement), []).append(
+                        {**r.result[placement], 'sweep_s': r.result['sweep_s'],
+                         'precompute_s': r.result['precompute_s']})
         if not scen:
             continue
         keys = sorted(scen)
@@ -93,7 +108,7 @@ def run(opts: common.Options) -> dict[str, Any]:
         pw, ps = PAPER_OPTIMUM[model]
         sl['paper'] = [pw, ps]
         sl['distance_to_paper'] = float(np.hypot(sl['best'][0] - pw, sl['best'][1] - ps))
-        sl['scenarios'] = [f'{b} {n}pp' for b, n in keys]
+        sl['scenarios'] = [f'{b} {n}pp {p}' for b, n, p in keys]
         sl['final_by_scenario'] = final.tolist()
         sl['mean_by_scenario'] = mean.tolist()
         sl['mean_final'] = final.mean(axis=0).tolist()

@@ -93,6 +93,32 @@ def resolve(func: str) -> Callable[[dict[str, Any], Path], dict[str, Any]]:
         raise ConfigError(msg) from err
 
 
+PACKAGE = Path(__file__).resolve().parents[1]
+
+
+def code_fingerprint(func: str) -> str:
+    """Hash of the source files a job function's results depend on.
+
+    The function's module may list them in ``CODE``: a dict from function name to glob
+    patterns relative to the package (``'core/ism.py'``, ``'core/sim_*.py'``). A cached result
+    then stays valid only while those files are unchanged, so a fix in the mapping or the
+    simulator re-runs exactly the jobs it affects (a VERSION alone is easy to forget to bump).
+    Without ``CODE`` the fingerprint is empty and the VERSION decides.
+    """
+    module_name, _, name = func.partition(':')
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError:
+        return ''
+    patterns = getattr(module, 'CODE', {}).get(name, ())
+    digest = hashlib.sha256()
+    for pattern in patterns:
+        for path in sorted(PACKAGE.glob(pattern)):
+            digest.update(str(path.relative_to(PACKAGE)).encode('utf-8'))
+            digest.update(path.read_bytes())
+    return digest.hexdigest()[:16] if patterns else ''
+
+
 def _version_of(func: str) -> str:
     module_name = func.partition(':')[0]
     try:
@@ -103,9 +129,11 @@ def _version_of(func: str) -> str:
 
 
 def config_key(func: str, config: dict[str, Any]) -> str:
-    """Stable hash of a job: the function, its module VERSION and the configuration."""
+    """Stable hash of a job: the function, its module VERSION, the source of the code it runs
+    (:func:`code_fingerprint`) and the configuration."""
     try:
-        text = json.dumps({'func': func, 'version': _version_of(func), 'config': config},
+        text = json.dumps({'func': func, 'version': _version_of(func),
+                           'code': code_fingerprint(func), 'config': config},
                           sort_keys=True, separators=(',', ':'), allow_nan=False)
     except (TypeError, ValueError) as err:
         msg = f'job configuration of {func!r} is not JSON-able: {err}'

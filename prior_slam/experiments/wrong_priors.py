@@ -18,7 +18,8 @@ from prior_slam.errors import ConfigError
 from prior_slam.experiments import common
 from prior_slam.experiments.runner import Job, print_progress, run_jobs
 
-VERSION = '1'
+VERSION = '2'
+CODE = {'map_job': common.MAPPING_CODE + ('experiments/wrong_priors.py',)}
 NAME = 'wrong_priors'
 VARIANTS: dict[str, dict[str, Any] | None] = {
     'correct': None,
@@ -85,6 +86,7 @@ def map_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     out: dict[str, Any] = {}
     spec = None
     truth = None
+    box = None
     for variant in [*VARIANTS, 'uninformative']:
         mode = 'uninformative' if variant == 'uninformative' else 'informative'
         prior = common.prior_grid(config['plan'], config['resolution'], mode=mode,
@@ -92,7 +94,8 @@ def map_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
         if spec is None or prior.spec != spec:
             spec = prior.spec
             truth = common.truth_on(spec, config['truth'])
-        series = common.known_pose_f2(run, prior, truth, config['sensor_model'])
+            box = common.observed_box(run, spec)
+        series = common.known_pose_f2(run, prior, truth, config['sensor_model'], box)
         out[variant] = {'series': series, 'final': series[-1],
                         'mean': float(np.mean(series[1:])) if len(series) > 1 else series[0],
                         'prior_f2': series[0]}

@@ -1,28 +1,45 @@
 """Discrepancy map on simulated buildings that differ from their drawings.
 
-For each building (the bundled office and arena plans) and each set of alterations, the
-simulator's world is built from the plan with the alterations, the robot tours the rooms with
-an ideal level laser of the Kinect's field of view and noisy wheel odometry, and the FastSLAM
-core maps with the UNALTERED plan as prior. Printed per run:
+For each scenario (a building, a seed, a set of alterations) two bags are simulated with
+``prior-slam simulate`` (Kinect depth, the automatic room tour): the altered building and the
+building exactly as drawn. The prior is always the UNALTERED plan's (``prior-slam prior``).
+Each bag is then analysed with two pose sources:
 
-- region-level recall (an alteration counts as found when a region of the right kind overlaps
-  it: ``remove_wall`` -> missing, ``add_box`` / ``block_door`` -> obstruction, ``shift_wall`` ->
-  missing at the old place AND obstruction at the new one) and precision (a region is right
-  when it overlaps an alteration of its kind); target >= 0.8 both;
-- the regions found in a run whose plan is exact (target 0);
-- the mean position error of the estimate against the true pose, with the exact plan, with the
-  altered building (a wrong prior) and with the uninformative prior on the altered building:
-  the wrong prior must stay close to the exact one and below the uninformative one.
+- ``known``: the depth scans mapped onto the prior at the /ground_truth poses
+  (``prior-slam discrepancy RUN --known-poses BAG --prior PRIOR``): the discrepancy step alone;
+- ``slam``: ``prior-slam slam BAG --prior PRIOR`` then ``prior-slam discrepancy RUN``: the
+  whole product, where pose error can smear walls into false changes.
 
-Run: .venv/bin/python benchmarks/discrepancy_eval.py [--particles 20] [--seed 0]
-No DDS is started. Everything is seeded.
+Printed per scenario and pose source: region-level recall (a change counts as found when a
+region of the right kind has a cell within MARGIN of it: ``remove_wall`` -> missing,
+``add_box`` / ``block_door`` -> obstruction, ``shift_wall`` -> missing at the old place AND
+obstruction at the new one), precision (a region is right when it overlaps a change of its
+kind), both targeted >= 0.8, and the regions of the exact-plan run (target 0). For the SLAM
+runs also the pose error (mean position error against /ground_truth in the plan's frame, and
+the aligned ATE RMSE) with the exact building, with the altered one (a wrong prior), and with
+the uninformative prior on the altered one.
+
+The defaults of DiscrepancyConfig were tuned on the scenario marked ``tuning`` only
+(``--tune`` prints that sweep); the others are held out.
+
+Run: .venv/bin/python benchmarks/discrepancy_eval.py [--only arena_s0] [--pictures docs/images]
+     [--tune] [--rerun]
+Bags, priors and run directories go under --out (default out/discrepancy). Subprocesses run
+offline tools only (no DDS). Everything is seeded.
 """
 from __future__ import annotations
 
 import argparse
+import itertools
+import json
 import math
+import shlex
+import shutil
+import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,34 +47,58 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from prior_slam.core.discrepancy import DiscrepancyConfig, analyse_map  # noqa: E402
-from prior_slam.core.fastslam import FastSlam, FastSlamConfig  # noqa: E402
-from prior_slam.core.prior import PriorConfig, build_prior, uninformative_prior  # noqa: E402
-from prior_slam.core.scan import Scan  # noqa: E402
-from prior_slam.core.sim_sensors import DepthRenderer  # noqa: E402
-from prior_slam.core.sim_world import parse_alterations  # noqa: E402
-from prior_slam.io.plan import load_plan  # noqa: E402
-from prior_slam.sim_record import SimConfig, image_times, prepare  # noqa: E402
+from prior_slam.core.discrepancy import Discrepancy, DiscrepancyConfig, analyse  # noqa: E402
+from prior_slam.core.sim_world import Alteration, parse_alterations  # noqa: E402
+from prior_slam.io.mapio import load_map_state  # noqa: E402
 
-BUILDINGS = {
-    'office': ('config/plans/office.yaml', [
-        'remove_wall:6.3,3.2,7.0,3.6',          # a stretch of the corridor's south wall gone
-        'add_box:1.0,1.0,1.6,1.6',              # a block in the south-west room
-        'block_door:8.85,1.0,9.15,1.9',         # the door between the two south-east rooms
-        'shift_wall:3.85,5.3,4.15,7.7,0.6,0.0',  # a north partition stands 0.6 m east
-    ]),
-    'arena': ('config/plans/arena.yaml', [
-        'block_door:1.42,2.72,1.58,3.48',       # the doorway between rooms B and C
-        'add_box:2.0,0.5,2.4,0.9',              # a block in room A
-        'remove_wall:1.9,1.93,2.7,2.12',        # part of the wall between A and C
-    ]),
-}
+CLI = [sys.executable, '-m', 'prior_slam']
 EXPECT = {'remove_wall': ('missing',), 'add_box': ('obstruction',),
           'block_door': ('obstruction',), 'shift_wall': ('missing', 'obstruction')}
-MARGIN = 0.15  # m: a region overlaps a change when it comes this close to its rectangle
+MARGIN = 0.15  # m: a region overlaps a change when one of its cells comes this close
+SIM_ARGS = ['--tour', '--rate', '5', '--quiet']
 
 
-def changes(alterations: list) -> list[tuple[str, tuple[float, float, float, float]]]:
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    plan: str
+    seed: int
+    alterations: tuple[str, ...]
+    role: str                      # 'tuning' or 'test'
+
+
+ARENA = (
+    'remove_wall:2.1,1.9,2.8,2.1',          # part of the wall between rooms A and C
+    'add_box:2.0,0.5,2.4,0.9',              # a block in room A
+    'block_door:1.42,2.72,1.58,3.48',       # the doorway between rooms B and C
+    'shift_wall:1.42,2.06,1.58,2.68,0.4,0.0',  # the B/C partition's foot stands 0.4 m east
+)
+OFFICE = (
+    'remove_wall:6.3,3.2,7.0,3.6',          # a stretch of the corridor's south wall gone
+    'add_box:1.0,1.0,1.6,1.6',              # a block in the south-west room
+    'block_door:8.85,1.0,9.15,1.9',         # the door between the two south-east rooms
+    'shift_wall:3.85,5.3,4.15,7.7,0.6,0.0',  # a north partition stands 0.6 m east
+)
+SCENARIOS = (
+    Scenario('arena_s0', 'config/plans/arena.yaml', 0, ARENA, 'tuning'),
+    Scenario('office_s0', 'config/plans/office.yaml', 0, OFFICE, 'test'),
+    Scenario('arena_s1', 'config/plans/arena.yaml', 1, ARENA, 'test'),
+)
+
+
+def sh(cmd: list[str], log: list[str]) -> None:
+    """Run one CLI command (printed as the user would type it); raise on failure."""
+    shown = 'prior-slam ' + ' '.join(shlex.quote(c) for c in cmd[len(CLI):])
+    log.append(shown)
+    print(f'  $ {shown}', flush=True)
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ['no output']
+        msg = f'{shown} exited {proc.returncode}: {tail[0]}'
+        raise RuntimeError(msg)
+
+
+def changes(alterations: list[Alteration]) -> list[tuple[str, tuple[float, ...]]]:
     out = []
     for alt in alterations:
         x0, y0, x1, y1 = alt.rect
@@ -70,7 +111,7 @@ def changes(alterations: list) -> list[tuple[str, tuple[float, float, float, flo
     return out
 
 
-def region_hits(disc, rect) -> set[int]:
+def region_hits(disc: Discrepancy, rect: tuple[float, ...]) -> set[int]:
     """Ids of regions with a cell within MARGIN of ``rect``."""
     x0, y0, x1, y1 = rect
     rows, cols = np.nonzero(disc.labels)
@@ -80,116 +121,246 @@ def region_hits(disc, rect) -> set[int]:
     return set(disc.labels[rows[near], cols[near]].tolist())
 
 
-def run_slam(plan_path: str, alterations: list, prior_mode: str, particles: int, seed: int,
-             rate: float) -> tuple[FastSlam, float, int]:
-    cfg = SimConfig(rate=rate, seed=seed, alterations=alterations, scan='ideal')
-    scn = prepare(REPO / plan_path, cfg)
-    plan = load_plan(REPO / plan_path)
-    prior = build_prior(plan, PriorConfig(resolution=0.05))
-    if prior_mode == 'uninformative':
-        prior = uninformative_prior(prior.spec)
-    renderer = DepthRenderer(scn.world, cfg.kinect, cfg.mount)
-    k = cfg.kinect
-    lo, hi = k.horizontal_fov
-    angles = np.linspace(lo, hi, 160)
-    from prior_slam.core.motion import OdometryMotionModel
-    from prior_slam.core.sim_sensors import OdometrySimulator
+@dataclass
+class Score:
+    changes: int
+    found: int
+    regions: int
+    right: int
+    exact_regions: int
 
-    rng = np.random.default_rng(seed)
-    start = scn.drive.state(0.0)[:3]
-    odo = OdometrySimulator(OdometryMotionModel(*cfg.alphas), start, rng)
-    slam = FastSlam(FastSlamConfig(particles=particles, seed=seed), prior=prior,
-                    initial_pose=tuple(start),
-                    sensor_pose=(cfg.mount.x, cfg.mount.y, 0.0))
-    errors = []
-    for t in image_times(scn.drive, cfg, scn.drive.duration):
-        x, y, yaw = scn.drive.state(t)[:3]
-        odom = odo.step((x, y, yaw)) if t > 0 else odo.pose.copy()
-        ranges = renderer.ideal_scan_ranges((x, y, yaw), angles, k.max_depth)
-        ranges[ranges < k.min_depth] = -np.inf
-        scan = Scan(ranges=ranges.astype(np.float32), angle_min=float(lo),
-                    angle_increment=float((hi - lo) / (len(angles) - 1)),
-                    range_min=k.min_depth, range_max=k.max_depth,
-                    stamp_ns=int(1e9 + t * 1e9))
-        try:
-            slam.process(tuple(odom), scan)
-        except ValueError:
-            continue
-        errors.append(math.hypot(slam.pose[0] - x, slam.pose[1] - y))
-    print(f'  {plan_path} {len(alterations)} alterations, {prior_mode} prior: mean position '
-          f'error {np.mean(errors):.3f} m, max {np.max(errors):.3f} m over {len(errors)} scans',
-          flush=True)
-    return slam, float(np.mean(errors)), len(errors)
+    @property
+    def recall(self) -> float:
+        return self.found / self.changes if self.changes else 0.0
+
+    @property
+    def precision(self) -> float:
+        return self.right / self.regions if self.regions else 1.0
+
+    def __add__(self, other: Score) -> Score:
+        return Score(self.changes + other.changes, self.found + other.found,
+                     self.regions + other.regions, self.right + other.right,
+                     self.exact_regions + other.exact_regions)
+
+
+def score(altered: Discrepancy, exact: Discrepancy, alts: list[Alteration]) -> Score:
+    want = changes(alts)
+    matched: set[int] = set()
+    found = 0
+    kinds = {r.id: r.kind for r in altered.regions}
+    for kind, rect in want:
+        ids = {i for i in region_hits(altered, rect) if kinds.get(i) == kind}
+        found += bool(ids)
+        matched |= ids
+    return Score(len(want), found, len(altered.regions), len(matched), len(exact.regions))
+
+
+def analysed(run_dir: Path, cfg: DiscrepancyConfig) -> Discrepancy:
+    s = load_map_state(run_dir / 'map_state.npz')
+    return analyse(s.l0, s.logodds, s.counts, s.spec, cfg)
+
+
+def truth_at_scans(bag: Path) -> np.ndarray:
+    """(n, 4) t (s), x, y, yaw of /ground_truth at each scan's stamp."""
+    from prior_slam.experiments.data import read_run
+
+    run = read_run(bag)
+    assert run.truth is not None
+    return np.column_stack([run.stamps * 1e-9, run.truth])
+
+
+def pose_error(run_dir: Path, truth: np.ndarray) -> tuple[float, float]:
+    """(mean position error in the plan's frame, aligned ATE RMSE) of a slam run, m."""
+    from prior_slam.io.trajectory import read_tum
+
+    est = read_tum(run_dir / 'trajectory.tum')
+    xs = np.interp(truth[:, 0], est[:, 0], est[:, 1])
+    ys = np.interp(truth[:, 0], est[:, 0], est[:, 2])
+    mean = float(np.mean(np.hypot(xs - truth[:, 1], ys - truth[:, 2])))
+    metrics = json.loads((run_dir / 'metrics.json').read_text())
+    ate = float(metrics.get('ate', {}).get('rmse', math.nan))
+    return mean, ate
+
+
+@dataclass
+class Prepared:
+    scn: Scenario
+    alts: list[Alteration]
+    bags: dict[str, Path]          # 'altered' / 'exact'
+    prior: Path
+    runs: dict[tuple[str, str], Path]   # (pose source, bag kind) -> run dir
+    errors: dict[str, tuple[float, float]]
+    commands: list[str]
+
+
+def prepare(scn: Scenario, out: Path, rerun: bool, pose_sources: list[str], jobs: int
+            ) -> Prepared:
+    name = Path(scn.plan).stem
+    log: list[str] = []
+    prior = out / 'priors' / f'{name}.yaml'
+    if rerun or not prior.is_file():
+        sh([*CLI, 'prior', scn.plan, '-o', str(prior.with_suffix('')), '--force'], log)
+    alts = parse_alterations(';'.join(scn.alterations))
+    bags = {'altered': out / 'bags' / f'{scn.name}_altered',
+            'exact': out / 'bags' / f'{scn.name}_exact'}
+
+    def simulate(kind: str) -> None:
+        bag = bags[kind]
+        if not rerun and (bag / 'metadata.yaml').is_file():
+            return
+        cmd = [*CLI, 'simulate', scn.plan, '-o', str(bag), *SIM_ARGS, '--seed', str(scn.seed),
+               '--force']
+        if kind == 'altered':
+            cmd += ['--alter', ';'.join(scn.alterations)]
+        sh(cmd, log)
+
+    with ThreadPoolExecutor(jobs) as pool:
+        list(pool.map(simulate, bags))
+    truth = {k: truth_at_scans(b) for k, b in bags.items()}
+    runs: dict[tuple[str, str], Path] = {}
+    errors: dict[str, tuple[float, float]] = {}
+    tasks = []
+    for kind, bag in bags.items():
+        if 'known' in pose_sources:
+            d = out / 'known' / bag.name
+            runs[('known', kind)] = d
+            tasks.append([*CLI, 'discrepancy', str(d), '--known-poses', str(bag), '--prior',
+                          str(prior), '--force'])
+    if 'slam' in pose_sources:
+        x, y, yaw = truth['altered'][0, 1:]
+        start = [f'{x:.4f}', f'{y:.4f}', f'{yaw:.4f}']
+        for kind, bag in bags.items():
+            d = out / 'slam' / bag.name
+            runs[('slam', kind)] = d
+            tasks.append([*CLI, 'slam', str(bag), '-o', str(d), '--prior', str(prior),
+                          '--initial-pose', *start, '--no-progress', '--force'])
+        d = out / 'slam' / f'{bags["altered"].name}_uninformative'
+        runs[('slam_uninformative', 'altered')] = d
+        tasks.append([*CLI, 'slam', str(bags['altered']), '-o', str(d), '--initial-pose',
+                      *start, '--no-progress', '--force'])
+
+    def run_task(cmd: list[str]) -> None:
+        target = Path(cmd[cmd.index('-o') + 1]) if '-o' in cmd else Path(cmd[len(CLI) + 1])
+        done = target / ('metrics.json' if cmd[len(CLI)] == 'slam' else 'discrepancy.json')
+        if rerun or not done.is_file():
+            sh(cmd, log)
+        if cmd[len(CLI)] == 'slam' and '--prior' in cmd:
+            sh([*CLI, 'discrepancy', str(target), '--force'], log)
+        else:
+            log.append('prior-slam ' + ' '.join(shlex.quote(c) for c in cmd[len(CLI):]))
+
+    with ThreadPoolExecutor(jobs) as pool:
+        list(pool.map(run_task, tasks))
+    if 'slam' in pose_sources:
+        for key, d in runs.items():
+            if key[0].startswith('slam'):
+                errors['_'.join(key)] = pose_error(d, truth[key[1]])
+    return Prepared(scn, alts, bags, prior, runs, errors, sorted(set(log)))
+
+
+def evaluate(p: Prepared, source: str, cfg: DiscrepancyConfig) -> tuple[Score, Discrepancy,
+                                                                         Discrepancy]:
+    alt = analysed(p.runs[(source, 'altered')], cfg)
+    ok = analysed(p.runs[(source, 'exact')], cfg)
+    return score(alt, ok, p.alts), alt, ok
+
+
+def tune(tuning: Prepared, sources: list[str]) -> None:
+    """Sweep the thresholds on the tuning scenario (both pose sources pooled)."""
+    grid = {'min_observations': (2, 3, 5), 'evidence_threshold': (2.0, 3.0, 4.5, 6.0),
+            'tolerance': (0.05, 0.1, 0.15), 'min_region_area': (0.01, 0.02, 0.03, 0.05)}
+    print(f'\ntuning sweep on {tuning.scn.name} ({" + ".join(sources)} pose sources pooled)')
+    print(f'{"min_obs":>7} {"evidence":>8} {"tol":>5} {"area":>5} {"recall":>6} '
+          f'{"prec":>5} {"exact":>5}')
+    states = {s: (load_map_state(tuning.runs[(s, 'altered')] / 'map_state.npz'),
+                  load_map_state(tuning.runs[(s, 'exact')] / 'map_state.npz')) for s in sources}
+    for values in itertools.product(*grid.values()):
+        cfg = DiscrepancyConfig(**dict(zip(grid, values)))
+        total = Score(0, 0, 0, 0, 0)
+        for a, e in states.values():
+            da = analyse(a.l0, a.logodds, a.counts, a.spec, cfg)
+            de = analyse(e.l0, e.logodds, e.counts, e.spec, cfg)
+            total = total + score(da, de, tuning.alts)
+        print(f'{values[0]:>7} {values[1]:>8.1f} {values[2]:>5.2f} {values[3]:>5.2f} '
+              f'{total.recall:>6.2f} {total.precision:>5.2f} {total.exact_regions:>5}')
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--particles', type=int, default=20)
-    ap.add_argument('--seed', type=int, default=0)
-    ap.add_argument('--rate', type=float, default=5.0, help='scans per second of drive')
+    ap.add_argument('--out', type=Path, default=REPO / 'out' / 'discrepancy')
+    ap.add_argument('--only', action='append', choices=[s.name for s in SCENARIOS],
+                    help='scenarios to run (repeatable; default all)')
+    ap.add_argument('--pose-source', choices=('known', 'slam', 'both'), default='both')
+    ap.add_argument('--rerun', action='store_true', help='re-simulate and re-run everything')
+    ap.add_argument('--tune', action='store_true', help='print the sweep on the tuning scenario')
+    ap.add_argument('--jobs', type=int, default=2)
     ap.add_argument('--pictures', type=Path, default=None,
-                    help='write discrepancy_<building>.png pictures into this folder')
-    ap.add_argument('--only', choices=sorted(BUILDINGS), default=None)
+                    help='copy the discrepancy.png of each building\'s first scenario here as '
+                         'discrepancy_<building>.png (SLAM poses when run, else known)')
     args = ap.parse_args()
-    dcfg = DiscrepancyConfig()
-    tp = fp = found = expected = 0
-    exact_regions = 0
-    rows = []
-    for name, (plan_path, alts_text) in BUILDINGS.items():
-        if args.only and name != args.only:
-            continue
-        alts = parse_alterations(';'.join(alts_text))
-        t0 = time.perf_counter()
-        slam_alt, err_alt, n = run_slam(plan_path, alts, 'plan', args.particles, args.seed,
-                                        args.rate)
-        disc = analyse_map(slam_alt.map, dcfg)
-        if args.pictures is not None:
-            from prior_slam.cli.discrepancy import render_png
-
-            m = slam_alt.map
-            render_png(args.pictures / f'discrepancy_{name}.png', disc, m.logodds, m.l0,
-                       title=f'{name}: the building differs from its drawing')
-        want = changes(alts)
-        matched: set[int] = set()
-        hit = 0
-        for kind, rect in want:
-            ids = {i for i in region_hits(disc, rect)
-                   if disc.regions[i - 1].kind == kind}
-            hit += bool(ids)
-            matched |= ids
-        right = sum(1 for r in disc.regions if r.id in matched)
-        tp += right
-        fp += len(disc.regions) - right
-        found += hit
-        expected += len(want)
-        slam_ok, err_ok, _ = run_slam(plan_path, [], 'plan', args.particles, args.seed,
-                                      args.rate)
-        disc_ok = analyse_map(slam_ok.map, dcfg)
-        exact_regions += len(disc_ok.regions)
-        _, err_uninf, _ = run_slam(plan_path, alts, 'uninformative', args.particles, args.seed,
-                                   args.rate)
-        secs = time.perf_counter() - t0
-        rows.append((name, len(want), hit, len(disc.regions), right, len(disc_ok.regions),
-                     err_ok, err_alt, err_uninf, n, secs))
-        for r in disc.regions:
-            print(f'  {name} region #{r.id} {r.kind:<11} {r.area:5.2f} m^2 at '
-                  f'({r.centroid[0]:.2f}, {r.centroid[1]:.2f}) '
-                  f'{"matches a change" if r.id in matched else "FALSE"}')
-        for r in disc_ok.regions:
-            print(f'  {name} exact-plan region #{r.id} {r.kind} {r.area:.2f} m^2 at '
-                  f'({r.centroid[0]:.2f}, {r.centroid[1]:.2f})')
-    print(f'\n{"building":<8} {"changes":>7} {"found":>5} {"regions":>7} {"right":>5} '
-          f'{"exact-plan regions":>18} {"err exact":>9} {"err wrong":>9} {"err uninf":>9} '
-          f'{"scans":>5} {"s":>5}')
-    for r in rows:
-        print(f'{r[0]:<8} {r[1]:>7} {r[2]:>5} {r[3]:>7} {r[4]:>5} {r[5]:>18} {r[6]:>9.3f} '
-              f'{r[7]:>9.3f} {r[8]:>9.3f} {r[9]:>5} {r[10]:>5.0f}')
-    recall = found / expected if expected else 0.0
-    precision = tp / (tp + fp) if tp + fp else 0.0
-    print(f'\nregion recall {recall:.2f} ({found}/{expected}), precision {precision:.2f} '
-          f'({tp}/{tp + fp}); target >= 0.8 both: {"met" if min(recall, precision) >= 0.8 else "MISSED"}')
-    print(f'regions with an exact plan: {exact_regions} (target 0: '
-          f'{"met" if exact_regions == 0 else "MISSED"})')
+    sources = ['known', 'slam'] if args.pose_source == 'both' else [args.pose_source]
+    chosen = [s for s in SCENARIOS if not args.only or s.name in args.only]
+    cfg = DiscrepancyConfig()
+    print(f'defaults: {cfg}')
+    t0 = time.perf_counter()
+    prepared = []
+    for scn in chosen:
+        print(f'\n== {scn.name} ({scn.role}): {scn.plan}, seed {scn.seed}, '
+              f'{len(scn.alterations)} alterations', flush=True)
+        prepared.append(prepare(scn, args.out, args.rerun, sources, args.jobs))
+    print('\ncommands (each output is reused on the next run unless --rerun):')
+    for p in prepared:
+        for c in p.commands:
+            print(f'  {c}')
+    totals: dict[tuple[str, str], Score] = {}
+    print(f'\n{"scenario":<10} {"role":<7} {"poses":<6} {"changes":>7} {"found":>5} '
+          f'{"regions":>7} {"right":>5} {"recall":>6} {"prec":>5} {"exact-plan regions":>18}')
+    for p in prepared:
+        for source in sources:
+            s, alt, ok = evaluate(p, source, cfg)
+            key = (p.scn.role, source)
+            totals[key] = totals.get(key, Score(0, 0, 0, 0, 0)) + s
+            print(f'{p.scn.name:<10} {p.scn.role:<7} {source:<6} {s.changes:>7} {s.found:>5} '
+                  f'{s.regions:>7} {s.right:>5} {s.recall:>6.2f} {s.precision:>5.2f} '
+                  f'{s.exact_regions:>18}')
+            for r in alt.regions + ok.regions:
+                where = 'altered' if r in alt.regions else 'exact'
+                print(f'    {where:<7} #{r.id} {r.kind:<11} {r.area:5.3f} m^2 at '
+                      f'({r.centroid[0]:.2f}, {r.centroid[1]:.2f}) evidence {r.evidence:.1f}')
+    print()
+    for (role, source), s in sorted(totals.items()):
+        ok = min(s.recall, s.precision) >= 0.8 and s.exact_regions == 0
+        print(f'{role:<7} {source:<6} recall {s.recall:.2f} ({s.found}/{s.changes}), precision '
+              f'{s.precision:.2f} ({s.right}/{s.regions}), exact-plan regions '
+              f'{s.exact_regions}: target (>= 0.8, >= 0.8, 0) {"met" if ok else "MISSED"}')
+    if 'slam' in sources:
+        print(f'\npose error of `prior-slam slam` (mean position error in the plan frame / '
+              f'aligned ATE RMSE, m)')
+        print(f'{"scenario":<10} {"exact plan":>14} {"altered (wrong prior)":>22} '
+              f'{"altered, uninformative":>23}')
+        for p in prepared:
+            e = p.errors
+            cells = [f'{e[k][0]:.3f} / {e[k][1]:.3f}' for k in
+                     ('slam_exact', 'slam_altered', 'slam_uninformative_altered')]
+            print(f'{p.scn.name:<10} {cells[0]:>14} {cells[1]:>22} {cells[2]:>23}')
+    if args.tune:
+        tuning = [p for p in prepared if p.scn.role == 'tuning']
+        if tuning:
+            tune(tuning[0], sources)
+    if args.pictures is not None:
+        args.pictures.mkdir(parents=True, exist_ok=True)
+        seen: set[str] = set()
+        for p in prepared:
+            building = Path(p.scn.plan).stem
+            if building in seen:
+                continue
+            seen.add(building)
+            source = 'slam' if 'slam' in sources else 'known'
+            src = p.runs[(source, 'altered')] / 'discrepancy.png'
+            dst = args.pictures / f'discrepancy_{building}.png'
+            shutil.copyfile(src, dst)
+            print(f'picture: {dst} (from {src})')
+    print(f'\nwall time {time.perf_counter() - t0:.0f} s')
     return 0
 
 

@@ -18,14 +18,18 @@ from typing import Any
 
 import numpy as np
 
-from prior_slam.core.discrepancy import (CLASS_NAMES, GRID_VALUES, KIND_COLOURS, Discrepancy,
-                                         DiscrepancyConfig, analyse, known_pose_map)
+from prior_slam.core.discrepancy import (CLASS_NAMES, GRID_VALUES, KIND_COLOURS, UNOBSERVED,
+                                         Discrepancy, DiscrepancyConfig, analyse,
+                                         known_pose_map)
 from prior_slam.core.grid import expit
 from prior_slam.errors import BagError, ConfigError, MapFileError
 from prior_slam.io.atomic import atomic_path, refuse_existing, write_text_atomic
 from prior_slam.io.mapio import load_map_state, save_map_state
 
 _DEFAULTS = DiscrepancyConfig()
+# Grey levels (1 = white) of cells observed fewer than min_observations times.
+UNOBSERVED_SHADE = 0.85
+UNOBSERVED_WALL_SHADE = 0.6
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,7 +66,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def render_png(path: Path, disc: Discrepancy, logodds: np.ndarray, l0: np.ndarray,
                title: str = '') -> Path:
-    """The posterior map in grey, the drawing's walls as a faint outline, regions in colour."""
+    """The observed map in grey, the unobserved drawing faded, the regions in colour.
+
+    Observed cells (at least ``min_observations`` readings) are shaded by the posterior (black
+    occupied, white free); cells not observed enough show the drawing: mid grey where it draws
+    a wall, light grey elsewhere. Regions are filled in their kind's colour, boxed and numbered.
+    """
     import matplotlib
 
     matplotlib.use('Agg')
@@ -70,11 +79,12 @@ def render_png(path: Path, disc: Discrepancy, logodds: np.ndarray, l0: np.ndarra
     from matplotlib.patches import Patch
 
     spec = disc.spec
-    p = expit(logodds)
-    grey = 1.0 - p
-    rgb = np.repeat(grey[:, :, None], 3, axis=2)
+    grey = 1.0 - expit(logodds)
+    unobserved = disc.classes == UNOBSERVED
     drawn = l0 > disc.config.prior_margin
-    rgb[drawn & (p < 0.5)] = 0.5 * rgb[drawn & (p < 0.5)] + 0.5 * np.array([0.75, 0.75, 0.75])
+    grey[unobserved] = UNOBSERVED_SHADE
+    grey[unobserved & drawn] = UNOBSERVED_WALL_SHADE
+    rgb = np.repeat(grey[:, :, None], 3, axis=2)
     for kind, colour in KIND_COLOURS.items():
         cells = np.isin(disc.labels, [r.id for r in disc.regions if r.kind == kind])
         rgb[cells] = colour
@@ -95,8 +105,9 @@ def render_png(path: Path, disc: Discrepancy, logodds: np.ndarray, l0: np.ndarra
     handles = [Patch(color=KIND_COLOURS['missing'], label='missing: drawn wall, seen free'),
                Patch(color=KIND_COLOURS['obstruction'],
                      label='obstruction: drawn free, seen occupied'),
-               Patch(color=(0.875, 0.875, 0.875), label='drawn wall, not seen')]
-    ax.legend(handles=handles, loc='upper center', bbox_to_anchor=(0.5, -0.08), ncol=3,
+               Patch(color=(UNOBSERVED_WALL_SHADE,) * 3, label='drawn wall, not observed'),
+               Patch(color=(UNOBSERVED_SHADE,) * 3, label='not observed')]
+    ax.legend(handles=handles, loc='upper center', bbox_to_anchor=(0.5, -0.08), ncol=2,
               fontsize=7, frameon=False)
     ax.set_xlabel('x (m)')
     ax.set_ylabel('y (m)')

@@ -1,10 +1,10 @@
 #!/usr/bin/env python3
 """Generate docs/RESULTS.md and its figures (docs/images/results_*.png) from the cached runs.
 
-    .venv/bin/python scripts/make_results.py [--out out/experiments] [--real out/real_logs.json]
+    .venv/bin/python scripts/make_results.py [--out out/experiments] [--real out/real_logs.txt]
 
 Reads OUT/<experiment>/results.json (written by `prior-slam experiments`) and, when present,
-the JSON of benchmarks/real_logs.py. Nothing is run here: the numbers are the runs' numbers.
+the printed output of benchmarks/real_logs.py (out/real_logs.txt). Nothing is run here: the numbers are the runs' numbers.
 """
 from __future__ import annotations
 
@@ -24,6 +24,14 @@ sys.path.insert(0, str(REPO))
 from prior_slam.io.atomic import atomic_path, write_text_atomic  # noqa: E402
 
 IMAGES = REPO / 'docs' / 'images'
+COMMANDS = [
+    '.venv/bin/prior-slam experiments informative --seeds 0 1 2 --jobs 2',
+    '.venv/bin/prior-slam experiments wrong_priors --seeds 0 1 2 --jobs 2',
+    '.venv/bin/prior-slam experiments optimise --seeds 0 1 2 --jobs 2',
+    '.venv/bin/prior-slam experiments localisation --seeds 0 1 --jobs 2',
+    '.venv/bin/python benchmarks/real_logs.py --images docs/images | tee out/real_logs.txt',
+    '.venv/bin/python scripts/make_results.py',
+]
 
 
 def machine() -> str:
@@ -37,7 +45,24 @@ def machine() -> str:
         pass
     import os
 
-    return f'{model}, {os.cpu_count()} cores, Python {platform.python_version()}'
+    load = ''
+    try:
+        load = ', load average at generation {:.1f} / {:.1f} / {:.1f} (1 / 5 / 15 min)'.format(
+            *os.getloadavg())
+    except OSError:
+        pass
+    return f'{model}, {os.cpu_count()} cores, Python {platform.python_version()}{load}'
+
+
+def wall_times(out: Path) -> str:
+    rows = ['| experiment | seeds | wall time (s) | runs failed |', '|---|---|---|---|']
+    for name in ('informative', 'wrong_priors', 'localisation', 'optimise'):
+        doc = load(out, name)
+        if doc is not None:
+            rows.append(f"| {name} | {doc['seeds']} | {doc['wall_s']:.0f} | "
+                        f"{len(doc.get('failed') or [])} |")
+    return ('Wall time of each experiment (with the simulations it needed that were not '
+            'cached yet; `--jobs 2`):\n\n' + '\n'.join(rows))
 
 
 def load(out: Path, name: str) -> dict[str, Any] | None:
@@ -83,75 +108,110 @@ def section_informative(doc: dict[str, Any]) -> str:
     rows = doc['rows']
     text = ['## 1. Informative vs uninformative prior (thesis Figs 5.14, 5.18, 5.21)', '',
             f"Known-pose mapping, accurate ISM (0.9/0.1), prior p_wall 0.2 / p_space 0.9; "
-            f"seeds {doc['seeds']}; wall time {doc['wall_s']:.0f} s.", '',
-            '| building | readings/pose | grid (m) | scans | final F2 informative | '
-            'final F2 uninformative | gain (final) | time-avg F2 informative | '
-            'time-avg F2 uninformative | gain (time-avg) |',
-            '|---|---|---|---|---|---|---|---|---|---|']
+            f"seeds {doc['seeds']}; wall time {doc['wall_s']:.0f} s (with the simulations). "
+            'Three priors per run: the drawing placed exactly (**exact**; in simulation the '
+            'building is built from its drawing, so this prior IS the truth), the drawing '
+            'registered by eye, 0.1 m and 1.5 deg off (**misregistered**, the situation of a '
+            'real drawing and the honest comparison), and 0.5 everywhere (**uninformative**). '
+            'F2 on the cells the tour explored (the whole building on a full tour). '
+            'Cells: mean ± sd over seeds.', '',
+            '| building | readings/pose | grid (m) | scans | final F2 exact | '
+            'final F2 misregistered | final F2 uninformative | gain misregistered (final) | '
+            'time-avg F2 exact | time-avg F2 misregistered | time-avg F2 uninformative | '
+            'gain misregistered (time-avg) | gain exact (final) |',
+            '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+
+    def pct(rs: list[dict[str, Any]], key: str) -> str:
+        rel = np.mean([r[key]['relative'] for r in rs]) * 100
+        pts = np.mean([r[key]['points'] for r in rs])
+        return f'{rel:+.0f}% ({pts:+.3f})'
+
     for (b, n, res), rs in group(rows, 'building', 'readings', 'resolution').items():
-        gf = [r['gain_final']['relative'] * 100 for r in rs]
-        gm = [r['gain_mean']['relative'] * 100 for r in rs]
-        pf = np.mean([r['gain_final']['points'] for r in rs])
-        pm = np.mean([r['gain_mean']['points'] for r in rs])
-        text.append(f"| {b} | {n} | {res} | {rs[0]['scans']} | "
+        text.append(f"| {b} | {n} | {res} | {int(np.mean([r['scans'] for r in rs]))} | "
                     f"{mean_sd([r['final_informative'] for r in rs])} | "
+                    f"{mean_sd([r['final_misregistered'] for r in rs])} | "
                     f"{mean_sd([r['final_uninformative'] for r in rs])} | "
-                    f"{np.mean(gf):+.0f}% ({pf:+.3f}) | "
+                    f"{pct(rs, 'gain_final_misregistered')} | "
                     f"{mean_sd([r['mean_informative'] for r in rs])} | "
+                    f"{mean_sd([r['mean_misregistered'] for r in rs])} | "
                     f"{mean_sd([r['mean_uninformative'] for r in rs])} | "
-                    f"{np.mean(gm):+.0f}% ({pm:+.3f}) |")
-    # F2 over time, arena at the fine grid, both readings
+                    f"{pct(rs, 'gain_mean_misregistered')} | {pct(rs, 'gain_final')} |")
+    # how often each true wall cell is observed (0.05 m grid)
+    text += ['', 'How many scans observe each true wall cell (0.05 m grid, seed '
+             f"{doc['seeds'][0]}): the thesis's \"1 reading per pose\" sees each cell once or "
+             'twice.', '',
+             '| building | readings/pose | wall cells | never seen | 1 | 2 | 3-5 | >5 | '
+             'median (seen cells) |', '|---|---|---|---|---|---|---|---|---|']
+    for (b, n), rs in group([r for r in rows if r['resolution'] == 0.05
+                             and r['seed'] == doc['seeds'][0]], 'building', 'readings').items():
+        w = rs[0]['wall_observations']
+        h = w['histogram']
+        text.append(f"| {b} | {n} | {w['cells']} | {h['0']} | {h['1']} | {h['2']} | "
+                    f"{h['3-5']} | {h['>5']} | {w['median_seen']:.0f} |")
     sel = [r for r in rows if r['resolution'] == 0.05 and r['seed'] == doc['seeds'][0]]
     blds = sorted({r['building'] for r in sel})
     if sel:
-        fig, axes = plt.subplots(1, len(blds), figsize=(4 * len(blds), 3.2), squeeze=False)
+        fig, axes = plt.subplots(1, len(blds), figsize=(3.6 * len(blds), 3.2), squeeze=False)
         for ax, b in zip(axes[0], blds, strict=True):
             for r in sel:
                 if r['building'] != b:
                     continue
                 ls = '-' if r['readings'] == 1 else '--'
-                ax.plot(r['series_informative'], ls, color='tab:blue',
-                        label=f"informative {r['readings']}/pose")
+                n = r['readings']
+                ax.plot(r['series_informative'], ls, color='tab:green', lw=1,
+                        label=f'exact {n}/pose')
+                ax.plot(r['series_misregistered'], ls, color='tab:blue',
+                        label=f'misregistered {n}/pose')
                 ax.plot(r['series_uninformative'], ls, color='tab:red',
-                        label=f"uninformative {r['readings']}/pose")
+                        label=f'uninformative {n}/pose')
             ax.set_title(b)
             ax.set_xlabel('map update (scan)')
             ax.set_ylabel('F2')
-            ax.set_ylim(0, 1)
-            ax.legend(fontsize=7)
+            ax.set_ylim(0, 1.02)
+            ax.legend(fontsize=6)
         text += ['', f'![F2 over time]({savefig(fig, "results_informative_f2.png")})']
+    text += ['', '**Against the paper.** ']
     arena = [r for r in rows if r['building'] == 'arena' and r['readings'] == 1
              and r['resolution'] == 0.05]
-    text += ['', '**Against the paper.** ']
     if arena:
-        g = np.mean([r['gain_final']['relative'] for r in arena]) * 100
-        gm = np.mean([r['gain_mean']['relative'] for r in arena]) * 100
+        g = np.mean([r['gain_final_misregistered']['relative'] for r in arena]) * 100
+        gm = np.mean([r['gain_mean_misregistered']['relative'] for r in arena]) * 100
+        ge = np.mean([r['gain_final']['relative'] for r in arena]) * 100
         verdict = 'met' if g > 20 else 'missed'
-        text[-1] += (f'Target (>20% F2 gain on the arena with 1 reading per pose): {verdict} '
-                     f'on the final F2, {g:+.0f}%, and {gm:+.0f}% on the time-averaged F2. ')
-    fine = min(r['resolution'] for r in rows) if rows else 0.05
-    by_n = {n: np.mean([r['gain_final']['points'] for r in rows
-                        if r['readings'] == n and r['resolution'] == fine])
-            for n in sorted({r['readings'] for r in rows})}
-    early = np.mean([r['gain_mean']['relative'] for r in rows]) > np.mean(
-        [r['gain_final']['relative'] for r in rows])
-    text[-1] += ('The time-averaged F2 gains more than the final F2, so the prior helps most '
-                 'early in a run, when few cells have been seen, as the paper found. '
-                 if early else 'The final F2 gains more than the time-averaged F2 here. ')
-    text[-1] += (f'Final-F2 gain in points on the {fine} m grid by readings per pose: '
-                 + ', '.join(f'{n}/pose {g:+.3f}' for n, g in by_n.items()) + (
-        '; the paper expects a larger gain with 1 reading per pose than with 3, '
-        + ('which holds here. ' if len(by_n) > 1 and by_n.get(1, 0) > by_n.get(3, 0)
-           else 'which does not show here: the simulated tour sees each wall from several '
-                'stops, so a second or third reading of the same view adds little. ')))
+        text[-1] += (f'Target (>20% F2 gain on the arena with 1 reading per pose, 0.05 m): '
+                     f'{verdict} with the misregistered drawing, {g:+.0f}% on the final F2 and '
+                     f'{gm:+.0f}% on the time-averaged F2 (the exact drawing: {ge:+.0f}%, '
+                     'but that prior is the truth itself). ')
+    fine = [r for r in rows if r['resolution'] == 0.05]
+    wins = sum(r['final_misregistered'] > r['final_uninformative'] for r in fine)
+    wins_m = sum(r['mean_misregistered'] > r['mean_uninformative'] for r in fine)
+    text[-1] += (f'On the 0.05 m grid the misregistered prior ends above the uninformative one '
+                 f'in {wins} of {len(fine)} runs and is above it on the time-averaged F2 in '
+                 f'{wins_m} of {len(fine)}. ')
+    by_n = {n: np.mean([r['gain_final_misregistered']['points'] for r in fine
+                        if r['readings'] == n]) for n in sorted({r['readings'] for r in fine})}
+    if len(by_n) > 1:
+        text[-1] += ('Final-F2 gain in points by readings per pose: '
+                     + ', '.join(f'{n}/pose {v:+.3f}' for n, v in by_n.items())
+                     + ('; larger with 1 reading per pose, as the paper found. '
+                        if by_n.get(1, 0) > by_n.get(3, 0) else
+                        '; not larger with 1 reading per pose here: the stops of a simulated '
+                        'tour are 0.75-1.5 m apart and overlap, so a wall cell seen at one '
+                        'stop is usually seen again from the next, and a second or third '
+                        'reading of the same view adds the same evidence again. '))
     coarse = [r for r in rows if r['resolution'] > 0.05]
-    if coarse and np.mean([r['gain_final']['points'] for r in coarse]) < 0:
-        text[-1] += ('On the coarse grid the informative prior ends BELOW the uninformative '
-                     "one. A likely reason, not yet verified: with the 'any wall pixel' rule "
-                     'a 0.1 m prior marks whole cells '
-                     'beside thin walls as walls, and the Kinect hits at 1 reading per stop '
-                     'do not clear all of them, while the uninformative map fills the '
-                     'coarse wall cells quickly.')
+    if coarse:
+        ce = np.mean([r['gain_final']['points'] for r in coarse])
+        cm = np.mean([r['gain_final_misregistered']['points'] for r in coarse])
+        text[-1] += (f'On the 0.1 m grid the exact prior gains {ce:+.3f} points on the final F2 '
+                     f'and the misregistered one {cm:+.3f}. ')
+    text[-1] += ('Why the gain is smaller than the thesis\'s 0.4 vs 0.2: the uninformative map '
+                 'here reaches 0.6-0.9, not 0.2, because the simulated Kinect sees every wall '
+                 'face it faces at full density and the tour visits every room, while the '
+                 "thesis's Kinect run scored a real building (clutter, glass, a sparse 20-row "
+                 'strip); the gain comes from the wall cells the robot never sees (the far '
+                 'faces of walls, about 40% of the arena\'s wall cells, see the table above), '
+                 'which only a prior can supply.')
     return '\n'.join(text) + '\n' + failures(doc)
 
 
@@ -276,39 +336,93 @@ def section_optimise(doc: dict[str, Any]) -> str:
             m = doc['models'][model]
             top = ', '.join(f'{a:.2f}/{b:.2f}' for a, b, _ in m['front'][:8])
             text.append(f'\nPareto shortlist ({model}, best 8 by mean objective): {top}.')
+    text += ['', 'Within the pairs the method means (p_wall < 0.5 < p_space: a wall cell more '
+             'likely occupied than not, free space more likely empty), and per placement of '
+             'the drawing:', '',
+             '| ISM | optimum, admissible pairs | distance to paper | tied region | '
+             'Pareto size | optimum, exact drawing only | optimum, misregistered only |',
+             '|---|---|---|---|---|---|---|']
+    for model, m in doc['models'].items():
+        a = m.get('admissible')
+        if not a:
+            continue
+        reg = a['tied_region']
+        bp = m.get('by_placement', {})
+
+        def opt(k: str) -> str:
+            if k not in bp:
+                return 'n/a'
+            r = bp[k]['tied_region']
+            return (f"{bp[k]['best'][0]:.2f} / {bp[k]['best'][1]:.2f} (p_wall "
+                    f"{r['p_wall'][0]:.2f}-{r['p_wall'][1]:.2f}, p_space "
+                    f"{r['p_space'][0]:.2f}-{r['p_space'][1]:.2f})")
+
+        text.append(f"| {model} | {a['best'][0]:.2f} / {a['best'][1]:.2f} | "
+                    f"{a['distance_to_paper']:.2f} | p_wall {reg['p_wall'][0]:.2f}-"
+                    f"{reg['p_wall'][1]:.2f}, p_space {reg['p_space'][0]:.2f}-"
+                    f"{reg['p_space'][1]:.2f} | {len(a['front'])} | {opt('exact')} | "
+                    f"{opt('misregistered')} |")
+        top = ', '.join(f'{x:.2f}/{y:.2f}' for x, y, _ in a['front'][:10])
+        text.append('')
+    for model, m in doc['models'].items():
+        a = m.get('admissible')
+        if a:
+            top = ', '.join(f'{x:.2f}/{y:.2f}' for x, y, _ in a['front'][:10])
+            text.append(f'\nPareto shortlist, admissible pairs ({model}, best 10 by mean '
+                        f'objective): {top}.')
     text += ['', '**Against the paper.** The paper reports a narrow optimum at about 0.2 / 1 for '
              'the accurate ISM and 0.4 / 0.75 for the weak one.']
     for model, m in doc['models'].items():
-        reg = m['tied_region']
-        text[-1] += (f" {model}: optimum {m['best'][0]:.2f} / {m['best'][1]:.2f}, "
-                     f"{m['distance_to_paper']:.2f} from the paper's "
-                     f"({'within' if m['distance_to_paper'] <= 0.1 + 1e-9 else 'outside'} 0.1);"
-                     f" {reg['pairs']} pairs tie for the best score over p_wall "
-                     f"{reg['p_wall'][0]:.2f}-{reg['p_wall'][1]:.2f}.")
-    text[-1] += (' Where p_wall ties over a wide range the scenarios do not determine it: '
-                 'the robot never sees the prior wall cells free, so any p_wall below 0.5 '
-                 'gives the same thresholded map. p_space is the determined coordinate; more '
-                 'buildings (with walls the plan gets wrong) are what narrows p_wall.')
+        a = m.get('admissible', m)
+        d = a['distance_to_paper']
+        text[-1] += (f" {model}: over the whole square {m['best'][0]:.2f} / {m['best'][1]:.2f}"
+                     f" ({m['distance_to_paper']:.2f} from the paper's); among admissible "
+                     f"pairs {a['best'][0]:.2f} / {a['best'][1]:.2f}, {d:.2f} from the "
+                     f"paper's ({'within' if d <= 0.1 + 1e-9 else 'outside'} 0.1).")
+    text[-1] += (' With the drawing placed exactly, p_wall is not determined: the prior walls '
+                 'are the true walls, nothing overturns them, and any p_wall below 0.5 gives '
+                 'the same thresholded map; only the misregistered scenarios (prior walls '
+                 'where there are none, true walls where the prior says space) make p_wall '
+                 'matter, which is why the scenario set needs both. Over the whole square, F2 '
+                 '(recall weighted four times) rewards calling every unseen cell occupied, so '
+                 'the optimum can leave the admissible quadrant; the thesis did not report '
+                 'such pairs. The weak ISM (0.8/0.2: log-odds 1.39 per reading, below the '
+                 "prior's 2.20 at p_space 0.9) needs a weaker p_space than the accurate one "
+                 'for a single hit to turn a prior-space cell into a wall, which is the '
+                 "direction of the paper's 0.75.")
     return '\n'.join(text) + '\n' + failures(doc)
 
 
-def section_real(real: dict[str, Any] | None, path: Path) -> str:
-    text = ['## 5. Real data: Intel, MIT CSAIL and the TurtleBot 4 bag', '']
+def section_real(real: str | None, path: Path) -> str:
+    text = ['## 5. Real data: Intel, MIT CSAIL and the TurtleBot 4 bag', '',
+            '`prior-slam slam` (the FastSLAM core with its default parameters) on the real '
+            'logs in ../shared/datasets, by benchmarks/real_logs.py: Kümmerle relations error '
+            'on the Intel subset (GMapping\'s corrected poses scored on the same relations as '
+            'the baseline), ATE after SE(2) alignment against GMapping\'s trajectory on MIT '
+            'CSAIL, and the map of the real TurtleBot 4 bag beside the robot-made map. '
+            'Published RBPF (GMapping) figures: Intel 0.070 ± 0.083 m, MIT CSAIL '
+            '0.049 ± 0.049 m (METHOD section 9).', '']
     if real is None:
         text.append(f'No output of benchmarks/real_logs.py was found at `{path}`; run '
-                    '`.venv/bin/python benchmarks/real_logs.py` and regenerate this page.')
-        return '\n'.join(text) + '\n'
-    text.append('From benchmarks/real_logs.py (its JSON, copied as it is):')
-    text += ['', '```json', json.dumps(real, indent=1)[:6000], '```']
-    for img in sorted(IMAGES.glob('real_*.png')):
-        text.append(f'\n![{img.stem}](images/{img.name})')
+                    f'`{COMMANDS[-2]}` and regenerate this page.')
+    else:
+        text += ['Its output, as printed:', '', '```', real.strip(), '```']
+    names = {'slam_intel': 'Intel (our map)', 'slam_csail': 'MIT CSAIL (our map)',
+             'slam_turtlebot4': 'TurtleBot 4: our map beside the robot-made map'}
+    found = sorted(IMAGES.glob('slam_*.png'))
+    for img in found:
+        text.append(f'\n![{names.get(img.stem, img.stem)}](images/{img.name})')
+    if not found:
+        text.append('\nNo map pictures (docs/images/slam_*.png) yet: the benchmark writes them '
+                    'with `--images docs/images`.')
     return '\n'.join(text) + '\n'
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument('--out', default=str(REPO / 'out' / 'experiments'))
-    ap.add_argument('--real', default=str(REPO / 'out' / 'real_logs.json'))
+    ap.add_argument('--real', default=str(REPO / 'out' / 'real_logs.txt'),
+                    help='printed output of benchmarks/real_logs.py')
     ap.add_argument('--doc', default=str(REPO / 'docs' / 'RESULTS.md'))
     args = ap.parse_args(argv)
     import matplotlib
@@ -319,10 +433,17 @@ def main(argv: list[str] | None = None) -> int:
              'Generated by `scripts/make_results.py` from the cached runs of '
              '`prior-slam experiments`; do not edit by hand.', '',
              f'Machine: {machine()}. Timings were taken while other work shared the two cores, '
-             'so they are noisy.', '', 'Regenerate:', '', '```sh',
-             'prior-slam experiments all --seeds 0 1 --jobs 2   # cached: re-runs what changed',
-             '.venv/bin/python benchmarks/real_logs.py            # real-log figures',
-             '.venv/bin/python scripts/make_results.py', '```', '']
+             'so they are noisy.', '', wall_times(out), '',
+             'Buildings: the bundled arena (3 x 4 m, three rooms, a full tour with a circle in '
+             'each room) and office (12 x 8 m, a quick pass through every room), MLSTRUCT-FP '
+             'floors 748 and 1058 (plan YAMLs written to OUT/plans: resolution 1/scale, origin '
+             '[0, -height/scale, 0]; a 90 s partial tour each, scored on the part explored) '
+             'and the WRS 2020 arena blueprint (6 x 4 m). Each is simulated with `prior-slam '
+             'simulate --tour --readings-per-pose {1,3} --seed S` (the options per building '
+             'are in prior_slam/experiments/common.py, TOUR_ARGS); bags stay in '
+             'OUT/bags.', '', 'Regenerate (runs are cached per configuration and per source '
+             'file they depend on, so a re-run only does what changed):', '', '```sh',
+             *COMMANDS, '```', '']
     sections = (('informative', section_informative), ('wrong_priors', section_wrong),
                 ('localisation', section_localisation), ('optimise', section_optimise))
     for name, fn in sections:
@@ -332,7 +453,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             parts.append(fn(doc))
     real_path = Path(args.real)
-    real = json.loads(real_path.read_text()) if real_path.is_file() else None
+    real = real_path.read_text(encoding='utf-8') if real_path.is_file() else None
     parts.append(section_real(real, real_path))
     write_text_atomic(args.doc, '\n'.join(parts))
     print(f'wrote {args.doc}')

@@ -186,3 +186,98 @@ def test_sweep_prefers_an_informative_prior_over_an_uninformative_one() -> None:
     values = np.array([0.2, 0.5, 0.9])
     res = sweep(contrib, cls, walls, values, values)
     assert res.final[0, 2] > res.final[1, 1] + 0.2
+
+
+# ------------------------------------------------------------ cache key, priors, protocol
+
+def test_cache_key_changes_when_the_source_a_job_runs_changes(tmp_path, monkeypatch) -> None:
+    import sys
+
+    from prior_slam.experiments.runner import code_fingerprint, config_key
+
+    module = sys.modules[__name__]
+    (tmp_path / 'core').mkdir()
+    src = tmp_path / 'core' / 'model.py'
+    src.write_text('A = 1\n')
+    monkeypatch.setattr(module, 'CODE', {'job_square': ('core/*.py',)}, raising=False)
+    monkeypatch.setattr(module, 'CODE_ROOT', tmp_path, raising=False)
+    func = f'{__name__}:job_square'
+    before, fp = config_key(func, {'x': 1}), code_fingerprint(func)
+    assert fp and config_key(func, {'x': 1}) == before
+    src.write_text('A = 2\n')
+    assert code_fingerprint(func) != fp and config_key(func, {'x': 1}) != before
+    assert code_fingerprint(f'{__name__}:job_raise') == ''
+
+
+def prior_of(spec: GridSpec, walls: np.ndarray):
+    from prior_slam.core.prior import PriorGrid
+
+    return PriorGrid(p_occ=np.where(walls, 0.8, 0.1), spec=spec, walls=walls.copy(),
+                     inside=np.ones(spec.shape, bool), unknown=np.zeros(spec.shape, bool))
+
+
+def test_misregistered_prior_moves_the_walls_on_the_same_cells() -> None:
+    from prior_slam.experiments.common import misregistered
+
+    _spec, inner = arena()
+    walls = np.pad(inner, 5)                     # a margin round the building, as plan grids have
+    spec = GridSpec(resolution=0.1, width=walls.shape[1], height=walls.shape[0])
+    prior = prior_of(spec, walls)
+    same = misregistered(prior, seed=0, shift=0.0, yaw_deg=0.0)
+    assert np.array_equal(same.walls, walls) and np.array_equal(same.p_occ, prior.p_occ)
+    moved = misregistered(prior, seed=0, shift=0.2, yaw_deg=1.5)
+    assert moved.spec == spec and moved.p_occ.shape == spec.shape
+    f2 = f2_score(moved.p_occ, walls).f2
+    assert 0.0 < f2 < 0.9
+    assert abs(int(moved.walls.sum()) - int(walls.sum())) < 0.2 * walls.sum()
+    assert np.array_equal(moved.walls, misregistered(prior, seed=0, shift=0.2).walls)
+    assert not np.array_equal(moved.walls, misregistered(prior, seed=1, shift=0.2).walls)
+
+
+def run_of(scans) -> object:
+    from prior_slam.experiments.data import Run
+
+    poses = np.array([p for _s, p in scans], dtype=np.float64)
+    return Run(scans=[s for s, _p in scans], odom=poses, truth=poses,
+               stamps=np.arange(len(scans), dtype=np.int64))
+
+
+def test_observed_box_covers_what_the_scans_see_and_not_the_rest() -> None:
+    from prior_slam.experiments.common import observed_box
+
+    spec = GridSpec(resolution=0.1, width=200, height=100)
+    walls = np.zeros(spec.shape, dtype=bool)
+    walls[[0, -1], :] = walls[:, [0, -1]] = True
+    walls[:, 40] = True                          # the robot stays left of this wall
+    run = run_of(scans_in(spec, walls, [(1.0, 5.0, 0.0), (2.0, 5.0, math.pi / 2)],
+                          max_range=4.0))
+    r0, r1, c0, c1 = observed_box(run, spec, margin=0.5)
+    assert c1 <= 40 + 5 + 1 and c0 == 0          # up to the wall it hits, plus the margin
+    assert r1 - r0 < spec.height and r1 > 70     # up to the range, not the whole floor
+    whole = observed_box(run, spec, margin=100.0)
+    assert whole == (0, spec.height, 0, spec.width)
+
+
+def test_wall_observation_counts_match_the_scans_that_hit_each_cell() -> None:
+    from prior_slam.experiments.informative import wall_observations
+
+    spec, walls = arena()
+    scans = scans_in(spec, walls, [(1.0, 1.5, 0.0)] * 3 + [(1.0, 1.5, math.pi)])
+    obs = wall_observations(run_of(scans), spec, walls, (0, spec.height, 0, spec.width))
+    h = obs['histogram']
+    assert obs['cells'] == int(walls.sum()) == sum(h.values())
+    assert h['3-5'] > 0 and h['1'] > 0 and h['0'] > h['1']   # 3 looks east, 1 west, rest unseen
+    assert obs['median_seen'] in (1.0, 2.0, 3.0)
+
+
+def test_shortlist_among_admissible_pairs_keeps_walls_below_and_space_above_half() -> None:
+    from prior_slam.experiments.optimise import GRID, admissible_pairs, shortlist
+
+    pw, ps = np.meshgrid(GRID, GRID, indexing='ij')
+    final = np.stack([1.0 - np.abs(pw - 0.7) - np.abs(ps - 0.3)])   # best outside the quadrant
+    mean = final * 0.5
+    full = shortlist(final, mean)
+    adm = shortlist(final, mean, admissible_pairs())
+    assert full['best'] == [0.7, 0.3]
+    assert adm['best'] == [0.45, 0.55]
+    assert all(a < 0.5 < b for a, b, _s in adm['front'])

@@ -179,10 +179,10 @@ def misregistered(prior: Any, seed: int, shift: float = MISREGISTER_SHIFT,
     m[1, 2] += shift * np.sin(ang) / res
 
     def warp(a: np.ndarray, border: float) -> np.ndarray:
-        return cv2.warpAffine(a.astype(np.float32), m, (w, h), flags=cv2.INTER_NEAREST,
+        return cv2.warpAffine(a.astype(np.float64), m, (w, h), flags=cv2.INTER_NEAREST,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=border)
 
-    return PriorGrid(p_occ=warp(prior.p_occ, 0.5).astype(np.float64), spec=prior.spec,
+    return PriorGrid(p_occ=warp(prior.p_occ, 0.5), spec=prior.spec,
                      walls=warp(prior.walls, 0.0) > 0.5, inside=warp(prior.inside, 0.0) > 0.5,
                      unknown=warp(prior.unknown, 1.0) > 0.5)
 

@@ -57,11 +57,23 @@ def sweep_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     return out
 
 
-def shortlist(final: np.ndarray, mean: np.ndarray) -> dict[str, Any]:
-    """Pareto shortlist over pairs of (scenarios, 21, 21) final and mean F2 arrays."""
+def admissible_pairs() -> np.ndarray:
+    """(21, 21) mask of the pairs the method means: p_wall < 0.5 < p_space (METHOD section 1:
+    a wall cell is more likely occupied than not, free space more likely empty)."""
+    return (GRID[:, None] < 0.5) & (GRID[None, :] > 0.5)
+
+
+def shortlist(final: np.ndarray, mean: np.ndarray, allowed: np.ndarray | None = None
+              ) -> dict[str, Any]:
+    """Pareto shortlist over pairs of (scenarios, 21, 21) final and mean F2 arrays, among the
+    ``allowed`` pairs (a (21, 21) mask; default all)."""
     n = final.shape[1] * final.shape[2]
     obj = np.concatenate([final.reshape(len(final), n), mean.reshape(len(mean), n)]).T
+    if allowed is not None:
+        obj = np.where(allowed.reshape(n, 1), obj, -1.0)
     front = pareto_front(obj)
+    if allowed is not None:
+        front &= allowed.ravel()
     score = obj.mean(axis=1)
     top = float(np.max(np.where(front, score, -np.inf)))
     tied = np.flatnonzero(front & (score >= top - 1e-9))
@@ -108,6 +120,18 @@ def run(opts: common.Options) -> dict[str, Any]:
         pw, ps = PAPER_OPTIMUM[model]
         sl['paper'] = [pw, ps]
         sl['distance_to_paper'] = float(np.hypot(sl['best'][0] - pw, sl['best'][1] - ps))
+        adm = shortlist(final, mean, admissible_pairs())
+        adm['distance_to_paper'] = float(np.hypot(adm['best'][0] - pw, adm['best'][1] - ps))
+        sl['admissible'] = {k: adm[k] for k in ('best', 'best_score', 'tied_region', 'front',
+                                                 'distance_to_paper')}
+        # the same per placement (exact drawing / misregistered), to show what decides p_wall
+        sl['by_placement'] = {}
+        for placement in PLACEMENTS:
+            sel = [i for i, k in enumerate(keys) if k[2] == placement]
+            if sel:
+                one = shortlist(final[sel], mean[sel], admissible_pairs())
+                sl['by_placement'][placement] = {k: one[k] for k in
+                                                 ('best', 'best_score', 'tied_region')}
         sl['scenarios'] = [f'{b} {n}pp {p}' for b, n, p in keys]
         sl['final_by_scenario'] = final.tolist()
         sl['mean_by_scenario'] = mean.tolist()

@@ -100,7 +100,8 @@ def code_fingerprint(func: str) -> str:
     """Hash of the source files a job function's results depend on.
 
     The function's module may list them in ``CODE``: a dict from function name to glob
-    patterns relative to the package (``'core/ism.py'``, ``'core/sim_*.py'``). A cached result
+    patterns relative to the package (``'core/ism.py'``, ``'core/sim_*.py'``; or to the
+    module's ``CODE_ROOT``). A cached result
     then stays valid only while those files are unchanged, so a fix in the mapping or the
     simulator re-runs exactly the jobs it affects (a VERSION alone is easy to forget to bump).
     Without ``CODE`` the fingerprint is empty and the VERSION decides.
@@ -111,10 +112,11 @@ def code_fingerprint(func: str) -> str:
     except ImportError:
         return ''
     patterns = getattr(module, 'CODE', {}).get(name, ())
+    root = Path(getattr(module, 'CODE_ROOT', PACKAGE))
     digest = hashlib.sha256()
     for pattern in patterns:
-        for path in sorted(PACKAGE.glob(pattern)):
-            digest.update(str(path.relative_to(PACKAGE)).encode('utf-8'))
+        for path in sorted(root.glob(pattern)):
+            digest.update(str(path.relative_to(root)).encode('utf-8'))
             digest.update(path.read_bytes())
     return digest.hexdigest()[:16] if patterns else ''
 

@@ -32,7 +32,7 @@ and the result is scaled back to the drawing's size; walls are far thicker than 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import cv2
 import numpy as np
@@ -42,6 +42,12 @@ from prior_slam.io.plan import FloorPlan
 
 MODES = ('extracted', 'as_is')
 BINARISATIONS = ('fraction', 'otsu')
+SINGLE_LINE = ('auto', 'on', 'off')
+NEUTRAL = 180          # layer label of unsaturated ink (black, grey): hues are 0..179
+MIN_SATURATION = 64    # OpenCV saturation (0..255) under which ink counts as neutral
+MIN_LAYER_SHARE = 0.01  # colours holding less of the ink are not a layer of their own
+MAX_LAYERS = 10        # the largest colour layers scored (CAD drawings use a handful)
+SCORE_RESOLUTION = 0.02  # metres per pixel colour layers are scored at (at most as fine)
 
 
 @dataclass
@@ -58,10 +64,16 @@ class WallConfig:
     ink_fraction: float = 0.35         # threshold for 'fraction'
     min_ink: float = 0.04              # ink strength below this is paper (scanner noise, grid)
     fill_outlines: bool = True         # fill walls drawn as two parallel strokes or hatched
+    colour_layers: bool = True         # keep only the ink colours that draw double-line walls
+    min_pair_length: float = 1.0       # two strokes parallel this long at wall spacing: a wall
+    layer_keep_fraction: float = 0.5   # keep colour layers scoring this fraction of the best
+    single_line: str = 'auto'          # single-stroke walls: 'auto' (no double lines), 'on', 'off'
+    single_line_thickness: float = 0.1  # thickness single-stroke walls are drawn with
 
     def validate(self) -> None:
         for name in ('min_wall_thickness', 'max_wall_thickness', 'min_wall_length',
-                     'max_text_size', 'opening_fraction', 'work_resolution', 'ink_fraction'):
+                     'max_text_size', 'opening_fraction', 'work_resolution', 'ink_fraction',
+                     'min_pair_length', 'single_line_thickness'):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 msg = f'wall config field {name!r} must be a positive number, got {v!r}'
@@ -75,6 +87,14 @@ class WallConfig:
             raise ConfigError(msg)
         if not (0.0 <= self.min_ink < 1.0):
             msg = f"wall config field 'min_ink' must be in [0, 1), got {self.min_ink!r}"
+            raise ConfigError(msg)
+        if not (0.0 < self.layer_keep_fraction <= 1.0):
+            msg = ("wall config field 'layer_keep_fraction' must be in (0, 1], "
+                   f'got {self.layer_keep_fraction!r}')
+            raise ConfigError(msg)
+        if self.single_line not in SINGLE_LINE:
+            msg = (f"wall config field 'single_line' must be one of {list(SINGLE_LINE)}, "
+                   f'got {self.single_line!r}')
             raise ConfigError(msg)
         if self.binarisation not in BINARISATIONS:
             msg = (f"wall config field 'binarisation' must be one of {list(BINARISATIONS)}, "
@@ -182,7 +202,14 @@ def _fill_enclosed_thin(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndar
 
 
 def _fill_parallel_pairs(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
-    """Paper between two axis-parallel strokes a wall thickness apart, over a wall's length.
+    """Paper between two axis-parallel strokes a wall thickness apart, over a wall's length."""
+    across_rows, across_cols = _fill_parallel_pairs_hv(ink, res, cfg)
+    return across_rows | across_cols
+
+
+def _fill_parallel_pairs_hv(ink: np.ndarray, res: float, cfg: WallConfig
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """The fills of :func:`_fill_parallel_pairs`: (between vertical strokes, horizontal).
 
     A closing with a line kernel across the strokes fills every paper run up to that length
     between two ink pixels; runs that fit a wall thickness (filled by the long kernel, not by
@@ -198,7 +225,7 @@ def _fill_parallel_pairs(ink: np.ndarray, res: float, cfg: WallConfig) -> np.nda
     # Pad with paper so the closings do not fill against the picture's edge.
     pad = hi + run
     u8 = cv2.copyMakeBorder(u8, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
-    out = np.zeros(u8.shape, dtype=bool)
+    outs = []
     for across, along in (((1, hi), (run, 1)), ((hi, 1), (1, run))):
         lo_k = (1, lo) if across[0] == 1 else (lo, 1)
         wide = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, np.ones(tuple(v | 1 for v in across[::-1]), np.uint8))
@@ -213,8 +240,8 @@ def _fill_parallel_pairs(ink: np.ndarray, res: float, cfg: WallConfig) -> np.nda
         keep = (stats[:, cv2.CC_STAT_AREA] >= 0.6 * box) & (
             np.maximum(bw, bh) >= 2.5 * np.minimum(bw, bh))
         keep[0] = False
-        out |= keep[labels]
-    return out[pad:-pad, pad:-pad]
+        outs.append(keep[labels][pad:-pad, pad:-pad])
+    return outs[0], outs[1]
 
 
 def _reject_wide(fill: np.ndarray, ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
@@ -267,6 +294,108 @@ def _drop_short(mask: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
     return keep[labels]
 
 
+# --- colour layers ------------------------------------------------------------------------
+
+def ink_layers(rgb: np.ndarray, ink: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(flat indexes of the inked pixels, the colour layer of each).
+
+    A layer is a hue cluster: the hues of saturated ink form peaks (CAD layers draw in a few
+    pure colours; anti-aliasing against white paper keeps the hue), and every hue belongs to
+    the peak it climbs to on the smoothed circular histogram. Unsaturated ink (black, grey) is
+    one more layer, :data:`NEUTRAL`.
+    """
+    idx = np.flatnonzero(ink)
+    if rgb.ndim != 3 or idx.size == 0:
+        return idx, np.full(idx.size, NEUTRAL, np.int16)
+    px = rgb.reshape(-1, 3)[idx].reshape(-1, 1, 3)
+    hsv = cv2.cvtColor(px, cv2.COLOR_RGB2HSV).reshape(-1, 3)
+    hue, sat = hsv[:, 0].astype(np.int64), hsv[:, 1]
+    coloured = sat >= MIN_SATURATION
+    hist = np.bincount(hue[coloured], minlength=180).astype(np.float64)
+    smooth = sum(np.roll(hist, s) * (4 - abs(s)) for s in range(-3, 4))
+    dest = np.arange(180)
+    for _ in range(180):                        # hill-climb every hue to its peak
+        left, right = (dest - 1) % 180, (dest + 1) % 180
+        best = np.where(smooth[left] > smooth[dest], left, dest)
+        best = np.where(smooth[right] > smooth[best], right, best)
+        if np.array_equal(best, dest):
+            break
+        dest = best
+    layer = np.where(coloured, dest[hue], NEUTRAL).astype(np.int16)
+    return idx, layer
+
+
+def _layer_score(cover: np.ndarray, res: float, cfg: WallConfig) -> float:
+    """Square metres of joined double-line wall drawn by one ink layer.
+
+    Pairs of thin parallel strokes at wall spacing over ``min_pair_length`` are filled
+    (areas wider than any wall, as stair flights and tiles make, are not); the score is the
+    fill of the pieces that meet a piece of the other orientation. Walls meet walls at T and
+    L junctions; windows, railings and furniture edges mostly run alone.
+    """
+    long_pairs = replace(cfg, min_wall_length=max(cfg.min_pair_length, cfg.min_wall_length))
+    across_rows, across_cols = _fill_parallel_pairs_hv(cover, res, long_pairs)
+    fill = _reject_wide((across_rows | across_cols) & ~cover, cover, res, cfg)
+    across_rows &= fill
+    across_cols &= fill
+    if not (across_rows.any() and across_cols.any()):
+        return 0.0
+    # Two fills meet when they come within a stroke pair's width (the strokes between them).
+    reach = _square(_px(0.5 * cfg.min_wall_thickness, res, 1) * 2 + 1)
+    meet = (cv2.dilate(across_rows.view(np.uint8), reach).view(bool)
+            & cv2.dilate(across_cols.view(np.uint8), reach).view(bool))
+    if not meet.any():
+        return 0.0
+    joined = cv2.dilate(fill.view(np.uint8), reach)
+    n, labels = cv2.connectedComponents(joined, connectivity=8)
+    good = np.zeros(n, bool)
+    good[np.unique(labels[meet])] = True
+    good[0] = False
+    return float(np.count_nonzero(good[labels] & fill)) * res * res
+
+
+def wall_layers(rgb: np.ndarray, ink: np.ndarray, res: float, cfg: WallConfig
+                ) -> tuple[np.ndarray, dict[int, float]]:
+    """The ink of the colour layers that draw the walls, and every scored layer's score.
+
+    Walls are the longest, most connected straight double-line structure of an architectural
+    drawing, and a CAD drawing puts them on a layer of their own colour. Each colour layer
+    holding at least :data:`MIN_LAYER_SHARE` of the ink is scored by :func:`_layer_score`;
+    layers scoring at least ``layer_keep_fraction`` of the best are kept. A monochrome drawing,
+    or one where no layer draws double lines, keeps all its ink.
+    """
+    box = _bounds(ink, 2)
+    if box is None or rgb.ndim != 3:
+        return ink, {}
+    idx, layer = ink_layers(rgb[box], ink[box])
+    labels, counts = np.unique(layer, return_counts=True)
+    big = [int(v) for v, c in sorted(zip(labels, counts), key=lambda t: -t[1])
+           if c >= MIN_LAYER_SHARE * idx.size][:MAX_LAYERS]
+    if len(big) < 2:
+        return ink, {}
+    h, w = ink[box].shape
+    factor = min(1.0, res / SCORE_RESOLUTION)
+    sw, sh = max(1, round(w * factor)), max(1, round(h * factor))
+    sres = res * w / sw
+    scores: dict[int, float] = {}
+    for v in big:
+        m = np.zeros(h * w, np.uint8)
+        m[idx[layer == v]] = 255
+        m = m.reshape(h, w)
+        cover = (cv2.resize(m, (sw, sh), interpolation=cv2.INTER_AREA) >= 51
+                 if factor < 0.999 else m.view(bool))
+        scores[v] = _layer_score(cover, sres, cfg)
+    best = max(scores.values())
+    if best <= 0.0:
+        return ink, scores
+    keep = np.array([v for v, s in scores.items() if s >= cfg.layer_keep_fraction * best])
+    sel = np.zeros(h * w, bool)
+    sel[idx[np.isin(layer, keep)]] = True
+    out = np.zeros(ink.shape, bool)
+    out[box] = sel.reshape(h, w)
+    return out, scores
+
+
 def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> np.ndarray:
     """The ``extracted`` pipeline on a binary drawing at ``res`` metres per pixel."""
     ink = _drop_text(ink, res, config)
@@ -298,15 +427,38 @@ def extract_walls(plan: FloorPlan, mode: str = 'extracted',
     res = plan.resolution
     factor = min(1.0, res / cfg.work_resolution)
     ink = binarise(plan.rgb, cfg)
+    if cfg.colour_layers:
+        ink, _ = wall_layers(plan.rgb, ink, res, cfg)
     if factor < 0.999:
         # Shrink the binary by area: a pixel holding a fifth of a stroke stays ink, so thin
         # lines neither break nor vanish.
         sw, sh = max(1, round(w * factor)), max(1, round(h * factor))
         u8 = cv2.multiply(ink.view(np.uint8), 255)
         cover = cv2.resize(u8, (sw, sh), interpolation=cv2.INTER_AREA)
-        walls = extract_walls_from_ink(cover >= 51, res * w / sw, cfg)
+        walls = _extract_in_bounds(cover >= 51, res * w / sw, cfg)
         if not full_size:
             return walls
         return cv2.resize(walls.view(np.uint8), (w, h),
                           interpolation=cv2.INTER_NEAREST).view(bool)
-    return extract_walls_from_ink(ink, res, cfg)
+    return _extract_in_bounds(ink, res, cfg)
+
+
+def _bounds(mask: np.ndarray, margin: int) -> tuple[slice, slice] | None:
+    """Row and column slices of the box around ``mask``'s True pixels, ``margin`` wider."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    h, w = mask.shape
+    return (slice(max(0, rows[0] - margin), min(h, rows[-1] + 1 + margin)),
+            slice(max(0, cols[0] - margin), min(w, cols[-1] + 1 + margin)))
+
+
+def _extract_in_bounds(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
+    """:func:`extract_walls_from_ink` on the box around the ink (a drawing's margins are
+    paper, often most of the sheet); the paper margin kept keeps the outside connected."""
+    box = _bounds(ink, _px(cfg.max_wall_thickness, res) + 4)
+    out = np.zeros(ink.shape, dtype=bool)
+    if box is not None:
+        out[box] = extract_walls_from_ink(ink[box], res, cfg)
+    return out

@@ -396,9 +396,128 @@ def wall_layers(rgb: np.ndarray, ink: np.ndarray, res: float, cfg: WallConfig
     return out, scores
 
 
-def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> np.ndarray:
-    """The ``extracted`` pipeline on a binary drawing at ``res`` metres per pixel."""
-    ink = _drop_text(ink, res, config)
+# --- single-line drawings -----------------------------------------------------------------
+
+def _segment_pieces(seg: np.ndarray, thin: np.ndarray, solid: np.ndarray, gap: int,
+                    min_len: float) -> list[tuple[float, float, float, float]]:
+    """Pieces of one straight segment that follow drawn line work.
+
+    The segment is sampled every pixel; a sample is drawn when a thin stroke lies within a
+    pixel of it, or when it passes behind solid ink (furniture drawn against a wall hides the
+    wall's line). It is cut wherever it crosses more than ``gap`` pixels of paper (a doorway
+    stays open); pieces shorter than ``min_len`` pixels or running almost only behind solid
+    ink (the edge of a box: under a fifth on thin strokes) are dropped.
+    """
+    x0, y0, x1, y1 = (float(v) for v in seg)
+    n = int(math.ceil(math.hypot(x1 - x0, y1 - y0))) + 1
+    t = np.linspace(0.0, 1.0, n)
+    xs = np.clip(np.rint(x0 + t * (x1 - x0)).astype(np.intp), 0, thin.shape[1] - 1)
+    ys = np.clip(np.rint(y0 + t * (y1 - y0)).astype(np.intp), 0, thin.shape[0] - 1)
+    on_thin = thin[ys, xs]
+    drawn = on_thin | solid[ys, xs]
+    out = []
+    # Runs of drawn samples, bridged over paper gaps up to ``gap`` samples.
+    idx = np.flatnonzero(drawn)
+    if idx.size == 0:
+        return out
+    cuts = np.flatnonzero(np.diff(idx) > gap + 1)
+    starts = np.concatenate([[idx[0]], idx[cuts + 1]])
+    ends = np.concatenate([idx[cuts], [idx[-1]]])
+    for a, b in zip(starts, ends):
+        if b - a + 1 < min_len or on_thin[a:b + 1].mean() < 0.2:
+            continue
+        out.append((x0 + t[a] * (x1 - x0), y0 + t[a] * (y1 - y0),
+                    x0 + t[b] * (x1 - x0), y0 + t[b] * (y1 - y0)))
+    return out
+
+
+def _has_arrowhead(lines: np.ndarray, walls: np.ndarray, x: float, y: float, ux: float,
+                   uy: float, res: float, cfg: WallConfig) -> bool:
+    """True when the end (x, y) of a line running along (ux, uy) ends in an arrowhead or tick.
+
+    An arrowhead or an architectural tick is line work off the line within a short radius of
+    its end, that belongs to no other wall line (a wall meeting another wall is not a tick).
+    """
+    r = _px(0.5 * cfg.max_text_size, res, 3)
+    h, w = lines.shape
+    xa, xb = max(0, int(x) - r), min(w, int(x) + r + 1)
+    ya, yb = max(0, int(y) - r), min(h, int(y) + r + 1)
+    if xa >= xb or ya >= yb:
+        return False
+    yy, xx = np.mgrid[ya:yb, xa:xb]
+    dx, dy = xx - x, yy - y
+    off = np.abs(dx * uy - dy * ux)                    # distance from the line
+    near = (dx * dx + dy * dy <= r * r) & (off >= 2.0)
+    extra = lines[ya:yb, xa:xb] & ~walls[ya:yb, xa:xb] & near
+    return int(np.count_nonzero(extra)) >= r // 2
+
+
+def single_line_walls(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
+    """Walls of a drawing that draws them as single strokes (hand-drawn plans, sketches).
+
+    Long straight thin strokes (Hough segments of at least ``min_pair_length``, following the
+    line work and passing behind furniture drawn against them, cut at doorways) are walls,
+    except dimension lines (an arrowhead or tick at an end) and pieces that join no wall
+    network (a furniture outline standing in a room). Solid ink is kept only where it is
+    elongated like a wall (long side >= ``min_pair_length``, short side <= the thickest
+    wall): boxes are furniture. Kept lines are drawn ``single_line_thickness`` thick.
+    """
+    ink = _drop_text(ink, res, cfg)
+    k = _px(cfg.opening_fraction * cfg.min_wall_thickness, res, 2)
+    solid = cv2.morphologyEx(ink.view(np.uint8), cv2.MORPH_OPEN, _square(k))
+    solid_near = cv2.dilate(solid, _square(3)).view(bool)
+    thin = ink & ~solid_near
+    thin_near = cv2.dilate(thin.view(np.uint8), _square(5)).view(bool)
+    min_len = cfg.min_pair_length / res
+    segs = cv2.HoughLinesP(thin.view(np.uint8), 1, math.pi / 360, _px(0.5 * cfg.min_pair_length,
+                           res), minLineLength=min_len, maxLineGap=_px(cfg.min_pair_length, res))
+    out = np.zeros(ink.shape, np.uint8)
+    thick = _px(cfg.single_line_thickness, res)
+    if segs is not None:
+        gap = _px(0.5 * cfg.min_wall_thickness, res, 2)
+        pieces = [p for s in segs.reshape(-1, 4) for p in _segment_pieces(s, thin_near, solid_near.view(
+            bool), gap, min_len)]
+        angles = [math.atan2(y1 - y0, x1 - x0) % math.pi for x0, y0, x1, y1 in pieces]
+        walls = []
+        for i, (x0, y0, x1, y1) in enumerate(pieces):
+            length = math.hypot(x1 - x0, y1 - y0)
+            ux, uy = (x1 - x0) / length, (y1 - y0) / length
+            # Lines crossing this one (another wall at a junction) are not its arrowhead;
+            # parallel ones are the same stroke found twice.
+            others = np.zeros(ink.shape, np.uint8)
+            for j, (a0, b0, a1, b1) in enumerate(pieces):
+                d = abs(angles[j] - angles[i])
+                if min(d, math.pi - d) > math.radians(20):
+                    cv2.line(others, (round(a0), round(b0)), (round(a1), round(b1)), 1, 5)
+            if (_has_arrowhead(thin, others.view(bool), x0, y0, ux, uy, res, cfg)
+                    or _has_arrowhead(thin, others.view(bool), x1, y1, ux, uy, res, cfg)):
+                continue
+            walls.append((x0, y0, x1, y1, length))
+        net = np.zeros(ink.shape, np.uint8)
+        for x0, y0, x1, y1, _ in walls:
+            cv2.line(net, (round(x0), round(y0)), (round(x1), round(y1)), 1, 3)
+        n, labels = cv2.connectedComponents(net, connectivity=8)
+        if n > 1:
+            total = np.zeros(n)
+            for x0, y0, x1, y1, length in walls:
+                total[labels[round((y0 + y1) / 2), round((x0 + x1) / 2)]] += length
+            total[0] = 0.0
+            # Walls join into one network; a piece standing apart must be long on its own.
+            keep = total >= 0.5 * total.max()
+            keep[0] = False
+            for x0, y0, x1, y1, _ in walls:
+                if keep[labels[round((y0 + y1) / 2), round((x0 + x1) / 2)]]:
+                    cv2.line(out, (round(x0), round(y0)), (round(x1), round(y1)), 1, thick)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(solid, connectivity=8)
+    long_side = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
+    short_side = np.minimum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
+    elongated = (long_side >= min_len) & (short_side <= cfg.max_wall_thickness / res)
+    elongated[0] = False
+    return out.view(bool) | elongated[labels]
+
+
+def _double_line_walls(ink: np.ndarray, res: float, config: WallConfig) -> np.ndarray:
+    """Steps 2 to 5 of the ``extracted`` pipeline: filled, hatched and double-line walls."""
     solid = ink.copy()
     if config.fill_outlines:
         fill = _fill_enclosed_thin(ink, res, config) | _fill_parallel_pairs(ink, res, config)
@@ -407,6 +526,62 @@ def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> n
     seeds = cv2.morphologyEx(solid.astype(np.uint8), cv2.MORPH_OPEN, _square(k)).astype(bool)
     walls = _reconstruct(seeds, solid, k)
     return _drop_short(walls, res, config)
+
+
+def _wall_length(walls: np.ndarray, res: float, cfg: WallConfig) -> float:
+    """Metres of wall in a mask.
+
+    A straight piece (no wider than the thickest wall, 2.5 times longer than wide) counts its
+    long side; a sparse network (less than half its box) its area over a middle wall
+    thickness; a compact blob (a box, a pillar) nothing.
+    """
+    _, _, stats, _ = cv2.connectedComponentsWithStats(walls.view(np.uint8), connectivity=8)
+    bw = stats[1:, cv2.CC_STAT_WIDTH].astype(np.float64)
+    bh = stats[1:, cv2.CC_STAT_HEIGHT].astype(np.float64)
+    area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
+    long_side, short_side = np.maximum(bw, bh), np.minimum(bw, bh)
+    straight = (short_side <= cfg.max_wall_thickness / res) & (long_side >= 2.5 * short_side)
+    network = ~straight & (area < 0.5 * bw * bh)
+    mid = 0.5 * (cfg.min_wall_thickness + cfg.max_wall_thickness) / res
+    return float(long_side[straight].sum() + area[network].sum() / mid) * res
+
+
+def _loose_line_length(ink: np.ndarray, walls: np.ndarray, res: float, cfg: WallConfig
+                       ) -> float:
+    """Metres of long straight thin strokes that no double-line or solid wall accounts for."""
+    k = _px(cfg.opening_fraction * cfg.min_wall_thickness, res, 2)
+    solid = cv2.morphologyEx(ink.view(np.uint8), cv2.MORPH_OPEN, _square(k))
+    covered = cv2.dilate(walls.view(np.uint8) | solid, _square(
+        2 * _px(cfg.max_wall_thickness, res) + 1)).view(bool)
+    loose = _drop_text(ink & ~covered, res, cfg)
+    segs = cv2.HoughLinesP(loose.view(np.uint8), 1, math.pi / 360,
+                           _px(0.5 * cfg.min_pair_length, res),
+                           minLineLength=cfg.min_pair_length / res, maxLineGap=_px(0.02, res))
+    if segs is None:
+        return 0.0
+    # Hough finds each stroke more than once: count the stroke pixels its segments cover.
+    drawn = np.zeros(ink.shape, np.uint8)
+    for x0, y0, x1, y1 in segs.reshape(-1, 4):
+        cv2.line(drawn, (int(x0), int(y0)), (int(x1), int(y1)), 1, 1)
+    return float(np.count_nonzero(drawn & loose.view(np.uint8))) * res
+
+
+def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> np.ndarray:
+    """The ``extracted`` pipeline on a binary drawing at ``res`` metres per pixel.
+
+    Walls drawn filled, hatched or as double lines come first. With ``single_line='auto'`` a
+    drawing whose long straight strokes are mostly not accounted for by such walls (more
+    metres of loose long strokes than of walls) draws its walls as single strokes, and
+    :func:`single_line_walls` takes over.
+    """
+    ink = _drop_text(ink, res, config)
+    if config.single_line == 'on':
+        return single_line_walls(ink, res, config)
+    walls = _double_line_walls(ink, res, config)
+    if config.single_line == 'auto' and (
+            _loose_line_length(ink, walls, res, config) > _wall_length(walls, res, config)):
+        return single_line_walls(ink, res, config)
+    return walls
 
 
 def extract_walls(plan: FloorPlan, mode: str = 'extracted',

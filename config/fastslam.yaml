@@ -10,10 +10,10 @@ fastslam_node:
     resample_threshold: 0.5
     seed: 0
     # Motion model (odometry, sample_motion_model_odometry)
-    alpha1: 0.05
-    alpha2: 0.01
-    alpha3: 0.05
-    alpha4: 0.01
+    alpha1: 0.02
+    alpha2: 0.0025
+    alpha3: 0.01
+    alpha4: 0.0025
     minimum_travel_distance: 0.2
     minimum_travel_heading: 0.2
     max_odometry_jump: 2.0
@@ -26,7 +26,10 @@ fastslam_node:
     likelihood_max_dist: 0.5
     # Scan matching (improved proposal)
     scanmatch_beams: 180
+    scanmatch_method: 'gauss_newton'   # gauss_newton (sub-cell, default) | hill_climb (GMapping)
     scanmatch_sigma: 0.05
+    scanmatch_sigma_start: 0.3
+    scanmatch_search_turn: 0.2
     scanmatch_linear_step: 0.1
     scanmatch_angular_step: 0.05
     scanmatch_levels: 6
@@ -35,7 +38,7 @@ fastslam_node:
     resolution: 0.05
     sensor_model: 'accurate'
     update_rule: 'bayes'
-    max_laser_range: 0.0
+    max_laser_range: 0.0             # 0 = automatic: no-return beams clear to the 99th pct of hits
     log_odds_clamp: 10.0
     initial_map_size: 20.0
     patch_size: 32

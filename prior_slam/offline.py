@@ -100,9 +100,27 @@ def _static_transforms(reader: BagReader) -> dict[str, tuple[str, tuple[float, f
                 yaw = yaw_from_quaternion(tf.transform.rotation)
             except PoseError:
                 continue
+            yaw = _forward_yaw(tf.transform.rotation, yaw)
             out[str(tf.child_frame_id).lstrip('/')] = (
                 str(tf.header.frame_id).lstrip('/'), (float(tr.x), float(tr.y), yaw))
     return out
+
+
+def _forward_yaw(q: Any, yaw: float) -> float:
+    """Heading of the frame's looking direction in its parent's plane.
+
+    A frame whose z axis lies in the parent's plane is an optical frame (REP 103: z forward,
+    x right, y down), as a depth camera's is: a scan made from its image looks along z, so the
+    heading is that of z (its quaternion's yaw would be 90 deg off). Otherwise it is ``yaw``,
+    the heading of x.
+    """
+    w, x, y, z = float(q.w), float(q.x), float(q.y), float(q.z)
+    n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
+    w, x, y, z = w / n, x / n, y / n, z / n
+    zx, zy, zz = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
+    if abs(zz) < 0.5:
+        return math.atan2(zy, zx)
+    return yaw
 
 
 def sensor_pose_from_tf(static: dict[str, tuple[str, tuple[float, float, float]]],
@@ -300,17 +318,23 @@ def _write_snapshot(snap_dir: Path, slam: FastSlam, stamp_ns: int) -> None:
     snap_dir.mkdir(parents=True, exist_ok=True)
     # crop to the cells that carry information (observed or with a prior): snapshots stay
     # small when long no-return beams have grown the grid far beyond the building
-    known = ~m.unknown()
+    known = (m.counts > 0) | (m.l0 != 0.0)
     rows, cols = np.flatnonzero(known.any(axis=1)), np.flatnonzero(known.any(axis=0))
     r0, r1 = (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, 1)
     c0, c1 = (int(cols[0]), int(cols[-1]) + 1) if cols.size else (0, 1)
     res = m.spec.resolution
-    p = m.probability()[r0:r1, c0:c1].astype(np.float32)
+    # float16 holds P(occupied) to 5e-4 (0.5 exactly): a quarter of float64's bytes to compress
+    p = expit_block(m.logodds[r0:r1, c0:c1]).astype(np.float16)
     with atomic_path(path) as tmp, open(tmp, 'wb') as handle:
         np.savez_compressed(handle, p_occ=p, resolution=res,
                             origin_x=m.spec.origin_x + c0 * res,
                             origin_y=m.spec.origin_y + r0 * res, stamp_ns=np.int64(stamp_ns),
                             update=np.int64(update))
+
+
+def expit_block(logodds: np.ndarray) -> np.ndarray:
+    """P(occupied) of a block of log-odds (float32 arithmetic, enough for a snapshot)."""
+    return 1.0 / (1.0 + np.exp(-logodds.astype(np.float32)))
 
 
 def _write_png(path: Path, p_occ: np.ndarray, unknown: np.ndarray) -> None:

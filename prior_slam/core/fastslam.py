@@ -63,10 +63,15 @@ class FastSlamConfig:
     beams: int = 60                       # beams used to weight particles
     scanmatch_beams: int = 180            # beams used to scan-match (0 = every usable beam)
     resolution: float = 0.05              # m per cell (a prior's own resolution wins)
-    alpha1: float = 0.05                  # rotation noise from rotation
-    alpha2: float = 0.01                  # rotation noise from translation (rad^2 / m^2)
-    alpha3: float = 0.05                  # translation noise from translation
-    alpha4: float = 0.01                  # translation noise from rotation (m^2 / rad^2)
+    # Odometry noise (variances per squared motion): sd 0.14 rad per rad turned and 0.05 rad
+    # per m driven, 0.1 m per m driven and 0.05 m per rad turned (GMapping's srr..stt are
+    # 0.1-0.2 sd per unit). The scan-matched proposal corrects each sample, so the spread only
+    # needs to cover what the matcher's reach cannot; a wider one scatters particles beyond it
+    # (measured on Intel: 0.05/0.01/0.05/0.01 gave 0.056-0.15 m relation error, these 0.030).
+    alpha1: float = 0.02                  # rotation noise from rotation
+    alpha2: float = 0.0025                # rotation noise from translation (rad^2 / m^2)
+    alpha3: float = 0.01                  # translation noise from translation
+    alpha4: float = 0.0025                # translation noise from rotation (m^2 / rad^2)
     minimum_travel_distance: float = 0.2  # m of odometry between updates
     minimum_travel_heading: float = 0.2   # rad of odometry between updates
     sensor_model: str = 'accurate'
@@ -82,6 +87,7 @@ class FastSlamConfig:
     scanmatch_sigma: float = 0.05         # m, spread of the scan-matching score
     scanmatch_sigma_start: float = 0.3    # m, first spread of gauss_newton (its basin)
     scanmatch_search_turn: float = 0.2    # rad, gauss_newton first tries headings +- this
+    scanmatch_min_overlap: float = 0.3    # share of matching beams a match must explain
     scanmatch_linear_step: float = 0.1    # m, first hill-climbing step
     scanmatch_angular_step: float = 0.05  # rad, first hill-climbing step
     scanmatch_levels: int = 6             # step halvings
@@ -108,6 +114,7 @@ class FastSlamConfig:
                'z_rand': (1e-6, 1.0), 'likelihood_max_dist': (0.01, 10.0),
                'scanmatch_sigma': (1e-3, 10.0), 'scanmatch_sigma_start': (1e-3, 10.0),
                'scanmatch_search_turn': (0.0, 3.2),
+               'scanmatch_min_overlap': (0.0, 1.0),
                'scanmatch_linear_step': (1e-4, 10.0),
                'scanmatch_angular_step': (1e-4, 3.2), 'scanmatch_levels': (0, 20),
                'scanmatch_iterations': (1, 100), 'estimate_fraction': (0.0, 1.0),
@@ -433,8 +440,9 @@ class FastSlam:
         if not has_hits:
             self.stats['no_hits'] += 1
         if has_hits and cfg.proposal == 'scanmatch' and cfg.scanmatch_levels > 0:
+            sampled = poses
             if cfg.scanmatch_method == 'gauss_newton':
-                poses, _ = gauss_newton(self._gradient_fn(poses, beams), poses,
+                poses, score = gauss_newton(self._gradient_fn(poses, beams), poses,
                                         beams.match_points, cfg.scanmatch_sigma,
                                         cfg.scanmatch_sigma_start,
                                         2 * int(cfg.scanmatch_iterations),
@@ -445,11 +453,20 @@ class FastSlam:
                                         turn_step=cfg.scanmatch_angular_step)
                 poses[:, 2] = wrap(poses[:, 2])
             else:
-                poses, _ = hill_climb(self._distance_fn(poses, beams), poses,
+                poses, score = hill_climb(self._distance_fn(poses, beams), poses,
                                       beams.match_points, cfg.scanmatch_sigma,
                                       cfg.scanmatch_linear_step, cfg.scanmatch_angular_step,
                                       int(cfg.scanmatch_levels),
                                       int(cfg.scanmatch_iterations))
+            # A match that explains few beams (the score is the count of beams on a wall,
+            # each weighted by its fit) aligned the scan with too little of the map: a 58 deg
+            # Kinect scan turned 60 deg from the last one sees nothing mapped yet. Such a
+            # particle keeps its motion sample instead of snapping onto a chance alignment
+            # (GMapping's minimumScore).
+            weak = score < cfg.scanmatch_min_overlap * len(beams.match_points)
+            if weak.any():
+                poses = np.where(weak[:, None], sampled, poses)
+                self.stats['weak_matches'] = self.stats.get('weak_matches', 0) + int(weak.sum())
         if has_hits:
             self.log_weights = self.log_weights + self._log_likelihood(poses, beams)
         self.particle_poses = poses

@@ -30,6 +30,7 @@ SENSOR_MODELS: dict[str, tuple[float, float]] = {
     'accurate': (0.9, 0.1), 'weak': (0.8, 0.2), 'thesis_exact': (0.9, 0.1)}
 UPDATE_RULES = ('bayes', 'literal')
 SAMPLES_PER_CELL = 2
+HIT_MARGIN_CELLS = 0.0   # free samples this many cells before a hit are left unobserved
 # Bounds that keep one hostile scan or pose (range_max 1e6 m, a pose 1e7 m away) from asking
 # for gigabytes: a map larger than MAX_MAP_CELLS (500 m x 500 m at 5 cm) or a scan needing more
 # than MAX_SCAN_SAMPLES beam samples is refused with a ScanError instead.
@@ -96,6 +97,11 @@ def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: 
     hb = np.flatnonzero(hit)
     # free samples in their own beam's end cell belong to the hit
     in_end = hit[beam] & (frow == erow[beam]) & (fcol == ecol[beam])
+    if HIT_MARGIN_CELLS > 0:
+        # the last cell before a hit is not cleared either: a beam meeting a wall at a grazing
+        # angle, or a pose a few cm off, would otherwise clear the wall's own cells on its way
+        # in (one free reading outweighs a prior wall: logit 0.9 > logit 0.8)
+        in_end |= hit[beam] & (d > lengths[beam] - HIT_MARGIN_CELLS * res)
     frow, fcol = frow[~in_end], fcol[~in_end]
     hrow = np.repeat(erow[hb], SAMPLES_PER_CELL)
     hcol = np.repeat(ecol[hb], SAMPLES_PER_CELL)

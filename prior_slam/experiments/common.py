@@ -21,14 +21,14 @@ PLANS = REPO / 'config' / 'plans'
 DATASETS = Path(os.environ.get('PRIOR_SLAM_DATASETS', REPO.parent / 'shared' / 'datasets'))
 WRS_BLUEPRINT = 'ros_maps/wrs2020_arena_map_and_blueprint/wrs-arena-blueprint.jpg'
 
-# The source each job's result depends on (runner.code_fingerprint): a change re-runs it.
+# The source each job's result depends on (runner.code_fingerprint): a change re-runs it. A
+# simulation is not listed: a recorded bag is data, a valid run of its world with its own true
+# grid, whatever later changes the simulator's speed; re-record with --rerun or by deleting
+# OUT/bags.
 MAPPING_CODE = ('core/grid.py', 'core/ism.py', 'core/prior.py', 'core/walls.py',
                 'core/metrics.py', 'core/scan.py', 'core/depth.py', 'io/plan.py', 'io/bag.py',
                 'io/mapio.py', 'conversions/*.py', 'evaluation.py', 'experiments/common.py',
                 'experiments/data.py')
-CODE = {'simulate': ('core/sim_*.py', 'core/walls.py', 'core/grid.py', 'core/motion.py',
-                     'sim_record.py', 'cli/simulate.py', 'io/bag.py', 'io/plan.py',
-                     'io/mapio.py', 'conversions/*.py')}
 
 # How far a drawing placed by hand in the map frame is off (the 'misregistered' prior): a
 # wall's thickness and a degree or two, the registration a user gets by eye from a PDF.

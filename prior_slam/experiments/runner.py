@@ -102,8 +102,8 @@ def code_fingerprint(func: str) -> str:
     The function's module may list them in ``CODE``: a dict from function name to glob
     patterns relative to the package (``'core/ism.py'``, ``'core/sim_*.py'``; or to the
     module's ``CODE_ROOT``). A cached result
-    then stays valid only while those files are unchanged, so a fix in the mapping or the
-    simulator re-runs exactly the jobs it affects (a VERSION alone is easy to forget to bump).
+    then stays valid only while those files are unchanged, so a fix in the mapping re-runs
+    exactly the jobs it affects (a VERSION alone is easy to forget to bump).
     Without ``CODE`` the fingerprint is empty and the VERSION decides.
     """
     module_name, _, name = func.partition(':')

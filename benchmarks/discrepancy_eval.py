@@ -79,10 +79,17 @@ OFFICE = (
     'block_door:8.85,1.0,9.15,1.9',         # the door between the two south-east rooms
     'shift_wall:3.85,5.3,4.15,7.7,0.6,0.0',  # a north partition stands 0.6 m east
 )
+# Held out: the arena again with another seed and other changes in other places.
+ARENA_OTHER = (
+    'block_door:0.35,1.93,1.15,2.12',       # the doorway between rooms A and B closed
+    'remove_wall:1.6,1.9,2.4,2.1',          # an opening from room A into room C
+    'add_box:0.4,2.9,0.8,3.3',              # a block in room B
+    'shift_wall:1.42,3.52,1.58,3.88,0.5,0.0',  # the B/C partition's head stands 0.5 m east
+)
 SCENARIOS = (
     Scenario('arena_s0', 'config/plans/arena.yaml', 0, ARENA, 'tuning'),
     Scenario('office_s0', 'config/plans/office.yaml', 0, OFFICE, 'test'),
-    Scenario('arena_s1', 'config/plans/arena.yaml', 1, ARENA, 'test'),
+    Scenario('arena_s1', 'config/plans/arena.yaml', 1, ARENA_OTHER, 'test'),
 )
 
 

@@ -18,13 +18,15 @@ L_SPACE = float(logit(0.1))  # p_space 0.9 -> p_occ 0.1
 
 
 def _room(spec: GridSpec) -> np.ndarray:
-    """Prior log-odds of a room: walls on the border rows / columns (2 cells thick), free inside."""
+    """Prior log-odds of a room: walls on the border rows / columns (2 cells thick), free
+    inside."""
     l0 = np.full(spec.shape, L_SPACE)
     l0[:2, :] = l0[-2:, :] = l0[:, :2] = l0[:, -2:] = L_WALL
     return l0
 
 
-def _observe(l0: np.ndarray, readings: dict[str, tuple[np.ndarray, int]]) -> tuple[np.ndarray, np.ndarray]:
+def _observe(l0: np.ndarray, readings: dict[str, tuple[np.ndarray, int]]
+             ) -> tuple[np.ndarray, np.ndarray]:
     """Posterior and counts: each named mask read ``n`` times free or hit."""
     post = l0.copy()
     counts = np.zeros(l0.shape, dtype=np.int32)
@@ -65,7 +67,8 @@ def test_classify_thresholds_the_evidence_not_the_posterior() -> None:
     l0 = np.array([[L_WALL]])
     post = l0 + 2 * FREE  # posterior free after two readings: evidence 4.39
     counts = np.array([[3]])
-    assert classify(l0, post, counts, DiscrepancyConfig(evidence_threshold=4.0))[0][0, 0] == MISSING
+    at_4 = DiscrepancyConfig(evidence_threshold=4.0)
+    assert classify(l0, post, counts, at_4)[0][0, 0] == MISSING
     assert classify(l0, post, counts, DiscrepancyConfig(evidence_threshold=5.0))[0][0, 0] == AGREES
 
 
@@ -85,12 +88,12 @@ def test_analyse_finds_a_removed_wall_segment_as_one_missing_region() -> None:
     d = analyse(l0, post, counts, spec)
     assert [r.kind for r in d.regions] == ['missing']
     region = d.regions[0]
-    # The corners within the tolerance (0.1 m) of the remaining wall's ends are not counted.
-    assert 52 <= region.cells <= 60
+    # Cells within the tolerance (0.1 m) of the remaining wall's ends are not counted.
+    assert 44 <= region.cells <= 60
     assert region.area == pytest.approx(region.cells * 0.05 ** 2)
     assert region.centroid[0] == pytest.approx(-1.0 + 40 * 0.05)
     assert region.centroid[1] == pytest.approx(2.0 + 29.5 * 0.05, abs=0.05)
-    assert region.bbox == pytest.approx((0.5, 3.4, 1.5, 3.55))
+    assert region.bbox == pytest.approx((0.6, 3.4, 1.4, 3.55))
     assert region.evidence == pytest.approx(-4 * FREE)
     assert region.observations == pytest.approx(4.0)
     assert 0.99 < region.confidence < 1.0
@@ -163,6 +166,20 @@ def test_analyse_does_not_flag_a_wall_seen_one_cell_off_its_drawn_place() -> Non
     # Without the tolerance both lines are changes.
     d = analyse(l0, post, counts, spec, DiscrepancyConfig(tolerance=0.0))
     assert sorted(r.kind for r in d.regions) == ['missing', 'obstruction']
+
+
+def test_analyse_does_not_flag_a_wall_sliver_seen_free_along_an_unobserved_wall() -> None:
+    """A wall face seen only along its length: the drawing's wall covers a sliver of the inner
+    cells, beams run through them free, the wall cells behind are never observed."""
+    spec = GridSpec(0.05, 60, 60)
+    l0 = np.full(spec.shape, L_SPACE)
+    l0[:, 0:3] = L_WALL                # a drawn outer wall, 3 cells thick
+    free = np.zeros(spec.shape, bool)
+    free[5:55, 2:40] = True            # the inner wall cells are seen free, the rest never
+    post, counts = _observe(l0, {'free': (free, 5)})
+    assert analyse(l0, post, counts, spec).regions == []
+    d = analyse(l0, post, counts, spec, DiscrepancyConfig(tolerance=0.0))
+    assert [r.kind for r in d.regions] == ['missing']
 
 
 def test_analyse_of_an_exact_plan_seen_with_noise_has_no_region() -> None:

@@ -22,8 +22,10 @@ the cell (METHOD section 3), so thresholds on it count agreeing readings, not si
 
 A drawn wall that is really there a little off its drawn place (a drawing inaccuracy, or the
 sub-cell pose noise of the map) is not a change: a ``missing`` cell with an observed-occupied
-cell within ``tolerance`` metres is demoted to ``agrees``, and so is an ``obstruction`` cell
-within ``tolerance`` of a drawn wall. Cells of one kind are grouped into regions (connected
+cell, or a drawn-wall cell not observed enough to judge, within ``tolerance`` metres is demoted
+to ``agrees`` (the second case is a wall face seen only along its length: the drawn wall covers
+a sliver of the cell the beams cross free, the wall behind is never seen), and so is an
+``obstruction`` cell within ``tolerance`` of a drawn wall. Cells of one kind are grouped into regions (connected
 components, 8-neighbour, bridging gaps up to ``merge_distance``); regions smaller than
 ``min_region_area`` square metres are dropped and their cells demoted to ``agrees``.
 """
@@ -193,7 +195,8 @@ def classify(l0: np.ndarray, logodds: np.ndarray, counts: np.ndarray,
     classes[observed] = AGREES
     classes[observed & ~drawn_wall & ~drawn_free] = NO_PRIOR
     classes[observed & drawn_wall & (post < 0) & (evidence <= -cfg.evidence_threshold)] = MISSING
-    classes[observed & drawn_free & (post > 0) & (evidence >= cfg.evidence_threshold)] = OBSTRUCTION
+    classes[observed & drawn_free & (post > 0)
+            & (evidence >= cfg.evidence_threshold)] = OBSTRUCTION
     return classes, evidence
 
 
@@ -216,7 +219,11 @@ def analyse(l0: np.ndarray, logodds: np.ndarray, counts: np.ndarray, spec: GridS
     missing = classes == MISSING
     obstruction = classes == OBSTRUCTION
     if tol > 0:
-        missing &= ~_near(seen_occupied, tol)
+        # The wall may stand right behind a drawn-wall cell seen free: observed occupied, or
+        # drawn there and never observed enough to say otherwise (a wall face seen only along
+        # its length, where the drawing's wall covers a sliver of the cell seen free).
+        unjudged_wall = drawn_wall & ~observed
+        missing &= ~_near(seen_occupied | unjudged_wall, tol)
         obstruction &= ~_near(drawn_wall, tol)
     classes[(classes == MISSING) & ~missing] = AGREES
     classes[(classes == OBSTRUCTION) & ~obstruction] = AGREES
@@ -296,5 +303,5 @@ def known_pose_map(prior_p_occ: np.ndarray, spec: GridSpec, scans: Iterable[Scan
 
 
 def analyse_map(grid_map: Any, config: DiscrepancyConfig | None = None) -> Discrepancy:
-    """:func:`analyse` of an ``OccupancyGridMap`` (its ``l0``, ``logodds``, ``counts``, ``spec``)."""
+    """:func:`analyse` of an ``OccupancyGridMap`` (``l0``, ``logodds``, ``counts``, ``spec``)."""
     return analyse(grid_map.l0, grid_map.logodds, grid_map.counts, grid_map.spec, config)

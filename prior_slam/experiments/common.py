@@ -257,12 +257,16 @@ def gain(informative: float, uninformative: float) -> dict[str, float]:
 # larger floors get a quick pass (no circles, stops further apart) and, for the MLSTRUCT
 # floors (tens of metres across), a time limit: a partial tour scored on the part it explored
 # (observed_box), which keeps one run to a minute or two.
+# The dataset drawings carry text, dimension lines and door arcs: their simulated building is
+# built from the extracted walls (--walls extracted), as a real building has no walls where the
+# drawing has labels; the bundled drawings are clean (every dark pixel is a wall).
 TOUR_ARGS = {
     'arena': [],
     'office': ['--no-spin', '--stop-spacing', '1.5', '--stop-angle', '120'],
-    'wrs_arena': ['--stop-spacing', '1.0'],
+    'wrs_arena': ['--walls', 'extracted', '--stop-spacing', '1.0'],
 }
-PARTIAL_TOUR = ['--no-spin', '--stop-spacing', '1.5', '--stop-angle', '120', '--duration', '90']
+PARTIAL_TOUR = ['--walls', 'extracted', '--no-spin', '--stop-spacing', '1.5', '--stop-angle',
+                '120', '--duration', '90']
 
 
 def sim_args(readings: int, full: bool, building: str = 'arena') -> list[str]:

@@ -275,9 +275,10 @@ def evaluate(p: Prepared, source: str, cfg: DiscrepancyConfig) -> tuple[Score, D
 def tune(tuning: Prepared, sources: list[str]) -> None:
     """Sweep the thresholds on the tuning scenario (both pose sources pooled)."""
     grid = {'min_observations': (2, 3, 5), 'evidence_threshold': (2.0, 3.0, 4.5, 6.0),
-            'tolerance': (0.05, 0.1, 0.15), 'min_region_area': (0.01, 0.02, 0.03, 0.05)}
+            'tolerance': (0.05, 0.1, 0.15),
+            'min_region_area': (0.0, 0.005, 0.01, 0.02, 0.03, 0.05)}
     print(f'\ntuning sweep on {tuning.scn.name} ({" + ".join(sources)} pose sources pooled)')
-    print(f'{"min_obs":>7} {"evidence":>8} {"tol":>5} {"area":>5} {"recall":>6} '
+    print(f'{"min_obs":>7} {"evidence":>8} {"tol":>5} {"area":>6} {"recall":>6} '
           f'{"prec":>5} {"exact":>5}')
     states = {s: (load_map_state(tuning.runs[(s, 'altered')] / 'map_state.npz'),
                   load_map_state(tuning.runs[(s, 'exact')] / 'map_state.npz')) for s in sources}
@@ -288,7 +289,7 @@ def tune(tuning: Prepared, sources: list[str]) -> None:
             da = analyse(a.l0, a.logodds, a.counts, a.spec, cfg)
             de = analyse(e.l0, e.logodds, e.counts, e.spec, cfg)
             total = total + score(da, de, tuning.alts)
-        print(f'{values[0]:>7} {values[1]:>8.1f} {values[2]:>5.2f} {values[3]:>5.2f} '
+        print(f'{values[0]:>7} {values[1]:>8.1f} {values[2]:>5.2f} {values[3]:>6.3f} '
               f'{total.recall:>6.2f} {total.precision:>5.2f} {total.exact_regions:>5}')
 
 

@@ -71,7 +71,7 @@ class DiscrepancyConfig:
     prior_margin: float = 0.1        # |l0| at or below this: the plan makes no claim
     tolerance: float = 0.1           # m: a wall within this of its drawn place is not a change
     merge_distance: float = 0.1      # m: cells of one kind this close form one region
-    min_region_area: float = 0.03    # m^2: smaller regions are dropped
+    min_region_area: float = 0.01    # m^2: smaller regions are dropped (4 cells at 5 cm)
 
     def __post_init__(self) -> None:
         checks = (('min_observations', self.min_observations >= 1),

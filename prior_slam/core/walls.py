@@ -47,7 +47,7 @@ NEUTRAL = 180          # layer label of unsaturated ink (black, grey): hues are 
 MIN_SATURATION = 64    # OpenCV saturation (0..255) under which ink counts as neutral
 MIN_LAYER_SHARE = 0.01  # colours holding less of the ink are not a layer of their own
 MAX_LAYERS = 10        # the largest colour layers scored (CAD drawings use a handful)
-SCORE_RESOLUTION = 0.02  # metres per pixel colour layers are scored at (at most as fine)
+SCORE_RESOLUTION = 0.02  # metres per pixel colour layers and loose lines are scored at
 
 
 @dataclass
@@ -374,17 +374,17 @@ def wall_layers(rgb: np.ndarray, ink: np.ndarray, res: float, cfg: WallConfig
     if len(big) < 2:
         return ink, {}
     h, w = ink[box].shape
-    factor = min(1.0, res / SCORE_RESOLUTION)
-    sw, sh = max(1, round(w * factor)), max(1, round(h * factor))
-    sres = res * w / sw
+    # Score on whole blocks of pixels: a block is a layer's ink when a fifth of it is.
+    step = max(1, int(SCORE_RESOLUTION / res))
+    sw, sh = -(-w // step), -(-h // step)
+    rows, cols = np.divmod(idx, w)
+    cell = (rows // step) * sw + cols // step
+    need = max(1, (step * step) // 5)
     scores: dict[int, float] = {}
     for v in big:
-        m = np.zeros(h * w, np.uint8)
-        m[idx[layer == v]] = 255
-        m = m.reshape(h, w)
-        cover = (cv2.resize(m, (sw, sh), interpolation=cv2.INTER_AREA) >= 51
-                 if factor < 0.999 else m.view(bool))
-        scores[v] = _layer_score(cover, sres, cfg)
+        count = np.bincount(cell[layer == v], minlength=sw * sh)
+        cover = (count >= need).reshape(sh, sw)
+        scores[v] = _layer_score(cover, res * step, cfg)
     best = max(scores.values())
     if best <= 0.0:
         return ink, scores
@@ -551,19 +551,29 @@ def _loose_line_length(ink: np.ndarray, walls: np.ndarray, res: float, cfg: Wall
     """Metres of long straight thin strokes that no double-line or solid wall accounts for."""
     k = _px(cfg.opening_fraction * cfg.min_wall_thickness, res, 2)
     solid = cv2.morphologyEx(ink.view(np.uint8), cv2.MORPH_OPEN, _square(k))
-    covered = cv2.dilate(walls.view(np.uint8) | solid, _square(
-        2 * _px(cfg.max_wall_thickness, res) + 1)).view(bool)
-    loose = _drop_text(ink & ~covered, res, cfg)
-    segs = cv2.HoughLinesP(loose.view(np.uint8), 1, math.pi / 360,
-                           _px(0.5 * cfg.min_pair_length, res),
-                           minLineLength=cfg.min_pair_length / res, maxLineGap=_px(0.02, res))
+    loose = _drop_text(ink & ~solid.view(bool), res, cfg).view(np.uint8)
+    covered = walls.view(np.uint8) | solid
+    step = max(1, int(SCORE_RESOLUTION / res))
+    if step > 1:                       # a coarser raster is enough to measure lengths
+        h, w = ink.shape
+        size = (-(-w // step), -(-h // step))
+        loose = cv2.resize(cv2.multiply(loose, 255), size, interpolation=cv2.INTER_AREA)
+        loose = (loose >= 51).view(np.uint8)
+        covered = cv2.resize(covered, size, interpolation=cv2.INTER_NEAREST) | cv2.resize(
+            cv2.multiply(covered, 255), size, interpolation=cv2.INTER_AREA)
+        covered = (covered > 0).view(np.uint8)
+    sres = res * step
+    covered = cv2.dilate(covered, _square(2 * _px(cfg.max_wall_thickness, sres) + 1))
+    loose = cv2.bitwise_and(loose, cv2.bitwise_not(covered * 255) // 255)
+    segs = cv2.HoughLinesP(loose, 1, math.pi / 360, _px(0.5 * cfg.min_pair_length, sres),
+                           minLineLength=cfg.min_pair_length / sres, maxLineGap=2)
     if segs is None:
         return 0.0
     # Hough finds each stroke more than once: count the stroke pixels its segments cover.
-    drawn = np.zeros(ink.shape, np.uint8)
+    drawn = np.zeros(loose.shape, np.uint8)
     for x0, y0, x1, y1 in segs.reshape(-1, 4):
         cv2.line(drawn, (int(x0), int(y0)), (int(x1), int(y1)), 1, 1)
-    return float(np.count_nonzero(drawn & loose.view(np.uint8))) * res
+    return float(np.count_nonzero(drawn & loose)) * sres
 
 
 def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> np.ndarray:

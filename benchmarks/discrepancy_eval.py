@@ -247,14 +247,16 @@ def prepare(scn: Scenario, out: Path, rerun: bool, pose_sources: list[str], jobs
                       *start, '--no-progress', '--force'])
 
     def run_task(cmd: list[str]) -> None:
-        target = Path(cmd[cmd.index('-o') + 1]) if '-o' in cmd else Path(cmd[len(CLI) + 1])
-        done = target / ('metrics.json' if cmd[len(CLI)] == 'slam' else 'discrepancy.json')
-        if rerun or not done.is_file():
+        """Make the map (reused when present), then always analyse it with today's defaults."""
+        slam = cmd[len(CLI)] == 'slam'
+        target = Path(cmd[cmd.index('-o') + 1]) if slam else Path(cmd[len(CLI) + 1])
+        made = target / ('metrics.json' if slam else 'map_state.npz')
+        if rerun or not made.is_file():
             sh(cmd, log)
-        if cmd[len(CLI)] == 'slam' and '--prior' in cmd:
-            sh([*CLI, 'discrepancy', str(target), '--force'], log)
         else:
             log.append('prior-slam ' + ' '.join(shlex.quote(c) for c in cmd[len(CLI):]))
+        if not slam or '--prior' in cmd:
+            sh([*CLI, 'discrepancy', str(target), '--force'], log)
 
     with ThreadPoolExecutor(jobs) as pool:
         list(pool.map(run_task, tasks))
@@ -304,7 +306,9 @@ def main() -> int:
     ap.add_argument('--jobs', type=int, default=2)
     ap.add_argument('--pictures', type=Path, default=None,
                     help='copy the discrepancy.png of each building\'s first scenario here as '
-                         'discrepancy_<building>.png (SLAM poses when run, else known)')
+                         'discrepancy_<building>.png')
+    ap.add_argument('--picture-source', choices=('known', 'slam'), default='known',
+                    help='pose source of the pictures (default %(default)s)')
     args = ap.parse_args()
     sources = ['known', 'slam'] if args.pose_source == 'both' else [args.pose_source]
     chosen = [s for s in SCENARIOS if not args.only or s.name in args.only]
@@ -363,8 +367,7 @@ def main() -> int:
             if building in seen:
                 continue
             seen.add(building)
-            source = 'slam' if 'slam' in sources else 'known'
-            src = p.runs[(source, 'altered')] / 'discrepancy.png'
+            src = p.runs[(args.picture_source, 'altered')] / 'discrepancy.png'
             dst = args.pictures / f'discrepancy_{building}.png'
             shutil.copyfile(src, dst)
             print(f'picture: {dst} (from {src})')

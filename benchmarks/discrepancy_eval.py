@@ -234,17 +234,17 @@ def prepare(scn: Scenario, out: Path, rerun: bool, pose_sources: list[str], jobs
             tasks.append([*CLI, 'discrepancy', str(d), '--known-poses', str(bag), '--prior',
                           str(prior), '--force'])
     if 'slam' in pose_sources:
-        x, y, yaw = truth['altered'][0, 1:]
-        start = [f'{x:.4f}', f'{y:.4f}', f'{yaw:.4f}']
+        # The filter starts at the bag's first true pose (as a user would set it on the plan).
+        start = {k: [f'{v:.4f}' for v in t[0, 1:]] for k, t in truth.items()}
         for kind, bag in bags.items():
             d = out / 'slam' / bag.name
             runs[('slam', kind)] = d
             tasks.append([*CLI, 'slam', str(bag), '-o', str(d), '--prior', str(prior),
-                          '--initial-pose', *start, '--no-progress', '--force'])
+                          '--initial-pose', *start[kind], '--no-progress', '--force'])
         d = out / 'slam' / f'{bags["altered"].name}_uninformative'
         runs[('slam_uninformative', 'altered')] = d
         tasks.append([*CLI, 'slam', str(bags['altered']), '-o', str(d), '--initial-pose',
-                      *start, '--no-progress', '--force'])
+                      *start['altered'], '--no-progress', '--force'])
 
     def run_task(cmd: list[str]) -> None:
         """Make the map (reused when present), then always analyse it with today's defaults."""

@@ -277,6 +277,12 @@ def test_discrepancy_cli_refuses_to_overwrite_and_reports_a_missing_state(tmp_pa
     assert main(['discrepancy', str(run), '--force']) == 0
     assert main(['discrepancy', str(tmp_path)]) == 2
     assert 'map_state.npz' in capsys.readouterr().err
+    # Known-pose mapping needs the drawing to compare with, and --prior needs a bag to map.
+    assert main(['discrepancy', str(tmp_path / 'new'), '--known-poses', str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and '--prior' in err[0]
+    assert main(['discrepancy', str(run), '--prior', str(tmp_path / 'p.yaml'), '--force']) == 2
+    assert '--known-poses' in capsys.readouterr().err
 
 
 def test_discrepancy_finds_exactly_a_removed_wall_and_a_box_in_a_simulated_arena(tmp_path,

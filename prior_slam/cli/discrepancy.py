@@ -148,11 +148,15 @@ def run(args: argparse.Namespace) -> int:
     if args.known_poses is not None:
         if args.prior is None:
             raise ConfigError('--known-poses needs --prior PRIOR.yaml (the drawing to compare)')
+        # Refuse before the (long) mapping, not after it.
         state_path = refuse_existing(run_dir / 'map_state.npz', args.force)
-        png = refuse_existing(out_dir / 'discrepancy.png', args.force)
-        js = refuse_existing(out_dir / 'discrepancy.json', args.force)
+        for name in ('discrepancy.png', 'discrepancy.json'):
+            refuse_existing(out_dir / name, args.force)
         map_bag_at_known_poses(args.known_poses, args.prior, state_path, args.pose_topic,
                                args.scan_topic, args.sensor_model)
+    elif args.prior is not None:
+        raise ConfigError('--prior is used with --known-poses BAG only (a run directory '
+                          'holds its own prior in map_state.npz)')
     elif not run_dir.is_dir():
         msg = f'run directory {str(run_dir)!r} does not exist'
         raise MapFileError(msg)

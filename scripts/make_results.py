@@ -24,14 +24,23 @@ sys.path.insert(0, str(REPO))
 from prior_slam.io.atomic import atomic_path, write_text_atomic  # noqa: E402
 
 IMAGES = REPO / 'docs' / 'images'
-COMMANDS = [
-    '.venv/bin/prior-slam experiments informative --seeds 0 1 2 --jobs 2',
-    '.venv/bin/prior-slam experiments wrong_priors --seeds 0 1 2 --jobs 2',
-    '.venv/bin/prior-slam experiments optimise --seeds 0 1 2 --jobs 2',
-    '.venv/bin/prior-slam experiments localisation --seeds 0 1 --jobs 2',
-    '.venv/bin/python benchmarks/real_logs.py --images docs/images | tee out/real_logs.txt',
-    '.venv/bin/python scripts/make_results.py',
-]
+REAL_COMMAND = ('.venv/bin/python benchmarks/real_logs.py --images docs/images '
+                '| tee out/real_logs.txt')
+
+
+def commands(out: Path) -> list[str]:
+    """The commands that made the results found in ``out`` (seeds and buildings as run)."""
+    lines = []
+    for name in ('informative', 'wrong_priors', 'optimise', 'localisation'):
+        doc = load(out, name)
+        if doc is None:
+            continue
+        blds = sorted({r['building'] for r in doc.get('rows', [])}) or sorted(
+            {s.split()[0] for m in doc.get('models', {}).values() for s in m['scenarios']})
+        seeds = ' '.join(str(x) for x in doc['seeds'])
+        lines.append(f'.venv/bin/prior-slam experiments {name} --seeds {seeds} --jobs 2 '
+                     f'--buildings {" ".join(blds)}')
+    return lines + [REAL_COMMAND, '.venv/bin/python scripts/make_results.py']
 
 
 def machine() -> str:
@@ -52,6 +61,33 @@ def machine() -> str:
     except OSError:
         pass
     return f'{model}, {os.cpu_count()} cores, Python {platform.python_version()}{load}'
+
+
+DESCRIPTIONS = {
+    'arena': 'the bundled arena (3 x 4 m, three rooms; a full tour with a circle in each room)',
+    'office': 'the bundled office (12 x 8 m, corridor and seven rooms; a quick pass through '
+              'every room)',
+    'wrs_arena': 'the WRS 2020 arena blueprint (its image width taken as the dimensioned 6 m, '
+                 'so about 10% too large, which the simulated building shares; built from the '
+                 'extracted walls, which keep the furniture blocks and some dimension arrows)',
+}
+
+
+def buildings_text(out: Path) -> str:
+    doc = load(out, 'informative') or {}
+    names = sorted({r['building'] for r in doc.get('rows', [])})
+    parts = []
+    for n in names:
+        if n in DESCRIPTIONS:
+            parts.append(DESCRIPTIONS[n])
+        elif n.startswith('mlstruct_'):
+            parts.append(f'MLSTRUCT-FP floor {n.split("_", 1)[1]} (plan YAML written to '
+                         'out/experiments/plans: resolution 1/scale, origin [0, -height/scale, '
+                         '0]; built from the extracted walls; a 90 s partial tour, scored on '
+                         'the region it explored)')
+        else:
+            parts.append(n)
+    return 'Buildings: ' + '; '.join(parts) + '.' if parts else 'Buildings: none run yet.'
 
 
 def wall_times(out: Path) -> str:
@@ -203,15 +239,29 @@ def section_informative(doc: dict[str, Any]) -> str:
     if coarse:
         ce = np.mean([r['gain_final']['points'] for r in coarse])
         cm = np.mean([r['gain_final_misregistered']['points'] for r in coarse])
+        un_c = np.mean([r['wall_observations']['histogram']['0']
+                        / max(1, r['wall_observations']['cells']) for r in coarse]) * 100
+        un_f = np.mean([r['wall_observations']['histogram']['0']
+                        / max(1, r['wall_observations']['cells']) for r in fine]) * 100
         text[-1] += (f'On the 0.1 m grid the exact prior gains {ce:+.3f} points on the final F2 '
-                     f'and the misregistered one {cm:+.3f}. ')
-    text[-1] += ('Why the gain is smaller than the thesis\'s 0.4 vs 0.2: the uninformative map '
-                 'here reaches 0.6-0.9, not 0.2, because the simulated Kinect sees every wall '
-                 'face it faces at full density and the tour visits every room, while the '
-                 "thesis's Kinect run scored a real building (clutter, glass, a sparse 20-row "
-                 'strip); the gain comes from the wall cells the robot never sees (the far '
-                 'faces of walls, about 40% of the arena\'s wall cells, see the table above), '
-                 'which only a prior can supply.')
+                     f'and the misregistered one {cm:+.3f}. The coarse grid takes away what '
+                     f'the prior is for: {un_c:.0f}% of the true wall cells are never observed '
+                     f'at 0.1 m against {un_f:.0f}% at 0.05 m (every 0.1 m wall cell has a face '
+                     'the robot sees), so the uninformative map recovers nearly every wall, '
+                     'while a prior wall placed one cell off behind a seen face is never '
+                     'observed and stays a false positive. ')
+    unseen = [r['wall_observations']['histogram']['0'] / max(1, r['wall_observations']['cells'])
+              for r in arena]
+    uni = [r['final_uninformative'] for r in fine]
+    if unseen and uni:
+        text[-1] += (f'Why the numbers differ from the thesis\'s 0.4 vs 0.2: the uninformative '
+                     f'map here ends at {min(uni):.2f}-{max(uni):.2f} on the 0.05 m grid, '
+                     'because the simulated Kinect sees every wall face it faces at full '
+                     'density and the tour visits every room, while the thesis scored a real '
+                     'building (clutter, glass, a sparse 20-row strip). The gain comes mostly '
+                     'from the wall cells no scan ever observes (the far faces and insides of '
+                     f'walls: {100 * np.mean(unseen):.0f}% of the arena\'s wall cells at 1 '
+                     'reading per pose, see the table above), which only a prior supplies.')
     return '\n'.join(text) + '\n' + failures(doc)
 
 
@@ -274,20 +324,31 @@ def section_localisation(doc: dict[str, Any]) -> str:
     text += ['', '**Against the paper.** The thesis found the extracted-walls prior localises '
              'much better than the drawing as-is (text, door arcs and furniture read as walls) '
              'and far better than no prior.']
+    ext_vs_asis, any_vs_none, beats_odo, total = 0, 0, 0, 0
     for (b, prop), rs in group(rows, 'building', 'proposal').items():
-        ate = {r['prior']: r['ate']['rmse'] for r in rs}
+        ate = {k: np.mean([r['ate']['rmse'] for r in v])
+               for (k,), v in group(rs, 'prior').items()}
         odo = np.mean([r['odometry_ate_aligned']['rmse'] for r in rs])
+        if {'extracted', 'as_is', 'none'} <= set(ate):
+            total += 1
+            ext_vs_asis += ate['extracted'] < ate['as_is']
+            any_vs_none += min(ate['extracted'], ate['as_is']) < ate['none']
+            beats_odo += ate['extracted'] < odo
         best = min(ate, key=ate.get)
-        text[-1] += (f" {b}, {prop} proposal: lowest ATE with the {best} prior "
-                     f"({ate[best]:.3f} m; " + ', '.join(f'{k} {v:.3f}' for k, v in
-                                                   sorted(ate.items())) +
-                     f'); raw odometry {odo:.3f} m aligned.')
-    text[-1] += (' Any prior beats no prior where the rows show it. Where the filter ends '
-                 'worse than raw odometry, the simulated odometry is nearly exact over a short '
-                 'tour and the 58-degree Kinect scan constrains the pose weakly, so particle '
-                 'noise costs more than it gains; on a clean drawing the as-is and extracted '
-                 'priors are nearly the same grid, so their difference here is noise, not the '
-                 "thesis's effect.")
+        text[-1] += (f" {b}, {prop}: best {best} (" + ', '.join(
+            f'{k} {v:.3f}' for k, v in sorted(ate.items())) + f' m; odometry {odo:.3f} m).')
+    if total:
+        text[-1] += (f' Over the {total} building x proposal cases: the extracted prior beats the '
+                     f'as-is drawing in {ext_vs_asis}, a prior beats no prior in {any_vs_none}, '
+                     f'and the extracted prior beats raw odometry (aligned) in {beats_odo}. '
+                     'The bundled drawings are clean (the as-is and extracted priors are nearly '
+                     'the same grid), so there their difference is run-to-run noise; the '
+                     "thesis's effect can only show on the dataset drawings, whose labels, "
+                     'dimension lines and door arcs the as-is prior turns into walls the '
+                     'simulated building (built from the extracted walls) does not have. The '
+                     'simulated odometry is nearly exact over a short tour, so the filter has '
+                     'little to correct; the unaligned ATE is the figure a user sees, since the '
+                     'prior fixes the map frame.')
     return '\n'.join(text) + '\n' + failures(doc)
 
 
@@ -404,7 +465,7 @@ def section_real(real: str | None, path: Path) -> str:
             '0.049 ± 0.049 m (METHOD section 9).', '']
     if real is None:
         text.append(f'No output of benchmarks/real_logs.py was found at `{path}`; run '
-                    f'`{COMMANDS[-2]}` and regenerate this page.')
+                    f'`{REAL_COMMAND}` and regenerate this page.')
     else:
         text += ['Its output, as printed:', '', '```', real.strip(), '```']
     names = {'slam_intel': 'Intel (our map)', 'slam_csail': 'MIT CSAIL (our map)',
@@ -434,16 +495,12 @@ def main(argv: list[str] | None = None) -> int:
              '`prior-slam experiments`; do not edit by hand.', '',
              f'Machine: {machine()}. Timings were taken while other work shared the two cores, '
              'so they are noisy.', '', wall_times(out), '',
-             'Buildings: the bundled arena (3 x 4 m, three rooms, a full tour with a circle in '
-             'each room) and office (12 x 8 m, a quick pass through every room), MLSTRUCT-FP '
-             'floors 748 and 1058 (plan YAMLs written to OUT/plans: resolution 1/scale, origin '
-             '[0, -height/scale, 0]; a 90 s partial tour each, scored on the part explored) '
-             'and the WRS 2020 arena blueprint (6 x 4 m). Each is simulated with `prior-slam '
-             'simulate --tour --readings-per-pose {1,3} --seed S` (the options per building '
-             'are in prior_slam/experiments/common.py, TOUR_ARGS); bags stay in '
-             'OUT/bags.', '', 'Regenerate (runs are cached per configuration and per source '
+             buildings_text(out), '',
+             'Each is simulated with `prior-slam simulate --tour --readings-per-pose {1,3} '
+             '--seed S` (the options per building are TOUR_ARGS in '
+             'prior_slam/experiments/common.py); bags stay in out/experiments/bags.', '', 'Regenerate (runs are cached per configuration and per source '
              'file they depend on, so a re-run only does what changed):', '', '```sh',
-             *COMMANDS, '```', '']
+             *commands(out), '```', '']
     sections = (('informative', section_informative), ('wrong_priors', section_wrong),
                 ('localisation', section_localisation), ('optimise', section_optimise))
     for name, fn in sections:

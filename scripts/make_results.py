@@ -4,7 +4,8 @@
     .venv/bin/python scripts/make_results.py [--out out/experiments] [--real out/real_logs.txt]
 
 Reads OUT/<experiment>/results.json (written by `prior-slam experiments`) and, when present,
-the printed output of benchmarks/real_logs.py (out/real_logs.txt). Nothing is run here: the numbers are the runs' numbers.
+the printed output of benchmarks/real_logs.py (out/real_logs.txt). Nothing is run here:
+the numbers are the runs' numbers.
 """
 from __future__ import annotations
 
@@ -498,7 +499,8 @@ def main(argv: list[str] | None = None) -> int:
              buildings_text(out), '',
              'Each is simulated with `prior-slam simulate --tour --readings-per-pose {1,3} '
              '--seed S` (the options per building are TOUR_ARGS in '
-             'prior_slam/experiments/common.py); bags stay in out/experiments/bags.', '', 'Regenerate (runs are cached per configuration and per source '
+             'prior_slam/experiments/common.py); bags stay in out/experiments/bags.', '',
+             'Regenerate (runs are cached per configuration and per source '
              'file they depend on, so a re-run only does what changed):', '', '```sh',
              *commands(out), '```', '']
     sections = (('informative', section_informative), ('wrong_priors', section_wrong),

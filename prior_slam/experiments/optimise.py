@@ -3,9 +3,9 @@
 For each inverse sensor model (accurate 0.9/0.1, weak 0.8/0.2), every pair of a 0.05 grid over
 the unit square is scored by known-pose mapping on every scenario (building x readings per
 pose x the drawing placed exactly or misregistered, see common.misregistered; averaged over
-seeds) by final and time-averaged F2, on the cells the tour explored; the non-dominated pairs are the
-Pareto shortlist, and the reported optimum is the shortlisted pair with the highest mean of
-all objectives (when several pairs tie for it, the centroid of the tied region, reported with
+seeds) by final and time-averaged F2, on the cells the tour explored; the non-dominated pairs
+are the Pareto shortlist, and the reported optimum is the shortlisted pair with the highest
+mean of all objectives (when several pairs tie for it, the centroid of the tied region, reported with
 the region's extent). The 441 pairs cost little more than one run each: see experiments/sweep.py.
 """
 from __future__ import annotations

@@ -33,11 +33,23 @@ def load_floors(root: Path) -> tuple[dict, dict]:
     return doc['floor'], doc['rect']
 
 
-def floor_plan(root: Path, floor: dict) -> FloorPlan:
-    """A FloorPlan for one floor: 1 / scale metres per pixel, rows from the top = -y * scale."""
+def floor_plan(root: Path, floor: dict, shrink: int = 1) -> FloorPlan:
+    """A FloorPlan for one floor: 1 / scale metres per pixel, rows from the top = -y * scale.
+
+    ``shrink`` > 1 composites the drawing onto white paper and shrinks it by that factor (by
+    area) in memory first: a quicker, coarser copy of the same floor.
+    """
     path = root / FOLDER / floor['image']
-    rgb, ink = image_to_ink(read_image(path, str(path)))
-    res = 1.0 / float(floor['scale'])
+    img = read_image(path, str(path))
+    if shrink > 1:
+        if img.ndim == 3 and img.shape[2] == 4 and img.dtype == np.uint8:
+            a = cv2.merge([img[:, :, 3]] * 3)
+            img = cv2.add(cv2.multiply(img[:, :, :3], a, scale=1.0 / 255.0),
+                          cv2.bitwise_not(a))
+        img = cv2.resize(img, (img.shape[1] // shrink, img.shape[0] // shrink),
+                         interpolation=cv2.INTER_AREA)
+    rgb, ink = image_to_ink(img)
+    res = shrink / float(floor['scale'])
     h = ink.shape[0]
     return FloorPlan(path=path, image_path=path, rgb=rgb, ink=ink, resolution=res,
                      origin=(0.0, -h * res, 0.0))

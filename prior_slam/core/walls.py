@@ -431,12 +431,13 @@ def _segment_pieces(seg: np.ndarray, thin: np.ndarray, solid: np.ndarray, gap: i
     return out
 
 
-def _has_arrowhead(lines: np.ndarray, walls: np.ndarray, x: float, y: float, ux: float,
-                   uy: float, res: float, cfg: WallConfig) -> bool:
-    """True when the end (x, y) of a line running along (ux, uy) ends in an arrowhead or tick.
+def _has_arrowhead(lines: np.ndarray, pieces: list[tuple[float, float, float, float]],
+                   x: float, y: float, res: float, cfg: WallConfig) -> bool:
+    """True when a line ending at (x, y) ends in an arrowhead or tick.
 
     An arrowhead or an architectural tick is line work off the line within a short radius of
-    its end, that belongs to no other wall line (a wall meeting another wall is not a tick).
+    its end. Line work along any straight piece is not: neither the line itself (Hough finds a
+    stroke more than once) nor another wall meeting it at a junction.
     """
     r = _px(0.5 * cfg.max_text_size, res, 3)
     h, w = lines.shape
@@ -444,11 +445,12 @@ def _has_arrowhead(lines: np.ndarray, walls: np.ndarray, x: float, y: float, ux:
     ya, yb = max(0, int(y) - r), min(h, int(y) + r + 1)
     if xa >= xb or ya >= yb:
         return False
+    along = np.zeros((yb - ya, xb - xa), np.uint8)
+    for x0, y0, x1, y1 in pieces:
+        cv2.line(along, (round(x0) - xa, round(y0) - ya), (round(x1) - xa, round(y1) - ya), 1, 5)
     yy, xx = np.mgrid[ya:yb, xa:xb]
-    dx, dy = xx - x, yy - y
-    off = np.abs(dx * uy - dy * ux)                    # distance from the line
-    near = (dx * dx + dy * dy <= r * r) & (off >= 2.0)
-    extra = lines[ya:yb, xa:xb] & ~walls[ya:yb, xa:xb] & near
+    near = (xx - x) ** 2 + (yy - y) ** 2 <= r * r
+    extra = lines[ya:yb, xa:xb] & ~along.view(bool) & near
     return int(np.count_nonzero(extra)) >= r // 2
 
 
@@ -477,21 +479,12 @@ def single_line_walls(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarra
         gap = _px(0.5 * cfg.min_wall_thickness, res, 2)
         pieces = [p for s in segs.reshape(-1, 4) for p in _segment_pieces(s, thin_near, solid_near.view(
             bool), gap, min_len)]
-        angles = [math.atan2(y1 - y0, x1 - x0) % math.pi for x0, y0, x1, y1 in pieces]
         walls = []
-        for i, (x0, y0, x1, y1) in enumerate(pieces):
-            length = math.hypot(x1 - x0, y1 - y0)
-            ux, uy = (x1 - x0) / length, (y1 - y0) / length
-            # Lines crossing this one (another wall at a junction) are not its arrowhead;
-            # parallel ones are the same stroke found twice.
-            others = np.zeros(ink.shape, np.uint8)
-            for j, (a0, b0, a1, b1) in enumerate(pieces):
-                d = abs(angles[j] - angles[i])
-                if min(d, math.pi - d) > math.radians(20):
-                    cv2.line(others, (round(a0), round(b0)), (round(a1), round(b1)), 1, 5)
-            if (_has_arrowhead(thin, others.view(bool), x0, y0, ux, uy, res, cfg)
-                    or _has_arrowhead(thin, others.view(bool), x1, y1, ux, uy, res, cfg)):
+        for x0, y0, x1, y1 in pieces:
+            if (_has_arrowhead(thin, pieces, x0, y0, res, cfg)
+                    or _has_arrowhead(thin, pieces, x1, y1, res, cfg)):
                 continue
+            length = math.hypot(x1 - x0, y1 - y0)
             walls.append((x0, y0, x1, y1, length))
         net = np.zeros(ink.shape, np.uint8)
         for x0, y0, x1, y1, _ in walls:

@@ -10,8 +10,12 @@
   raw log.
 - TurtleBot 4 (real ROS 2 bag): map beside the robot-made map of the same floor.
 
+Every run's figures go to out/real_logs.json (``--json`` to change it) for the results report:
+per run the accuracy, the wall time of the whole `prior-slam slam` process, its peak RSS, the
+core time and the machine's load average. numpy runs on one thread (OMP_NUM_THREADS=1).
+
 Usage: .venv/bin/python benchmarks/real_logs.py [--only intel,csail,turtlebot] [--images DIR]
-       [--particles N] [--seed S]
+       [--particles N] [--seeds 0,1,2] [--map-mode M] [--json PATH]
 """
 from __future__ import annotations
 
@@ -67,13 +71,30 @@ def write_laser_bag(path: Path, records: list[tuple[float, np.ndarray, float, fl
             bag.write('/scan', ns, scan)
 
 
+RESULTS: dict = {'runs': []}
+
+
 def run_cli(bag: Path, out: Path, extra: list[str]) -> tuple[float, dict]:
+    """Run `prior-slam slam` in its own process; (wall s, metrics) with peak RSS and load."""
     cmd = [str(REPO / '.venv' / 'bin' / 'prior-slam'), 'slam', str(bag), '-o', str(out),
-           '--no-progress', *extra]
+           '--no-progress', '--force', *extra]
+    env = dict(os.environ, OMP_NUM_THREADS='1', OPENBLAS_NUM_THREADS='1')
+    load = os.getloadavg()[0]
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True)
+    proc = subprocess.Popen(cmd, env=env)
+    _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
-    return wall, json.loads((out / 'metrics.json').read_text())
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise subprocess.CalledProcessError(os.waitstatus_to_exitcode(status), cmd)
+    metrics = json.loads((out / 'metrics.json').read_text())
+    metrics['wall_seconds'] = round(wall, 2)
+    metrics['peak_rss_mib'] = round(usage.ru_maxrss / 1024.0, 1)   # Linux: KiB
+    metrics['load_average'] = round(load, 2)
+    return wall, metrics
+
+
+def _seed_of(extra: list[str]) -> int:
+    return int(extra[extra.index('--seed') + 1]) if '--seed' in extra else 0
 
 
 def intel(tmp: Path, extra: list[str], images: Path | None) -> None:
@@ -83,7 +104,8 @@ def intel(tmp: Path, extra: list[str], images: Path | None) -> None:
     recs = [(float(k), np.array(raw[k]['range']), -math.pi / 2, math.pi / 180,
              (raw[k]['x'], raw[k]['y'], raw[k]['theta'])) for k in keys]
     bag = tmp / 'intel_bag'
-    write_laser_bag(bag, recs, LMS_RANGE_MAX)
+    if not bag.exists():
+        write_laser_bag(bag, recs, LMS_RANGE_MAX)
     wall, metrics = run_cli(bag, tmp / 'intel_out', extra)
     est = read_tum(tmp / 'intel_out' / 'trajectory.tum')
     rel = read_relations(DATASETS / 'carmen_slam_benchmark_relations' / 'intel.relations')
@@ -96,15 +118,25 @@ def intel(tmp: Path, extra: list[str], images: Path | None) -> None:
     rel = rel[covered(rel[:, 0]) & covered(rel[:, 1])]
     gm = np.array([(float(k), corr[k]['x'], corr[k]['y'], corr[k]['theta']) for k in keys])
     od = np.array([(float(k), raw[k]['x'], raw[k]['y'], raw[k]['theta']) for k in keys])
-    print(f'Intel: {len(keys)} scans, {len(rel)} relations with both stamps in the subset')
+    print(f'Intel: {len(keys)} scans, {len(rel)} relations with both stamps in the subset, '
+          f'seed {_seed_of(extra)}')
+    scores = {}
     for name, traj in (('prior-slam', est), ('GMapping (published)', gm), ('raw odometry', od)):
         e = relations_error(traj, rel, tolerance=1e-3)
+        scores[name] = {'trans_mean_m': e.trans_mean, 'trans_std_m': e.trans_std,
+                        'trans_max_m': e.trans_max, 'rot_mean_deg': e.rot_mean_deg,
+                        'rot_std_deg': e.rot_std_deg, 'relations': e.used}
         print(f'  {name:22s} trans {e.trans_mean:.4f} +- {e.trans_std:.4f} m '
               f'(max {e.trans_max:.3f}), rot {e.rot_mean_deg:.3f} +- {e.rot_std_deg:.3f} deg, '
               f'{e.used} relations')
-    print(f'  wall time of `prior-slam slam` (whole process): {wall:.1f} s; core '
-          f'{metrics["core_seconds"]:.1f} s, {metrics["updates"]} updates, '
-          f'{metrics["ms_per_update"]:.1f} ms per update, {metrics["particles"]} particles')
+    print(f'  wall time of `prior-slam slam` (whole process): {wall:.1f} s, peak RSS '
+          f'{metrics["peak_rss_mib"]:.0f} MiB; core {metrics["core_seconds"]:.1f} s, '
+          f'{metrics["updates"]} updates, {metrics["ms_per_update"]:.1f} ms per update, '
+          f'{metrics["particles"]} particles (load average {metrics["load_average"]:.1f})')
+    RESULTS['runs'].append({'log': 'intel', 'seed': _seed_of(extra), 'relations': scores,
+                            'target': {'trans_mean_m': 0.035, 'rot_mean_deg': 1.0,
+                                       'wall_seconds': 58.0},
+                            'metrics': metrics})
     if images:
         _picture(tmp / 'intel_out' / 'map.png', images / 'slam_intel.png')
 
@@ -124,7 +156,8 @@ def csail(tmp: Path, extra: list[str], images: Path | None) -> None:
             ref.append((log.scans[i].stamp, *s.laser_pose))
     ref = np.array(sorted(ref))
     bag = tmp / 'csail_bag'
-    write_laser_bag(bag, recs, LMS_RANGE_MAX)
+    if not bag.exists():
+        write_laser_bag(bag, recs, LMS_RANGE_MAX)
     wall, metrics = run_cli(bag, tmp / 'csail_out', extra)
     est = read_tum(tmp / 'csail_out' / 'trajectory.tum')
     e = absolute_trajectory_error(est, ref, align=True, tolerance=1e-3)
@@ -135,8 +168,13 @@ def csail(tmp: Path, extra: list[str], images: Path | None) -> None:
     print(f'  prior-slam   ATE rmse {e.rmse:.3f} m, mean {e.mean:.3f}, max {e.max:.3f}, '
           f'rot rmse {e.rot_rmse_deg:.2f} deg')
     print(f'  raw odometry ATE rmse {eo.rmse:.3f} m')
-    print(f'  wall time {wall:.1f} s; {metrics["updates"]} updates, '
-          f'{metrics["ms_per_update"]:.1f} ms per update')
+    print(f'  wall time {wall:.1f} s, peak RSS {metrics["peak_rss_mib"]:.0f} MiB; '
+          f'{metrics["updates"]} updates, {metrics["ms_per_update"]:.1f} ms per update '
+          f'(load average {metrics["load_average"]:.1f})')
+    RESULTS['runs'].append({'log': 'csail', 'seed': _seed_of(extra),
+                            'ate': {'prior-slam': e.as_dict(), 'raw odometry': eo.as_dict()},
+                            'reference_poses': int(len(ref)), 'target': {'ate_rmse_m': 0.15},
+                            'metrics': metrics})
     if images:
         _picture(tmp / 'csail_out' / 'map.png', images / 'slam_csail.png')
 
@@ -147,6 +185,7 @@ def turtlebot(tmp: Path, extra: list[str], images: Path | None) -> None:
     wall, metrics = run_cli(bag, tmp / 'tb4_out', extra)
     print(f'TurtleBot 4: {metrics["scans"]} scans, {metrics["updates"]} updates, '
           f'{wall:.1f} s, sensor pose {metrics["sensor_pose"]} ({metrics["sensor_pose_source"]})')
+    RESULTS['runs'].append({'log': 'turtlebot4', 'seed': _seed_of(extra), 'metrics': metrics})
     if images:
         import cv2
         ours = cv2.imread(str(tmp / 'tb4_out' / 'map.png'), cv2.IMREAD_GRAYSCALE)
@@ -179,8 +218,9 @@ def main() -> int:
     parser.add_argument('--only', default='intel,csail,turtlebot')
     parser.add_argument('--images', type=Path, help='write map pictures here (docs/images)')
     parser.add_argument('--particles', type=int)
-    parser.add_argument('--seed', type=int)
+    parser.add_argument('--seeds', default='0', help='comma-separated seeds, one run each')
     parser.add_argument('--map-mode')
+    parser.add_argument('--json', type=Path, default=REPO / 'out' / 'real_logs.json')
     args = parser.parse_args()
     if not (DATASETS / 'README.md').is_file():
         print(f'datasets not found at {DATASETS}; set PRIOR_SLAM_DATASETS', file=sys.stderr)
@@ -188,15 +228,21 @@ def main() -> int:
     extra: list[str] = []
     if args.particles:
         extra += ['--particles', str(args.particles)]
-    if args.seed is not None:
-        extra += ['--seed', str(args.seed)]
     if args.map_mode:
         extra += ['--map-mode', args.map_mode]
+    RESULTS.update({'cpu_count': os.cpu_count(), 'omp_num_threads': 1,
+                    'load_average_start': list(os.getloadavg())})
     with tempfile.TemporaryDirectory(prefix='prior_slam_real_') as d:
         tmp = Path(d)
         for name in args.only.split(','):
-            {'intel': intel, 'csail': csail, 'turtlebot': turtlebot}[name](tmp, extra,
-                                                                          args.images)
+            for i, seed in enumerate(int(v) for v in args.seeds.split(',')):
+                # pictures from the first seed only
+                {'intel': intel, 'csail': csail, 'turtlebot': turtlebot}[name](
+                    tmp, extra + ['--seed', str(seed)], args.images if i == 0 else None)
+    from prior_slam.io.atomic import write_text_atomic
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(args.json, json.dumps(RESULTS, indent=2) + '\n')
+    print(f'figures written to {args.json}')
     return 0
 
 

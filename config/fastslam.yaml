@@ -24,6 +24,7 @@ fastslam_node:
     z_hit: 0.9
     z_rand: 0.1
     likelihood_max_dist: 0.5
+    match_threshold: -1.0             # known cells above this log-odds hold a scan (hit once, missed once: yes)
     # Scan matching (improved proposal)
     scanmatch_beams: 180
     scanmatch_method: 'gauss_newton'   # gauss_newton (sub-cell, default) | hill_climb (GMapping)

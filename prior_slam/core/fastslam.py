@@ -83,6 +83,7 @@ class FastSlamConfig:
     z_hit: float = 0.9
     z_rand: float = 0.1
     likelihood_max_dist: float = 0.5      # m, cap of the distance field
+    match_threshold: float = -1.0         # log-odds above which a known cell holds a scan
     scanmatch_method: str = 'gauss_newton'
     scanmatch_sigma: float = 0.05         # m, spread of the scan-matching score
     scanmatch_sigma_start: float = 0.3    # m, first spread of gauss_newton (its basin)
@@ -112,6 +113,7 @@ class FastSlamConfig:
                'max_laser_range': (0.0, 1000.0), 'resample_threshold': (0.0, 1.0),
                'seed': (0, 2 ** 63 - 1), 'sigma_hit': (1e-3, 10.0), 'z_hit': (0.0, 1.0),
                'z_rand': (1e-6, 1.0), 'likelihood_max_dist': (0.01, 10.0),
+               'match_threshold': (-10.0, 10.0),
                'scanmatch_sigma': (1e-3, 10.0), 'scanmatch_sigma_start': (1e-3, 10.0),
                'scanmatch_search_turn': (0.0, 3.2),
                'scanmatch_min_overlap': (0.0, 1.0),
@@ -222,7 +224,8 @@ class FastSlam:
         self._map = OccupancyGridMap(spec, l0, config.sensor_model, config.update_rule,
                                      config.log_odds_clamp, config.max_laser_range,
                                      grow_chunk=chunk)
-        self._field = LikelihoodField(self._map.spec, self._map.occupied(),
+        self._map.match_threshold = float(config.match_threshold)
+        self._field = LikelihoodField(self._map.spec, self._map.match_occupied(),
                                       config.likelihood_max_dist)
         self._grids: PatchedGrids | None = None
         if config.map_mode == 'per_particle':
@@ -585,7 +588,9 @@ class FastSlam:
         self._map.integrate_beams(beams.angles, beams.lengths, beams.hit, beams.max_range,
                                   est_sensor)
         if self._grids is None:
-            self._field.refresh(self._map.spec, self._map.logodds, self._map.flip_window)
+            m = self._map
+            self._field.refresh(m.spec, m.logodds, m.flip_window,
+                                lambda w: m.match_occupied(window=w))
             return
         grids = self._grids
         if grids.spec != self._map.spec:

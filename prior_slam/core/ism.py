@@ -212,8 +212,11 @@ class OccupancyGridMap:
         self.version = 0
         # (row0, row1, col0, col1) of the cells the last integrate changed (exclusive ends)
         self.last_window: tuple[int, int, int, int] | None = None
-        # the same for the cells whose occupancy (log-odds > 0) flipped
+        # the same for the cells whose occupancy for matching (see match_occupied) flipped
         self.flip_window: tuple[int, int, int, int] | None = None
+        # log-odds above which an observed (or prior) cell counts as an obstacle to match
+        # against; 0 = more likely occupied than not
+        self.match_threshold = 0.0
 
     def ensure_cells(self, row_min: int, row_max: int, col_min: int, col_max: int) -> bool:
         """Grow so the given cell range (in current indexes) fits; True if the grid grew."""
@@ -255,11 +258,13 @@ class OccupancyGridMap:
                                            max_range, self.sensor_model)
             r0, r1, c0, c1 = int(rows.min()), int(rows.max()), int(cols.min()), int(cols.max())
         before = self.logodds[rows, cols]
+        known_before = (self.counts[rows, cols] > 0) | (self.l0[rows, cols] != 0.0)
         after = apply_update(before, self.l0[rows, cols], delta, self.update_rule, self.clamp)
         self.logodds[rows, cols] = after
         self.counts[rows, cols] += 1
         self.last_window = (r0, r1 + 1, c0, c1 + 1)
-        flipped = (before > 0.0) != (after > 0.0)
+        thr = self.match_threshold
+        flipped = ((before > thr) & known_before) != (after > thr)
         if flipped.any():
             fr, fc = rows[flipped], cols[flipped]
             self.flip_window = (int(fr.min()), int(fr.max()) + 1, int(fc.min()),
@@ -270,6 +275,21 @@ class OccupancyGridMap:
     def probability(self) -> np.ndarray:
         """P(occupied) of every cell."""
         return expit(self.logodds)
+
+    def match_occupied(self, logodds: np.ndarray | None = None,
+                       window: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """Cells a scan is matched against: observed or prior cells above match_threshold.
+
+        With match_threshold < 0, a wall cell that one stray free reading pushed just below
+        0 (hit once, missed once) still holds the scan, as GMapping's hit/visit ratio above
+        0.25 does; never-observed cells without a prior are never obstacles.
+        """
+        lo = self.logodds if logodds is None else logodds
+        if window is None:
+            return (lo > self.match_threshold) & ((self.counts > 0) | (self.l0 != 0.0))
+        r0, r1, c0, c1 = window
+        return (lo[r0:r1, c0:c1] > self.match_threshold) & (
+            (self.counts[r0:r1, c0:c1] > 0) | (self.l0[r0:r1, c0:c1] != 0.0))
 
     def occupied(self) -> np.ndarray:
         """Cells more likely occupied than not (prior walls count before they are seen)."""

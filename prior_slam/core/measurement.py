@@ -35,7 +35,7 @@ class LikelihoodField:
         self.has_obstacles = bool(occupied.any())
 
     def refresh(self, spec: GridSpec, logodds: np.ndarray,
-                window: tuple[int, int, int, int] | None) -> None:
+                window: tuple[int, int, int, int] | None, occupied_fn=None) -> None:  # noqa: ANN001
         """Follow a map that may have grown and whose occupancy changed inside ``window``.
 
         ``logodds`` is the map (occupied = log-odds > 0). Only the window grown by the cap
@@ -57,7 +57,10 @@ class LikelihoodField:
         ic0, ic1 = max(c0 - m, 0), min(c1 + m, spec.width)
         or0, or1 = max(ir0 - m, 0), min(ir1 + m, spec.height)
         oc0, oc1 = max(ic0 - m, 0), min(ic1 + m, spec.width)
-        block = logodds[or0:or1, oc0:oc1] > 0.0
+        if occupied_fn is None:
+            block = logodds[or0:or1, oc0:oc1] > 0.0
+        else:   # occupied_fn((r0, r1, c0, c1)) -> bool block
+            block = occupied_fn((or0, or1, oc0, oc1))
         d = distance_transform(block, spec.resolution, self.max_dist)
         self.dist[ir0:ir1, ic0:ic1] = d[ir0 - or0:ir1 - or0, ic0 - oc0:ic1 - oc0]
         self.has_obstacles = self.has_obstacles or bool(block.any())

@@ -2,10 +2,13 @@
 
 Reads the MLSTRUCT-FP test floors (../shared/datasets/floorplans_mlstruct_fp: wall rectangles
 in metres, px/m scale per floor), rasterises the rectangles as the truth, runs both extraction
-modes and prints wall-pixel IoU, precision and recall per floor.
+modes and prints wall-pixel IoU, precision and recall per floor, against the targets
+(IoU >= 0.7 on the structural floors 748 and 1058, >= 0.5 on the full drawing 302). With
+--wrs-picture it also extracts the walls of the single-line WRS arena blueprint
+(ros_maps/wrs2020_arena_map_and_blueprint) and writes the drawing beside its walls.
 
     .venv/bin/python benchmarks/walls_accuracy.py [--datasets DIR] [--floors 302 748]
-        [--pictures DIR]
+        [--shrink 2] [--pictures DIR] [--wrs-picture docs/images/walls_wrs_blueprint.png]
 """
 from __future__ import annotations
 
@@ -21,11 +24,15 @@ import numpy as np
 
 from prior_slam.core.walls import WallConfig, extract_walls
 from prior_slam.io.plan import FloorPlan, image_to_ink
+from prior_slam.errors import PriorSlamError
+from prior_slam.io.atomic import atomic_path, refuse_existing
 from prior_slam.io.mapio import read_image
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATASETS = Path(os.environ.get('PRIOR_SLAM_DATASETS', REPO.parent / 'shared' / 'datasets'))
 FOLDER = 'floorplans_mlstruct_fp'
+WRS = 'ros_maps/wrs2020_arena_map_and_blueprint/wrs-arena-blueprint.jpg'
+TARGETS = {'302': 0.5, '748': 0.7, '1058': 0.7}
 
 
 def load_floors(root: Path) -> tuple[dict, dict]:
@@ -88,28 +95,67 @@ def evaluate(root: Path, floor_id: str, mode: str, config: WallConfig | None = N
     return (*scores(pred, truth), dt)
 
 
+def wrs_picture(root: Path, out: Path, force: bool = False) -> None:
+    """The WRS blueprint (a dimensioned 6 m wide room: its width spans 6 m) and its walls."""
+    refuse_existing(out, force, 'picture')
+    path = root / WRS
+    img = read_image(path, str(path))
+    rgb, ink = image_to_ink(img)
+    plan = FloorPlan(path=path, image_path=path, rgb=rgb, ink=ink,
+                     resolution=6.0 / ink.shape[1])
+    t0 = time.perf_counter()
+    walls = extract_walls(plan)
+    dt = time.perf_counter() - t0
+    bgr = np.ascontiguousarray(rgb[:, :, ::-1])
+    over = bgr.copy()
+    over[walls] = (40, 40, 220)
+    gap = np.full((bgr.shape[0], 16, 3), 255, np.uint8)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out) as tmp:
+        if not cv2.imwrite(str(tmp), np.hstack([bgr, gap, over])):
+            raise OSError(f'cannot write {out}')
+    print(f'WRS blueprint: {np.count_nonzero(walls)} wall pixels of {walls.size}, '
+          f'{dt:.2f} s -> {out}')
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--datasets', type=Path, default=DEFAULT_DATASETS)
     ap.add_argument('--floors', nargs='*', default=None)
+    ap.add_argument('--shrink', type=int, default=1,
+                    help='shrink each drawing by this factor in memory first (tests use 2)')
     ap.add_argument('--pictures', type=Path, default=None,
                     help='write truth/prediction overlays (green truth, red extra, blue missed)')
+    ap.add_argument('--wrs-picture', type=Path, default=None,
+                    help='write the WRS blueprint beside its extracted walls to this PNG')
+    ap.add_argument('--force', action='store_true', help='overwrite an existing --wrs-picture')
     args = ap.parse_args(argv)
     if not (args.datasets / FOLDER / 'fp.json').is_file():
         print(f'no {FOLDER}/fp.json under {args.datasets}', file=sys.stderr)
         return 2
+    if args.wrs_picture is not None:
+        try:
+            refuse_existing(args.wrs_picture, args.force, 'picture')
+        except PriorSlamError as err:
+            print(err, file=sys.stderr)
+            return 2
     floors, rects = load_floors(args.datasets)
     ids = args.floors or sorted(floors, key=int)
-    print(f'{"floor":>6} {"mode":>10} {"IoU":>6} {"prec":>6} {"recall":>6} {"time s":>7}')
+    print(f'{"floor":>6} {"mode":>10} {"IoU":>6} {"prec":>6} {"recall":>6} {"time s":>7}  target')
     for fid in ids:
-        plan = floor_plan(args.datasets, floors[fid])
-        truth = truth_mask(plan.shape, rects, fid, float(floors[fid]['scale']))
+        plan = floor_plan(args.datasets, floors[fid], args.shrink)
+        truth = truth_mask(plan.shape, rects, fid, float(floors[fid]['scale']) / args.shrink)
         for mode in ('extracted', 'as_is'):
             t0 = time.perf_counter()
             pred = extract_walls(plan, mode)
             dt = time.perf_counter() - t0
             iou, p, r = scores(pred, truth)
-            print(f'{fid:>6} {mode:>10} {iou:6.3f} {p:6.3f} {r:6.3f} {dt:7.2f}', flush=True)
+            target = ''
+            if mode == 'extracted' and fid in TARGETS:
+                met = 'met' if iou >= TARGETS[fid] else 'MISSED'
+                target = f'IoU >= {TARGETS[fid]} {met}'
+            print(f'{fid:>6} {mode:>10} {iou:6.3f} {p:6.3f} {r:6.3f} {dt:7.2f}  {target}',
+                  flush=True)
             if args.pictures is not None and mode == 'extracted':
                 args.pictures.mkdir(parents=True, exist_ok=True)
                 pic = np.full((*plan.shape, 3), 255, np.uint8)
@@ -117,6 +163,15 @@ def main(argv: list[str] | None = None) -> int:
                 pic[pred & ~truth] = (0, 0, 255)
                 pic[~pred & truth] = (255, 0, 0)
                 cv2.imwrite(str(args.pictures / f'walls_eval_{fid}.png'), pic)
+    if args.wrs_picture is not None:
+        if (args.datasets / WRS).is_file():
+            try:
+                wrs_picture(args.datasets, args.wrs_picture, args.force)
+            except PriorSlamError as err:
+                print(err, file=sys.stderr)
+                return 2
+        else:
+            print(f'no {WRS} under {args.datasets}', file=sys.stderr)
     return 0
 
 

@@ -11,23 +11,39 @@ Two modes:
     1. binarise the line work: ink strength is the darkest colour channel (so pale and
        coloured strokes on white or transparent paper count), normalised by a high percentile
        of the drawing's own ink, then a fixed fraction (default) or Otsu threshold;
-    2. fill walls drawn as outlines: paper regions enclosed by strokes (the gap between two
+    2. keep the wall layer (coloured drawings): CAD drawings put walls, furniture, text,
+       dimensions and tiles on layers of their own colour. The ink's hues are clustered (plus
+       one cluster of black and grey ink); each cluster is scored by the area of thin parallel
+       stroke pairs at wall spacing (``min_wall_thickness`` .. ``max_wall_thickness``) that
+       stay parallel for at least ``min_pair_length`` and meet a pair of the other orientation
+       (walls join at T and L junctions; windows, railings, counters and bath rims run alone;
+       stair flights and tiles fill areas wider than a wall and do not count). Clusters
+       scoring at least ``layer_keep_fraction`` of the best are kept. A monochrome drawing, or
+       one without such pairs, keeps all its ink (this is a deviation from the thesis, which
+       binarises everything: on a full CAD drawing furniture outlines are drawn exactly like
+       walls and only their layer tells them apart);
+    3. fill walls drawn as outlines: paper regions enclosed by strokes (the gap between two
        parallel outline strokes, the cells of a hatching) are filled when no point of them lies
        farther than half the maximum wall thickness from a stroke, and axis-parallel stroke
        pairs whose distance fits a wall thickness are filled over their common length even
        when the outline is not closed; fills that merge into areas wider than any wall (tiled
        floors, packed furniture) are rejected;
-    3. morphological opening with a square kernel thinner than the thinnest wall and thicker
+    4. morphological opening with a square kernel thinner than the thinnest wall and thicker
        than annotation strokes removes text, arcs, door leaves, dimension lines and furniture
        outlines;
-    4. geodesic reconstruction (dilation masked by the solid drawing, for a distance of about
+    5. geodesic reconstruction (dilation masked by the solid drawing, for a distance of about
        one kernel) recovers the exact wall outline the opening shaved off, without leaking far
        along strokes attached to a wall;
-    5. leftovers shorter than ``min_wall_length`` are dropped.
+    6. leftovers shorter than ``min_wall_length`` are dropped;
+    7. single-line drawings (hand-drawn plans, sketches, simple blueprints): when the long
+       straight thin strokes the steps above leave unexplained outweigh the walls they found
+       (in metres), the drawing draws its walls as single strokes and
+       :func:`single_line_walls` replaces steps 3 to 6 (``single_line``: 'auto', 'on', 'off').
 
 All sizes are metres in :class:`WallConfig`, converted through the plan's resolution. Large
 drawings are processed at ``work_resolution`` metres per pixel (never finer than the drawing)
 and the result is scaled back to the drawing's size; walls are far thicker than that step.
+Only the box around the ink is processed (a sheet's margins are paper).
 """
 from __future__ import annotations
 
@@ -166,6 +182,11 @@ def _square(n: int) -> np.ndarray:
     return np.ones((n, n), dtype=np.uint8)
 
 
+def _line_kernel(size: tuple[int, int]) -> np.ndarray:
+    """A kernel of (columns, rows) = ``size``, each side made odd."""
+    return np.ones(tuple(v | 1 for v in size[::-1]), np.uint8)
+
+
 def _fill_enclosed_thin(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
     """Paper regions enclosed by ink and nowhere wider than the thickest wall."""
     paper = (~ink).astype(np.uint8)
@@ -228,10 +249,10 @@ def _fill_parallel_pairs_hv(ink: np.ndarray, res: float, cfg: WallConfig
     outs = []
     for across, along in (((1, hi), (run, 1)), ((hi, 1), (1, run))):
         lo_k = (1, lo) if across[0] == 1 else (lo, 1)
-        wide = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, np.ones(tuple(v | 1 for v in across[::-1]), np.uint8))
-        thin = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, np.ones(tuple(v | 1 for v in lo_k[::-1]), np.uint8))
+        wide = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, _line_kernel(across))
+        thin = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, _line_kernel(lo_k))
         cand = cv2.subtract(wide, thin)
-        cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, np.ones(tuple(v | 1 for v in along[::-1]), np.uint8))
+        cand = cv2.morphologyEx(cand, cv2.MORPH_OPEN, _line_kernel(along))
         # Two straight parallel strokes bound a rectangle; curved or slanted pairs (a door
         # swing against its leaf, furniture) give ragged shapes.
         n, labels, stats, _ = cv2.connectedComponentsWithStats(cand, connectivity=4)
@@ -265,7 +286,8 @@ def _drop_text(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
     """Remove small isolated ink components (letters, digits, symbols), keep solid ones."""
     n, labels, stats, _ = cv2.connectedComponentsWithStats(ink.astype(np.uint8), connectivity=8)
     size = cfg.max_text_size / res
-    w, h, area = stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT], stats[:, cv2.CC_STAT_AREA]
+    w, h = stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]
+    area = stats[:, cv2.CC_STAT_AREA]
     small = (np.maximum(w, h) <= size)
     solid = (area >= 0.7 * w * h) & (np.minimum(w, h) >= cfg.min_wall_thickness / res)
     drop = small & ~solid
@@ -477,8 +499,8 @@ def single_line_walls(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarra
     thick = _px(cfg.single_line_thickness, res)
     if segs is not None:
         gap = _px(0.5 * cfg.min_wall_thickness, res, 2)
-        pieces = [p for s in segs.reshape(-1, 4) for p in _segment_pieces(s, thin_near, solid_near.view(
-            bool), gap, min_len)]
+        pieces = [p for s in segs.reshape(-1, 4)
+                  for p in _segment_pieces(s, thin_near, solid_near.view(bool), gap, min_len)]
         walls = []
         for x0, y0, x1, y1 in pieces:
             if (_has_arrowhead(thin, pieces, x0, y0, res, cfg)

@@ -347,6 +347,19 @@ def ink_layers(rgb: np.ndarray, ink: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return idx, layer
 
 
+def _heal_crossings(mask: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
+    """``mask`` with short breaks in its horizontal and vertical strokes closed.
+
+    Where a line of another layer crosses a stroke, the crossing pixels carry the other
+    colour, so one layer alone shows its strokes broken there (by about a stroke's width).
+    """
+    n = _px(0.5 * cfg.min_wall_thickness, res, 2) | 1
+    u8 = mask.view(np.uint8)
+    rows = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, np.ones((1, n), np.uint8))
+    cols = cv2.morphologyEx(u8, cv2.MORPH_CLOSE, np.ones((n, 1), np.uint8))
+    return (rows | cols).view(bool)
+
+
 def _layer_score(cover: np.ndarray, res: float, cfg: WallConfig) -> float:
     """Square metres of joined double-line wall drawn by one ink layer.
 
@@ -356,6 +369,7 @@ def _layer_score(cover: np.ndarray, res: float, cfg: WallConfig) -> float:
     L junctions; windows, railings and furniture edges mostly run alone.
     """
     long_pairs = replace(cfg, min_wall_length=max(cfg.min_pair_length, cfg.min_wall_length))
+    cover = _heal_crossings(cover, res, cfg)
     across_rows, across_cols = _fill_parallel_pairs_hv(cover, res, long_pairs)
     fill = _reject_wide((across_rows | across_cols) & ~cover, cover, res, cfg)
     across_rows &= fill
@@ -414,7 +428,8 @@ def wall_layers(rgb: np.ndarray, ink: np.ndarray, res: float, cfg: WallConfig
     sel = np.zeros(h * w, bool)
     sel[idx[np.isin(layer, keep)]] = True
     out = np.zeros(ink.shape, bool)
-    out[box] = sel.reshape(h, w)
+    # Give the kept strokes back the pixels where other layers' lines cross them.
+    out[box] = _heal_crossings(sel.reshape(h, w), res, cfg) & ink[box]
     return out, scores
 
 
@@ -453,8 +468,8 @@ def _segment_pieces(seg: np.ndarray, thin: np.ndarray, solid: np.ndarray, gap: i
     return out
 
 
-def _has_arrowhead(lines: np.ndarray, pieces: list[tuple[float, float, float, float]],
-                   x: float, y: float, res: float, cfg: WallConfig) -> bool:
+def _has_arrowhead(lines: np.ndarray, pieces: np.ndarray, x: float, y: float, res: float,
+                   cfg: WallConfig) -> bool:
     """True when a line ending at (x, y) ends in an arrowhead or tick.
 
     An arrowhead or an architectural tick is line work off the line within a short radius of
@@ -468,7 +483,12 @@ def _has_arrowhead(lines: np.ndarray, pieces: list[tuple[float, float, float, fl
     if xa >= xb or ya >= yb:
         return False
     along = np.zeros((yb - ya, xb - xa), np.uint8)
-    for x0, y0, x1, y1 in pieces:
+    # Only pieces whose box comes near the end can pass through the window.
+    near_box = ((np.minimum(pieces[:, 0], pieces[:, 2]) <= xb + 2)
+                & (np.maximum(pieces[:, 0], pieces[:, 2]) >= xa - 2)
+                & (np.minimum(pieces[:, 1], pieces[:, 3]) <= yb + 2)
+                & (np.maximum(pieces[:, 1], pieces[:, 3]) >= ya - 2))
+    for x0, y0, x1, y1 in pieces[near_box]:
         cv2.line(along, (round(x0) - xa, round(y0) - ya), (round(x1) - xa, round(y1) - ya), 1, 5)
     yy, xx = np.mgrid[ya:yb, xa:xb]
     near = (xx - x) ** 2 + (yy - y) ** 2 <= r * r
@@ -502,9 +522,10 @@ def single_line_walls(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarra
         pieces = [p for s in segs.reshape(-1, 4)
                   for p in _segment_pieces(s, thin_near, solid_near.view(bool), gap, min_len)]
         walls = []
+        ends = np.asarray(pieces, dtype=np.float64).reshape(-1, 4)
         for x0, y0, x1, y1 in pieces:
-            if (_has_arrowhead(thin, pieces, x0, y0, res, cfg)
-                    or _has_arrowhead(thin, pieces, x1, y1, res, cfg)):
+            if (_has_arrowhead(thin, ends, x0, y0, res, cfg)
+                    or _has_arrowhead(thin, ends, x1, y1, res, cfg)):
                 continue
             length = math.hypot(x1 - x0, y1 - y0)
             walls.append((x0, y0, x1, y1, length))

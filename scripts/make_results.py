@@ -464,11 +464,46 @@ def section_real(real: str | None, path: Path) -> str:
             'CSAIL, and the map of the real TurtleBot 4 bag beside the robot-made map. '
             'Published RBPF (GMapping) figures: Intel 0.070 ± 0.083 m, MIT CSAIL '
             '0.049 ± 0.049 m (METHOD section 9).', '']
-    if real is None:
-        text.append(f'No output of benchmarks/real_logs.py was found at `{path}`; run '
-                    f'`{REAL_COMMAND}` and regenerate this page.')
-    else:
-        text += ['Its output, as printed:', '', '```', real.strip(), '```']
+    doc = None
+    jpath = path.with_suffix('.json')
+    if jpath.is_file():
+        try:
+            doc = json.loads(jpath.read_text(encoding='utf-8'))
+        except ValueError:
+            doc = None
+    runs = (doc or {}).get('runs', [])
+    intel = [r for r in runs if r.get('log') == 'intel']
+    if intel:
+        text += [f'Intel (seeds {[r.get("seed") for r in intel]}), Kümmerle relations error:',
+                 '', '| trajectory | trans mean ± sd (m) | trans max (m) | rot mean ± sd (deg) '
+                 '| relations |', '|---|---|---|---|---|']
+        for name in intel[0]['relations']:
+            e = [r['relations'][name] for r in intel]
+            text.append(f"| {name} | {np.mean([x['trans_mean_m'] for x in e]):.4f} ± "
+                        f"{np.mean([x['trans_std_m'] for x in e]):.4f} | "
+                        f"{np.max([x['trans_max_m'] for x in e]):.3f} | "
+                        f"{np.mean([x['rot_mean_deg'] for x in e]):.3f} ± "
+                        f"{np.mean([x['rot_std_deg'] for x in e]):.3f} | {e[0]['relations']} |")
+        m = intel[0].get('metrics', {})
+        if 'run_seconds' in m:
+            text.append(f"\n`prior-slam slam` on Intel: {m.get('updates')} updates, "
+                        f"{m.get('particles')} particles, {m['run_seconds']:.1f} s run.")
+        text.append('')
+    csail = [r for r in runs if r.get('log') == 'csail']
+    if csail:
+        text += [f'MIT CSAIL (seeds {[r.get("seed") for r in csail]}), ATE after SE(2) '
+                 "alignment against GMapping's trajectory:", '',
+                 '| trajectory | ATE rmse (m) | max (m) |', '|---|---|---|']
+        for name in csail[0]['ate']:
+            e = [r['ate'][name] for r in csail]
+            text.append(f"| {name} | {np.mean([x['rmse'] for x in e]):.3f} | "
+                        f"{np.max([x['max'] for x in e]):.3f} |")
+        text.append('')
+    if real is not None:
+        text += ['The benchmark\'s printed output:', '', '```', real.strip(), '```']
+    elif not runs:
+        text.append(f'No output of benchmarks/real_logs.py was found at `{path}` or `{jpath}`; '
+                    f'run `{REAL_COMMAND}` and regenerate this page.')
     names = {'slam_intel': 'Intel (our map)', 'slam_csail': 'MIT CSAIL (our map)',
              'slam_turtlebot4': 'TurtleBot 4: our map beside the robot-made map'}
     found = sorted(IMAGES.glob('slam_*.png'))

@@ -39,10 +39,12 @@ class Job:
     func: str                       # 'package.module:function'
     config: dict[str, Any]
     label: str = ''
+    # Fixed when the job is made: source files edited while the pool runs must not change the
+    # key a finished job is filed under.
+    key: str = field(init=False, compare=False, repr=False)
 
-    @property
-    def key(self) -> str:
-        return config_key(self.func, self.config)
+    def __post_init__(self) -> None:
+        object.__setattr__(self, 'key', config_key(self.func, self.config))
 
 
 @dataclass

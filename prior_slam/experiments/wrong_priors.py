@@ -82,15 +82,26 @@ def edit_walls(walls: np.ndarray, resolution: float, edit: dict[str, Any], seed:
 def map_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     from prior_slam.experiments.data import read_run
 
+    from prior_slam.core.prior import PriorConfig, build_prior
+    from prior_slam.core.walls import extract_walls
+    from prior_slam.io.plan import load_plan
+
     run = read_run(config['bag'])
     out: dict[str, Any] = {}
     spec = None
     truth = None
     box = None
+    # One extraction for every variant (a large drawing's costs seconds and gigabytes); the
+    # priors are then built as common.prior_grid builds them.
+    plan = load_plan(config['plan'])
+    walls = extract_walls(plan, 'extracted', PriorConfig().walls)
     for variant in [*VARIANTS, 'uninformative']:
         mode = 'uninformative' if variant == 'uninformative' else 'informative'
-        prior = common.prior_grid(config['plan'], config['resolution'], mode=mode,
-                                  walls_edit=VARIANTS.get(variant), seed=config['seed'])
+        cfg = PriorConfig(resolution=config['resolution'], mode=mode, allow_unusual=True)
+        edit = VARIANTS.get(variant)
+        mask = None if mode == 'uninformative' else (
+            edit_walls(walls, plan.resolution, edit, config['seed']) if edit else walls)
+        prior = build_prior(plan, cfg, walls_top_first=mask)
         if spec is None or prior.spec != spec:
             spec = prior.spec
             truth = common.truth_on(spec, config['truth'])

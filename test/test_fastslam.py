@@ -190,3 +190,24 @@ def test_filter_beats_odometry_by_far_on_the_first_intel_scans(datasets) -> None
     assert err.used >= 10
     assert err.trans_mean < 0.2
     assert err.trans_mean < 0.25 * base.trans_mean
+
+
+def test_usable_range_follows_the_hits_and_stops_no_return_beams_there() -> None:
+    """A 50 m laser in a room whose walls are 2-4 m away clears 4 m, not 50 m."""
+    slam = FastSlam(FastSlamConfig(initial_map_size=12.0))
+    r = np.full(181, np.inf, dtype=np.float32)
+    r[:120] = np.linspace(2.0, 4.0, 120)
+    scan = Scan(r, -math.pi / 2, math.pi / 180, 0.05, 50.0, stamp_ns=1)
+    assert 3.9 <= slam.usable_range(scan) <= 4.05
+    slam.process((0.0, 0.0, 0.0), scan)
+    m = slam.map
+    seen = np.argwhere(m.counts > 0)
+    x, y = m.spec.cell_to_world(seen[:, 0], seen[:, 1])
+    assert np.hypot(x, y).max() < 4.2             # the no-return beams stopped at ~4 m
+    # a fixed max_laser_range wins, and never exceeds the scan's range_max
+    fixed = FastSlam(FastSlamConfig(max_laser_range=80.0))
+    assert fixed.usable_range(scan) == 50.0
+    # a Kinect-like scan keeps its full 3 m
+    kinect = FastSlam(FastSlamConfig())
+    k = Scan(np.linspace(0.8, 3.0, 100).astype(np.float32), -0.5, 0.01, 0.4, 3.0)
+    assert kinect.usable_range(k) == pytest.approx(3.0, abs=0.05)

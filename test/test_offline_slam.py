@@ -89,3 +89,20 @@ def test_slam_cli_exits_2_with_one_line_on_an_unreadable_bag(tmp_path, capsys) -
     assert cli_main(['slam', str(bad), '-o', str(tmp_path / 'o'), '--no-progress']) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and 'bad.bag' in err[0]
+
+
+def test_sensor_pose_of_an_optical_frame_looks_along_its_z_axis() -> None:
+    """A depth camera's optical frame (z forward, x right, y down) under base_link, as
+    /tf_static carries it: its scan looks along z, so the planar heading is 0, not -90 deg."""
+    from types import SimpleNamespace
+
+    from prior_slam.offline import _forward_yaw, sensor_pose_from_tf
+
+    q = SimpleNamespace(x=-0.5, y=0.5, z=-0.5, w=0.5)     # REP 103 optical rotation
+    assert _forward_yaw(q, -math.pi / 2) == pytest.approx(0.0, abs=1e-9)
+    turned = SimpleNamespace(x=0.0, y=0.0, z=math.sin(0.3), w=math.cos(0.3))   # planar 0.6 rad
+    assert _forward_yaw(turned, 0.6) == pytest.approx(0.6)
+    static = {'camera_depth_optical_frame': ('camera_link', (0.0, 0.0, 0.0)),
+              'camera_link': ('base_link', (0.1, 0.0, 0.25))}
+    assert sensor_pose_from_tf(static, 'camera_depth_optical_frame') == pytest.approx(
+        (0.1, 0.0, 0.25))

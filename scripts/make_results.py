@@ -91,15 +91,51 @@ def buildings_text(out: Path) -> str:
     return 'Buildings: ' + '; '.join(parts) + '.' if parts else 'Buildings: none run yet.'
 
 
-def wall_times(out: Path) -> str:
-    rows = ['| experiment | seeds | wall time (s) | runs failed |', '|---|---|---|---|']
+def run_times(out: Path) -> dict[str, tuple[int, float]]:
+    """Per job kind (module name, 'simulate' for the bags): the number of runs and the sum of
+    their wall times, from the cache (the latest entry of each run label, of the buildings and
+    seeds the results show)."""
+    blds: set[str] = set()
+    seeds: set[str] = set()
     for name in ('informative', 'wrong_priors', 'localisation', 'optimise'):
-        doc = load(out, name)
+        doc = load(out, name) or {}
+        seeds |= {str(x) for x in doc.get('seeds', [])}
+        blds |= {r['building'] for r in doc.get('rows', [])}
+    latest: dict[str, dict[str, Any]] = {}
+    for f in (out / 'cache').glob('*.json'):
+        try:
+            e = json.loads(f.read_text(encoding='utf-8'))
+        except (OSError, ValueError):
+            continue
+        if e.get('finished', 0) >= latest.get(e.get('label', ''), {}).get('finished', -1):
+            latest[e.get('label', '')] = e
+    sums: dict[str, tuple[int, float]] = {}
+    for label, e in latest.items():
+        words = label.split()
+        if len(words) < 3 or words[1] not in blds or words[-1] not in seeds:
+            continue
+        kind = e['func'].split(':')[1] if e['func'].endswith(':simulate') else \
+            e['func'].split(':')[0].rsplit('.', 1)[-1]
+        n, t = sums.get(kind, (0, 0.0))
+        sums[kind] = (n + 1, t + float(e.get('wall_s', 0.0)))
+    return sums
+
+
+def wall_times(out: Path) -> str:
+    times = run_times(out)
+    rows = ['| experiment | seeds | wall time of the last invocation (s) | runs | sum of the '
+            'runs\' wall times (s) | runs failed |', '|---|---|---|---|---|---|']
+    for name in ('simulate', 'informative', 'wrong_priors', 'localisation', 'optimise'):
+        doc = load(out, name) if name != 'simulate' else None
+        n, t = times.get(name, (0, 0.0))
         if doc is not None:
-            rows.append(f"| {name} | {doc['seeds']} | {doc['wall_s']:.0f} | "
+            rows.append(f"| {name} | {doc['seeds']} | {doc['wall_s']:.0f} | {n} | {t:.0f} | "
                         f"{len(doc.get('failed') or [])} |")
-    return ('Wall time of each experiment (with the simulations it needed that were not '
-            'cached yet; `--jobs 2`):\n\n' + '\n'.join(rows))
+        elif name == 'simulate' and n:
+            rows.append(f'| simulate (the bags, `prior-slam simulate`) | | | {n} | {t:.0f} | |')
+    return ('Wall time of each experiment, `--jobs 2` (a run\'s wall time was measured when it '
+            'ran; cached runs are not re-timed, so the last invocation\'s wall time can be '
+            'short):\n\n' + '\n'.join(rows))
 
 
 def load(out: Path, name: str) -> dict[str, Any] | None:

@@ -308,7 +308,8 @@ def main() -> int:
                     help='copy the discrepancy.png of each building\'s first scenario here as '
                          'discrepancy_<building>.png')
     ap.add_argument('--picture-source', choices=('known', 'slam'), default='known',
-                    help='pose source of the pictures (default %(default)s)')
+                    help='pose source of the pictures (default %(default)s; slam pictures are '
+                         'named discrepancy_<building>_slam.png)')
     args = ap.parse_args()
     sources = ['known', 'slam'] if args.pose_source == 'both' else [args.pose_source]
     chosen = [s for s in SCENARIOS if not args.only or s.name in args.only]
@@ -368,7 +369,8 @@ def main() -> int:
                 continue
             seen.add(building)
             src = p.runs[(args.picture_source, 'altered')] / 'discrepancy.png'
-            dst = args.pictures / f'discrepancy_{building}.png'
+            suffix = '_slam' if args.picture_source == 'slam' else ''
+            dst = args.pictures / f'discrepancy_{building}{suffix}.png'
             shutil.copyfile(src, dst)
             print(f'picture: {dst} (from {src})')
     print(f'\nwall time {time.perf_counter() - t0:.0f} s')

@@ -365,8 +365,9 @@ def _layer_score(cover: np.ndarray, res: float, cfg: WallConfig) -> float:
 
     Pairs of thin parallel strokes at wall spacing over ``min_pair_length`` are filled
     (areas wider than any wall, as stair flights and tiles make, are not); the score is the
-    fill of the pieces that meet a piece of the other orientation. Walls meet walls at T and
-    L junctions; windows, railings and furniture edges mostly run alone.
+    fill of the pieces that meet a piece of the other orientation, counted twice in the
+    orientation that has less of it. Walls meet walls at T and L junctions and run both ways;
+    windows, railings and furniture edges mostly run alone or one way.
     """
     long_pairs = replace(cfg, min_wall_length=max(cfg.min_pair_length, cfg.min_wall_length))
     cover = _heal_crossings(cover, res, cfg)
@@ -387,7 +388,12 @@ def _layer_score(cover: np.ndarray, res: float, cfg: WallConfig) -> float:
     good = np.zeros(n, bool)
     good[np.unique(labels[meet])] = True
     good[0] = False
-    return float(np.count_nonzero(good[labels] & fill)) * res * res
+    # A building's outline and partitions run both ways; a layer of mostly one orientation
+    # (a façade's windows, a stair core's shaft sides) scores only what the other matches.
+    kept = good[labels]
+    rows = np.count_nonzero(kept & across_rows)
+    cols = np.count_nonzero(kept & across_cols)
+    return 2.0 * float(min(rows, cols)) * res * res
 
 
 def wall_layers(rgb: np.ndarray, ink: np.ndarray, res: float, cfg: WallConfig

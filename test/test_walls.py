@@ -238,6 +238,28 @@ def test_colour_layers_score_only_the_layer_of_joined_double_lines() -> None:
     assert kept[greenish].all() and not kept[ink & ~greenish].any()
 
 
+def test_colour_layer_running_one_way_only_is_not_taken_for_walls() -> None:
+    img, walls, _ = colour_layer_drawing()
+    # A balcony railing in blue: double lines 10 cm apart along the building, 5 m long, in a
+    # margin added above the drawing.
+    img = np.vstack([np.full((60, img.shape[1], 3), 255, np.uint8), img])
+    walls = np.vstack([np.zeros((60, walls.shape[1]), bool), walls])
+    railing = np.zeros(walls.shape, np.uint8)
+    for y in (20, 30):
+        cv2.line(img, (40, y), (540, y), (200, 60, 0), 2)
+        cv2.line(railing, (40, y), (540, y), 1, 2)
+    cv2.line(img, (40, 20), (40, 30), (200, 60, 0), 2)
+    cv2.line(img, (540, 20), (540, 30), (200, 60, 0), 2)
+    plan = _plan_from_bgr(img)
+    pred = extract_walls(plan)
+    assert _overlap(pred, walls)[0] >= 0.85
+    assert not pred[10:40].any()
+    # The same railing in the wall colour passes for a wall.
+    img[railing.astype(bool)] = (60, 190, 60)
+    img[20:31, 40:42] = (60, 190, 60)
+    assert extract_walls(_plan_from_bgr(img))[10:40].any()
+
+
 def test_monochrome_drawing_keeps_all_its_ink_for_extraction() -> None:
     img, _, _ = synthetic_drawing()
     plan = _plan_from_bgr(img)

@@ -22,7 +22,14 @@ def distance_transform(occupied: np.ndarray, resolution: float, max_dist: float)
         return np.full(occupied.shape, max_dist, dtype=np.float32)
     src = np.where(occupied, 0, 255).astype(np.uint8)
     dist = cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return np.minimum(dist * np.float32(resolution), np.float32(max_dist))
+    # The exact distance in cells is the root of an integer (dr^2 + dc^2). OpenCV's float
+    # result can differ in its last bit from call to call (its vector code depends on the
+    # buffer's alignment), which made runs with the same seed drift apart: recover the
+    # integer and take the root in numpy, so the field is bit-identical every time.
+    cap = max_dist / resolution + 1.0
+    d = np.minimum(dist, np.float32(cap)).astype(np.float64)
+    exact = np.sqrt(np.rint(d * d)) * resolution
+    return np.minimum(exact, max_dist).astype(np.float32)
 
 
 class LikelihoodField:

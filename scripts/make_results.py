@@ -264,41 +264,55 @@ def section_informative(doc: dict[str, Any]) -> str:
     by_n = {n: np.mean([r['gain_final_misregistered']['points'] for r in fine
                         if r['readings'] == n]) for n in sorted({r['readings'] for r in fine})}
     if len(by_n) > 1:
-        text[-1] += ('Final-F2 gain in points by readings per pose: '
+        text[-1] += ('Final-F2 gain in points by readings per pose (mean over buildings): '
                      + ', '.join(f'{n}/pose {v:+.3f}' for n, v in by_n.items())
                      + ('; larger with 1 reading per pose, as the paper found. '
                         if by_n.get(1, 0) > by_n.get(3, 0) else
-                        '; not larger with 1 reading per pose here: the stops of a simulated '
-                        'tour are 0.75-1.5 m apart and overlap, so a wall cell seen at one '
-                        'stop is usually seen again from the next, and a second or third '
-                        'reading of the same view adds the same evidence again. '))
+                        '; not larger with 1 reading per pose here. The misregistered prior '
+                        'says space (p_space 0.9, log-odds -2.20) on part of the true walls, '
+                        'and one hit of the accurate ISM (+2.20) only brings such a cell back '
+                        'to 0.5, scored as not a wall: at 1 reading per pose those cells need '
+                        'a second stop to see them, at 3 they are walls after one stop. The '
+                        'paper\'s larger gain at 1 reading per pose is the uninformative map '
+                        'doing worse with fewer readings; here the uninformative map changes '
+                        'little between 1 and 3 (a simulated reading repeats the same view). '))
     coarse = [r for r in rows if r['resolution'] > 0.05]
     if coarse:
         ce = np.mean([r['gain_final']['points'] for r in coarse])
         cm = np.mean([r['gain_final_misregistered']['points'] for r in coarse])
-        un_c = np.mean([r['wall_observations']['histogram']['0']
-                        / max(1, r['wall_observations']['cells']) for r in coarse]) * 100
-        un_f = np.mean([r['wall_observations']['histogram']['0']
-                        / max(1, r['wall_observations']['cells']) for r in fine]) * 100
+        def unseen_share(rs: list[dict[str, Any]]) -> float:
+            return float(np.mean([r['wall_observations']['histogram']['0']
+                                  / max(1, r['wall_observations']['cells']) for r in rs]) * 100)
+
+        ac = [r for r in coarse if r['building'] == 'arena']
+        af = [r for r in fine if r['building'] == 'arena']
+        un_c = unseen_share(ac or coarse)
+        un_f = unseen_share(af or fine)
         text[-1] += (f'On the 0.1 m grid the exact prior gains {ce:+.3f} points on the final F2 '
-                     f'and the misregistered one {cm:+.3f}. The coarse grid takes away what '
-                     f'the prior is for: {un_c:.0f}% of the true wall cells are never observed '
-                     f'at 0.1 m against {un_f:.0f}% at 0.05 m (every 0.1 m wall cell has a face '
-                     'the robot sees), so the uninformative map recovers nearly every wall, '
+                     f'and the misregistered one {cm:+.3f} (mean over buildings); on the '
+                     'arena the misregistered prior ends below the uninformative one. The '
+                     f'coarse grid takes away what the prior is for: on the arena {un_c:.0f}% '
+                     f'of the true wall cells are never observed at 0.1 m against {un_f:.0f}% '
+                     'at 0.05 m (nearly every 0.1 m wall cell has a face the robot sees), so the uninformative map recovers nearly every wall, '
                      'while a prior wall placed one cell off behind a seen face is never '
                      'observed and stays a false positive. ')
     unseen = [r['wall_observations']['histogram']['0'] / max(1, r['wall_observations']['cells'])
               for r in arena]
-    uni = [r['final_uninformative'] for r in fine]
+    uni = [r['final_uninformative'] for r in fine if r['building'] == 'arena'] or [
+        r['final_uninformative'] for r in fine]
     if unseen and uni:
         text[-1] += (f'Why the numbers differ from the thesis\'s 0.4 vs 0.2: the uninformative '
-                     f'map here ends at {min(uni):.2f}-{max(uni):.2f} on the 0.05 m grid, '
-                     'because the simulated Kinect sees every wall face it faces at full '
+                     f'map of the arena ends at {min(uni):.2f}-{max(uni):.2f} on the 0.05 m '
+                     'grid, because the simulated Kinect sees every wall face it faces at full '
                      'density and the tour visits every room, while the thesis scored a real '
                      'building (clutter, glass, a sparse 20-row strip). The gain comes mostly '
                      'from the wall cells no scan ever observes (the far faces and insides of '
                      f'walls: {100 * np.mean(unseen):.0f}% of the arena\'s wall cells at 1 '
-                     'reading per pose, see the table above), which only a prior supplies.')
+                     'reading per pose, see the table above), which only a prior supplies. '
+                     'On the MLSTRUCT floor the 90 s partial tour takes few scans and sees a '
+                     'few dozen wall cells of the region it explores, so the uninformative map '
+                     'stays near 0 and the relative gains there are large and say little; the '
+                     'office and the WRS arena, toured whole, sit between.')
     return '\n'.join(text) + '\n' + failures(doc)
 
 

@@ -491,17 +491,27 @@ def section_optimise(doc: dict[str, Any]) -> str:
                      f" ({m['distance_to_paper']:.2f} from the paper's); among admissible "
                      f"pairs {a['best'][0]:.2f} / {a['best'][1]:.2f}, {d:.2f} from the "
                      f"paper's ({'within' if d <= 0.1 + 1e-9 else 'outside'} 0.1).")
-    text[-1] += (' With the drawing placed exactly, p_wall is not determined: the prior walls '
-                 'are the true walls, nothing overturns them, and any p_wall below 0.5 gives '
-                 'the same thresholded map; only the misregistered scenarios (prior walls '
-                 'where there are none, true walls where the prior says space) make p_wall '
-                 'matter, which is why the scenario set needs both. Over the whole square, F2 '
-                 '(recall weighted four times) rewards calling every unseen cell occupied, so '
-                 'the optimum can leave the admissible quadrant; the thesis did not report '
-                 'such pairs. The weak ISM (0.8/0.2: log-odds 1.39 per reading, below the '
-                 "prior's 2.20 at p_space 0.9) needs a weaker p_space than the accurate one "
-                 'for a single hit to turn a prior-space cell into a wall, which is the '
-                 "direction of the paper's 0.75.")
+    bp = {model: m.get('by_placement', {}) for model, m in doc['models'].items()}
+    for model, places in bp.items():
+        if places:
+            text[-1] += (f' {model}, per placement: ' + '; '.join(
+                f"{k} drawing {v['best'][0]:.2f} / {v['best'][1]:.2f} (p_wall "
+                f"{v['tied_region']['p_wall'][0]:.2f}-{v['tied_region']['p_wall'][1]:.2f})"
+                for k, v in places.items()) + '.')
+    text[-1] += (' With the drawing placed exactly the optimum is the most confident prior '
+                 '(a prior that is right should be trusted): p_space 1, and p_wall low, which '
+                 'matters only for the few prior wall cells a grazing beam sees free. With the misregistered drawing the prior is wrong along '
+                 'every wall, and the best p_space drops towards 0.5: a weak p_space lets a '
+                 'single hit make a wall where the prior said space (at p_space 0.9 one '
+                 'accurate hit only brings the cell to 0.5). So the optimum is set by how far '
+                 'the drawing is from the building, which the scenario set has to match: the '
+                 "paper's 0.2 / 1 matches a drawing that is nearly right, and its narrow "
+                 'optimum is a property of its building and its registration, not of the '
+                 'method. The Pareto set over all scenarios is large (the exact and the '
+                 'misregistered scenarios pull p_space in opposite directions), so the '
+                 'shortlist, not a single pair, is the honest answer. Over the whole square, '
+                 'F2 (recall weighted four times) can reward calling unseen cells occupied, '
+                 'so the admissible pairs are reported beside it.')
     return '\n'.join(text) + '\n' + failures(doc)
 
 

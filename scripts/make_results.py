@@ -181,7 +181,8 @@ def section_informative(doc: dict[str, Any]) -> str:
     rows = doc['rows']
     text = ['## 1. Informative vs uninformative prior (thesis Figs 5.14, 5.18, 5.21)', '',
             f"Known-pose mapping, accurate ISM (0.9/0.1), prior p_wall 0.2 / p_space 0.9; "
-            f"seeds {doc['seeds']}; wall time {doc['wall_s']:.0f} s (with the simulations). "
+            f"seeds {doc['seeds']}; wall time {doc['wall_s']:.0f} s (last invocation; see the "
+            "wall-time table). "
             'Three priors per run: the drawing placed exactly (**exact**; in simulation the '
             'building is built from its drawing, so this prior IS the truth), the drawing '
             'registered by eye, 0.1 m and 1.5 deg off (**misregistered**, the situation of a '
@@ -293,7 +294,8 @@ def section_informative(doc: dict[str, Any]) -> str:
                      'arena the misregistered prior ends below the uninformative one. The '
                      f'coarse grid takes away what the prior is for: on the arena {un_c:.0f}% '
                      f'of the true wall cells are never observed at 0.1 m against {un_f:.0f}% '
-                     'at 0.05 m (nearly every 0.1 m wall cell has a face the robot sees), so the uninformative map recovers nearly every wall, '
+                     'at 0.05 m (nearly every 0.1 m wall cell has a face the robot sees), so '
+                     'the uninformative map recovers nearly every wall, '
                      'while a prior wall placed one cell off behind a seen face is never '
                      'observed and stays a false positive. ')
     unseen = [r['wall_observations']['histogram']['0'] / max(1, r['wall_observations']['cells'])
@@ -362,7 +364,9 @@ def section_wrong(doc: dict[str, Any]) -> str:
 def section_localisation(doc: dict[str, Any]) -> str:
     rows = doc['rows']
     text = ['## 3. Localisation: extracted walls, as-is drawing, no prior (thesis Ch. 6)', '',
-            f"FastSLAM core over the simulated odometry and Kinect scans from the true start; "
+            f"`prior-slam slam` (prior_slam.offline.run_slam with config/fastslam.yaml; the "
+            f"motion proposal of the thesis and the scan-matched one) over the simulated "
+            f"odometry and Kinect scans (3 readings per pose) from the true start; "
             f"ATE in metres (unaligned: the prior fixes the map frame); seeds {doc['seeds']}; "
             f"wall time {doc['wall_s']:.0f} s.", '',
             '| building | proposal | prior | ATE (m) | ATE aligned (m) | odometry ATE aligned '
@@ -500,7 +504,8 @@ def section_optimise(doc: dict[str, Any]) -> str:
                 for k, v in places.items()) + '.')
     text[-1] += (' With the drawing placed exactly the optimum is the most confident prior '
                  '(a prior that is right should be trusted): p_space 1, and p_wall low, which '
-                 'matters only for the few prior wall cells a grazing beam sees free. With the misregistered drawing the prior is wrong along '
+                 'matters only for the few prior wall cells a grazing beam sees free. With the '
+                 'misregistered drawing the prior is wrong along '
                  'every wall, and the best p_space drops towards 0.5: a weak p_space lets a '
                  'single hit make a wall where the prior said space (at p_space 0.9 one '
                  'accurate hit only brings the cell to 0.5). So the optimum is set by how far '

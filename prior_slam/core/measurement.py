@@ -26,10 +26,14 @@ def distance_transform(occupied: np.ndarray, resolution: float, max_dist: float)
     # result can differ in its last bit from call to call (its vector code depends on the
     # buffer's alignment), which made runs with the same seed drift apart: recover the
     # integer and take the root in numpy, so the field is bit-identical every time.
-    cap = max_dist / resolution + 1.0
-    d = np.minimum(dist, np.float32(cap)).astype(np.float64)
-    exact = np.sqrt(np.rint(d * d)) * resolution
-    return np.minimum(exact, max_dist).astype(np.float32)
+    # (float32 suffices: squares of at most ~cap cells are exact integers after rounding, and
+    # IEEE multiply and sqrt are correctly rounded, so every step is reproducible.)
+    np.minimum(dist, np.float32(max_dist / resolution + 1.0), out=dist)
+    np.multiply(dist, dist, out=dist)
+    np.rint(dist, out=dist)
+    np.sqrt(dist, out=dist)
+    np.multiply(dist, np.float32(resolution), out=dist)
+    return np.minimum(dist, np.float32(max_dist), out=dist)
 
 
 class LikelihoodField:

@@ -404,6 +404,19 @@ def section_localisation(doc: dict[str, Any]) -> str:
                      'simulated odometry is nearly exact over a short tour, so the filter has '
                      'little to correct; the unaligned ATE is the figure a user sees, since the '
                      'prior fixes the map frame.')
+    starved = group([r for r in rows if r['updates'] * 4 < r['scans']], 'building')
+    for (b,), rs in starved.items():
+        kinds: dict[str, int] = {}
+        for r in rs:
+            for k, v in (r.get('dropped') or {}).items():
+                kinds[k] = kinds.get(k, 0) + int(v)
+        text[-1] += (f' {b}: the filter made only {int(np.mean([r["updates"] for r in rs]))} '
+                     f'updates from {int(np.mean([r["scans"] for r in rs]))} scans (refused, '
+                     f'over its runs: ' + ', '.join(f'{k} {v}' for k, v in sorted(kinds.items()))
+                     + '): the partial tour crosses open space where the Kinect sees nothing '
+                     'within range, so the scans hold no usable reading, and after such a '
+                     'stretch the odometry step exceeds the filter\'s max_odometry_jump; these '
+                     'rows measure that, not the prior.')
     return '\n'.join(text) + '\n' + failures(doc)
 
 

@@ -435,7 +435,10 @@ def section_optimise(doc: dict[str, Any]) -> str:
     for model, m in doc['models'].items():
         verdict = 'within 0.1' if m['distance_to_paper'] <= 0.1 + 1e-9 else 'missed'
         reg = m['tied_region']
-        text.append(f"| {model} | {', '.join(m['scenarios'])} | {m['best'][0]:.2f} / "
+        blds = sorted({x.split()[0] for x in m['scenarios']})
+        scen = (f"{len(m['scenarios'])}: {', '.join(blds)} x readings x placement"
+                if len(m['scenarios']) > 4 else ', '.join(m['scenarios']))
+        text.append(f"| {model} | {scen} | {m['best'][0]:.2f} / "
                     f"{m['best'][1]:.2f} | p_wall {reg['p_wall'][0]:.2f}-{reg['p_wall'][1]:.2f}, "
                     f"p_space {reg['p_space'][0]:.2f}-{reg['p_space'][1]:.2f} | "
                     f"{m['paper'][0]} / {m['paper'][1]} | "
@@ -491,8 +494,6 @@ def section_optimise(doc: dict[str, Any]) -> str:
                     f"{reg['p_wall'][1]:.2f}, p_space {reg['p_space'][0]:.2f}-"
                     f"{reg['p_space'][1]:.2f} | {len(a['front'])} | {opt('exact')} | "
                     f"{opt('misregistered')} |")
-        top = ', '.join(f'{x:.2f}/{y:.2f}' for x, y, _ in a['front'][:10])
-        text.append('')
     for model, m in doc['models'].items():
         a = m.get('admissible')
         if a:

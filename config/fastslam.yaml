@@ -70,4 +70,4 @@ fastslam_node:
     discrepancy.evidence_threshold: 3.0
     discrepancy.tolerance: 0.1
     discrepancy.merge_distance: 0.1
-    discrepancy.min_region_area: 0.03
+    discrepancy.min_region_area: 0.01

@@ -50,7 +50,8 @@ CORE_DESCRIPTIONS: dict[str, str] = {
     'minimum_travel_heading': 'rad turned before the next filter update',
     'sensor_model': 'inverse sensor model: accurate 0.9/0.1 | weak 0.8/0.2 | thesis_exact',
     'update_rule': 'bayes (default) | literal (thesis Eq. 4.11 as printed)',
-    'max_laser_range': "usable range, m (0 = the scans' range_max)",
+    'max_laser_range': ('usable range, m (0 = automatic: no-return beams clear free space to '
+                        'the 99th percentile of the hit ranges seen so far)'),
     'resample_threshold': 'resample when N_eff / N falls below this',
     'seed': 'random seed of the filter',
 }

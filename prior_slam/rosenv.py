@@ -7,6 +7,7 @@ Every script, test fixture and bringup of this package keeps discovery on the lo
 """
 from __future__ import annotations
 
+import atexit
 import fcntl
 import os
 import tempfile
@@ -41,6 +42,7 @@ def claim_domain_id(first: int = 1, last: int = 100) -> int:
             handle.close()
             continue
         _held_locks.append(handle)
+        atexit.register(handle.close)
         return domain
     msg = f'no free ROS_DOMAIN_ID in [{first}, {last}]'
     raise RuntimeError(msg)

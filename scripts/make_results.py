@@ -112,7 +112,7 @@ def run_times(out: Path) -> dict[str, tuple[int, float]]:
     sums: dict[str, tuple[int, float]] = {}
     for label, e in latest.items():
         words = label.split()
-        if len(words) < 3 or words[1] not in blds or words[-1] not in seeds:
+        if len(words) < 3 or not blds & set(words[1:3]) or words[-1] not in seeds:
             continue
         kind = e['func'].split(':')[1] if e['func'].endswith(':simulate') else \
             e['func'].split(':')[0].rsplit('.', 1)[-1]

@@ -24,10 +24,10 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-rosbags</exec_depend>
+  <!-- rosbags (bag reading and writing without rosbag2) comes from pip: requirements.txt -->
 
   <test_depend>python3-pytest</test_depend>
-  <test_depend>python3-hypothesis</test_depend>
+  <!-- hypothesis (fuzz tests) comes from pip: requirements.txt -->
 
   <export>
     <build_type>ament_python</build_type>

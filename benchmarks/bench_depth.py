@@ -8,7 +8,7 @@ none dropped, median under 5 ms).
 
 The node part runs twice, each in fresh processes: with Fast DDS's default transports, and with
 a shared-memory segment large enough for a whole 614 KB image (the XML profile that
-docs/readme/depth.md gives). With the default 512 KiB segment, a 640x480 16UC1 image does not
+the README gives). With the default 512 KiB segment, a 640x480 16UC1 image does not
 fit, goes out as UDP fragments, and best-effort (sensor-data) delivery loses many of them.
 
     .venv/bin/python benchmarks/bench_depth.py [--seconds 1.0] [--node-frames 300]

@@ -81,24 +81,20 @@ class LikelihoodField:
         return bilinear(self.dist, self.spec, x, y, self.max_dist)
 
 
-def bilinear(field: np.ndarray, spec: GridSpec, x: np.ndarray, y: np.ndarray,
-             outside: float, layers: np.ndarray | None = None) -> np.ndarray:
-    """Values of a cell-centred ``field`` at world points, bilinear, ``outside`` beyond it.
-
-    With ``layers`` (one index per row of ``x``), ``field`` is a stack (L, H, W) and row i of
-    the points reads layer ``layers[i]``: one gather for many particles' own fields.
-    """
+def _cell_corners(field: np.ndarray, spec: GridSpec, x: np.ndarray, y: np.ndarray,
+                  layers: np.ndarray | None) -> tuple[np.ndarray, ...]:
+    """The four cell-centre values around each point, its position inside them, and a mask of
+    points outside the grid (their corners are clipped to the edge)."""
     h, w = field.shape[-2:]
-    fx = (np.asarray(x, dtype=np.float32) - np.float32(spec.origin_x)) \
-        * np.float32(1.0 / spec.resolution) - np.float32(0.5)
-    fy = (np.asarray(y, dtype=np.float32) - np.float32(spec.origin_y)) \
-        * np.float32(1.0 / spec.resolution) - np.float32(0.5)
-    c0 = np.floor(fx)
-    r0 = np.floor(fy)
-    tx = fx - c0
-    ty = fy - r0
-    c0 = c0.astype(np.int64)
-    r0 = r0.astype(np.int64)
+    inv = np.float32(1.0 / spec.resolution)
+    fx = (np.asarray(x, dtype=np.float32) - np.float32(spec.origin_x)) * inv - np.float32(0.5)
+    fy = (np.asarray(y, dtype=np.float32) - np.float32(spec.origin_y)) * inv - np.float32(0.5)
+    c0f = np.floor(fx)
+    r0f = np.floor(fy)
+    tx = fx - c0f
+    ty = fy - r0f
+    c0 = c0f.astype(np.int64)
+    r0 = r0f.astype(np.int64)
     outside_mask = (c0 < 0) | (r0 < 0) | (c0 >= w - 1) | (r0 >= h - 1)
     np.clip(c0, 0, w - 2, out=c0)
     np.clip(r0, 0, h - 2, out=r0)
@@ -106,10 +102,18 @@ def bilinear(field: np.ndarray, spec: GridSpec, x: np.ndarray, y: np.ndarray,
     idx = r0 * w + c0
     if layers is not None:
         idx += (np.asarray(layers, dtype=np.int64) * (h * w))[:, None]
-    v00 = flat[idx]
-    v01 = flat[idx + 1]
-    v10 = flat[idx + w]
-    v11 = flat[idx + (w + 1)]
+    return (flat[idx], flat[idx + 1], flat[idx + w], flat[idx + (w + 1)], tx, ty,
+            outside_mask)
+
+
+def bilinear(field: np.ndarray, spec: GridSpec, x: np.ndarray, y: np.ndarray,
+             outside: float, layers: np.ndarray | None = None) -> np.ndarray:
+    """Values of a cell-centred ``field`` at world points, bilinear, ``outside`` beyond it.
+
+    With ``layers`` (one index per row of ``x``), ``field`` is a stack (L, H, W) and row i of
+    the points reads layer ``layers[i]``: one gather for many particles' own fields.
+    """
+    v00, v01, v10, v11, tx, ty, outside_mask = _cell_corners(field, spec, x, y, layers)
     top = v00 + (v01 - v00) * tx
     bot = v10 + (v11 - v10) * tx
     out = top + (bot - top) * ty
@@ -203,27 +207,8 @@ def bilinear_with_gradient(field: np.ndarray, spec: GridSpec, x: np.ndarray, y: 
     The gradient is that of the bilinear interpolant inside the cell (exact, piecewise
     linear); points outside the grid read ``outside`` with a zero gradient.
     """
-    h, w = field.shape[-2:]
+    v00, v01, v10, v11, tx, ty, outside_mask = _cell_corners(field, spec, x, y, layers)
     inv = np.float32(1.0 / spec.resolution)
-    fx = (np.asarray(x, dtype=np.float32) - np.float32(spec.origin_x)) * inv - np.float32(0.5)
-    fy = (np.asarray(y, dtype=np.float32) - np.float32(spec.origin_y)) * inv - np.float32(0.5)
-    c0f = np.floor(fx)
-    r0f = np.floor(fy)
-    tx = fx - c0f
-    ty = fy - r0f
-    c0 = c0f.astype(np.int64)
-    r0 = r0f.astype(np.int64)
-    outside_mask = (c0 < 0) | (r0 < 0) | (c0 >= w - 1) | (r0 >= h - 1)
-    np.clip(c0, 0, w - 2, out=c0)
-    np.clip(r0, 0, h - 2, out=r0)
-    flat = field.reshape(-1)
-    idx = r0 * w + c0
-    if layers is not None:
-        idx += (np.asarray(layers, dtype=np.int64) * (h * w))[:, None]
-    v00 = flat[idx]
-    v01 = flat[idx + 1]
-    v10 = flat[idx + w]
-    v11 = flat[idx + (w + 1)]
     top = v00 + (v01 - v00) * tx
     bot = v10 + (v11 - v10) * tx
     out = top + (bot - top) * ty

@@ -453,7 +453,8 @@ class FastSlam:
                                         max_turn=cfg.scanmatch_search_turn
                                         + 2.0 * cfg.scanmatch_angular_step,
                                         turn_search=cfg.scanmatch_search_turn,
-                                        turn_step=cfg.scanmatch_angular_step)
+                                        turn_step=cfg.scanmatch_angular_step,
+                                        values=self._distance_fn(poses, beams))
                 poses[:, 2] = wrap(poses[:, 2])
             else:
                 poses, score = hill_climb(self._distance_fn(poses, beams), poses,

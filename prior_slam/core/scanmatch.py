@@ -85,7 +85,8 @@ def hill_climb(distances: DistanceFn, poses: np.ndarray, points: np.ndarray, sig
 def gauss_newton(field: GradientFn, poses: np.ndarray, points: np.ndarray, sigma: float,
                  sigma_start: float, iterations: int = 10, max_step: float = 0.25,
                  max_turn: float = 0.15, anchor: float = 0.005, turn_search: float = 0.0,
-                 turn_step: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+                 turn_step: float = 0.05, values: DistanceFn | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Refined (N, 3) poses and their scores (at ``sigma``), starting from ``poses``.
 
     ``points`` (B, 2) are the beam end points in the robot frame. Iteration k uses the spread
@@ -101,7 +102,8 @@ def gauss_newton(field: GradientFn, poses: np.ndarray, points: np.ndarray, sigma
     With ``turn_search`` > 0 the climb starts from the best of the headings start +- k
     ``turn_step`` up to ``turn_search`` (scored at ``sigma_start``): odometry heading errors of
     5-10 deg per update (real logs) put far end points beyond the distance field's cap, where
-    no gradient reaches; the search brings them back into the basin.
+    no gradient reaches; the search brings them back into the basin. ``values`` (the same
+    field without gradients) makes that search cheaper; it must equal ``field``'s first output.
     """
     poses = np.array(poses, dtype=np.float64, copy=True)
     start = poses.copy()
@@ -115,14 +117,16 @@ def gauss_newton(field: GradientFn, poses: np.ndarray, points: np.ndarray, sigma
     sched = hi * (float(sigma) / hi) ** (np.arange(iters + 1) / iters)
     px, py = pts[None, :, 0], pts[None, :, 1]
 
-    def evaluate(p: np.ndarray, idx: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def world(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         c = np.cos(p[:, 2]).astype(np.float32)[:, None]
         s = np.sin(p[:, 2]).astype(np.float32)[:, None]
         rx = c * px - s * py              # rotated points (world offsets from the pose)
         ry = s * px + c * py
-        x = p[:, 0:1].astype(np.float32) + rx
-        y = p[:, 1:2].astype(np.float32) + ry
+        return p[:, 0:1].astype(np.float32) + rx, p[:, 1:2].astype(np.float32) + ry, rx, ry
+
+    def evaluate(p: np.ndarray, idx: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        x, y, rx, ry = world(p)
         d, gx, gy = field(x, y, idx)
         return d, gx, gy, rx, ry
 
@@ -134,7 +138,12 @@ def gauss_newton(field: GradientFn, poses: np.ndarray, points: np.ndarray, sigma
         offs = turn_step * np.arange(-k, k + 1)
         cand = np.repeat(poses, len(offs), axis=0)
         cand[:, 2] += np.tile(offs, n)
-        cd, _, _, _, _ = evaluate(cand, np.repeat(rows, len(offs)))
+        cand_rows = np.repeat(rows, len(offs))
+        if values is None:
+            cd = evaluate(cand, cand_rows)[0]
+        else:
+            cx, cy, _, _ = world(cand)
+            cd = values(cx, cy, cand_rows)
         sc = score(cd, hi).reshape(n, len(offs))
         sc[:, k] *= 1.0 + 1e-6           # ties keep the odometry heading
         poses[:, 2] += offs[np.argmax(sc, axis=1)]

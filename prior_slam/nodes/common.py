@@ -135,17 +135,42 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
         print(f'{name}: error: {" ".join(str(err).split())}', file=sys.stderr)
         code = 2
     finally:
-        if node is not None:
-            hook = getattr(node, 'on_shutdown', None)
-            if hook is not None:
-                try:
-                    hook()
-                except Exception as err:  # noqa: BLE001 (shutdown must finish)
-                    print(f'{node.get_name()}: error during shutdown: {err}', file=sys.stderr)
-                    code = code or 1
-            node.destroy_node()
-        rclpy.try_shutdown()
+        # Once rclpy has shut down, its SIGINT handler is gone and a further Ctrl-C (bringup
+        # forwards one when a player ends on its own) would raise KeyboardInterrupt in the
+        # middle of saving or destroying. Cleanup is short and must finish: ignore SIGINT
+        # until it has (SIGTERM and SIGKILL still end the process).
+        previous = _ignore_sigint()
+        try:
+            if node is not None:
+                hook = getattr(node, 'on_shutdown', None)
+                if hook is not None:
+                    try:
+                        hook()
+                    except Exception as err:  # noqa: BLE001 (shutdown must finish)
+                        print(f'{node.get_name()}: error during shutdown: {err}',
+                              file=sys.stderr)
+                        code = code or 1
+                node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            _restore_sigint(previous)
     return code
+
+
+def _ignore_sigint() -> Any:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _restore_sigint(previous: Any) -> None:
+    import signal
+
+    if previous is not None:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _rcl_error() -> type[Exception]:

@@ -1,16 +1,13 @@
 """prior-slam bringup: planning the processes, supervising real nodes, stopping them."""
 from __future__ import annotations
 
-import os
 import re
 import signal
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
+from processes import alive, bringup
 
 from prior_slam.bringup import BringupChoices, ProcessSpec, parse_set, plan_bringup, ros_value
 from prior_slam.conversions.family import ROSBAGS, header
@@ -58,63 +55,6 @@ bringup:
   supervisor: {{stop_timeout: 10.0, linger: 0.2}}
 """)
     return cfg
-
-
-class Bringup:
-    """`prior-slam bringup` as a subprocess whose output lines are collected as they come."""
-
-    def __init__(self, *args: str) -> None:
-        exe = Path(sys.executable).with_name('prior-slam')
-        self.proc = subprocess.Popen([str(exe), 'bringup', *args], stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
-        self.lines: list[str] = []
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip('\n'))
-
-    def wait_for(self, pattern: str, timeout: float = 20.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if any(re.search(pattern, line) for line in self.lines):
-                return True
-            if self.proc.poll() is not None:
-                self._t.join(2.0)
-                return any(re.search(pattern, line) for line in self.lines)
-            time.sleep(0.05)  # polling a condition with a timeout
-        return False
-
-    def finish(self, timeout: float = 30.0) -> int:
-        try:
-            code = self.proc.wait(timeout)
-        finally:
-            if self.proc.poll() is None:
-                self.proc.kill()
-        self._t.join(5.0)
-        return code
-
-    def pids(self) -> dict[str, int]:
-        out = {}
-        for line in self.lines:
-            m = re.search(r'started (\S+) \(pid (\d+)\)', line)
-            if m:
-                out[m.group(1)] = int(m.group(2))
-        return out
-
-    @property
-    def text(self) -> str:
-        return '\n'.join(self.lines)
-
-
-def alive(pid: int) -> bool:
-    try:
-        stat = Path(f'/proc/{pid}/stat').read_text()
-    except OSError:
-        return False
-    return stat.rsplit(')', 1)[1].split()[0] != 'Z'
 
 
 # -- planning ----------------------------------------------------------------------------------
@@ -189,7 +129,7 @@ def test_package_bringup_config_plans_the_three_nodes_with_the_arena_defaults():
 
 def test_bringup_exits_nonzero_and_stops_the_others_when_a_node_dies(tmp_path):
     bag = write_bag(tmp_path / 'bag', seconds=2.0)
-    run = Bringup('--config', str(small_config(tmp_path, loop=True)), '--bag', str(bag),
+    run = bringup('--config', str(small_config(tmp_path, loop=True)), '--bag', str(bag),
                   '--set', 'depth_to_scan_node.range_max=-1.0')
     code = run.finish(60.0)
     assert code == 1, run.text
@@ -200,7 +140,7 @@ def test_bringup_exits_nonzero_and_stops_the_others_when_a_node_dies(tmp_path):
 
 def test_bringup_stops_every_node_on_ctrl_c_within_seconds_and_prefixes_output(tmp_path):
     bag = write_bag(tmp_path / 'bag', seconds=2.0)
-    run = Bringup('--config', str(small_config(tmp_path, loop=True)), '--bag', str(bag))
+    run = bringup('--config', str(small_config(tmp_path, loop=True)), '--bag', str(bag))
     assert run.wait_for(r'^\[bag_player_node\]\s+.*playing'), run.text
     pids = run.pids()
     assert set(pids) == {'depth_to_scan_node', 'bag_player_node'}
@@ -221,7 +161,7 @@ def test_bringup_stops_every_node_on_ctrl_c_within_seconds_and_prefixes_output(t
 
 def test_bringup_stops_the_nodes_when_the_bag_ends_and_exits_zero(tmp_path):
     bag = write_bag(tmp_path / 'bag', seconds=0.5)
-    run = Bringup('--config', str(small_config(tmp_path)), '--bag', str(bag), '--rate', '2')
+    run = bringup('--config', str(small_config(tmp_path)), '--bag', str(bag), '--rate', '2')
     code = run.finish(60.0)
     assert code == 0, run.text
     assert 'the bag ended' in run.text

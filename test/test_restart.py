@@ -6,17 +6,14 @@ commands), so one of them can be killed and restarted while the others carry on.
 from __future__ import annotations
 
 import os
-import re
 import signal
-import subprocess
-import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 import yaml
+from processes import OutputProcess
 
 from prior_slam.bringup import BringupChoices, bag_topics, config_dir, plan_bringup
 
@@ -26,50 +23,13 @@ BAG = REPO / 'bags' / 'arena_3pp'
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
 
 
-class Proc:
-    """One node process with its output collected line by line."""
+def node_process(cmd: list[str]) -> OutputProcess:
+    """One node process, with the transport bringup gives its nodes."""
+    from prior_slam.player import ensure_large_data_transport
 
-    def __init__(self, cmd: list[str]) -> None:
-        from prior_slam.player import ensure_large_data_transport
-
-        env = dict(os.environ)
-        ensure_large_data_transport(env)   # as bringup starts its nodes
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, env=env, stdin=subprocess.DEVNULL)
-        self.lines: list[str] = []
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip('\n'))
-
-    def wait_for(self, pattern: str, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if any(re.search(pattern, ln) for ln in list(self.lines)):
-                return True
-            if self.proc.poll() is not None:
-                self._t.join(2.0)
-                return any(re.search(pattern, ln) for ln in self.lines)
-            time.sleep(0.02)  # polling a condition with a timeout
-        return False
-
-    def stop(self, sig: int = signal.SIGINT, timeout: float = 20.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        try:
-            return self.proc.wait(timeout)
-        finally:
-            if self.proc.poll() is None:
-                self.proc.kill()
-                self.proc.wait()
-            self._t.join(5.0)
-
-    @property
-    def text(self) -> str:
-        return '\n'.join(self.lines)
+    env = dict(os.environ)
+    ensure_large_data_transport(env)
+    return OutputProcess(cmd, env)
 
 
 def _specs(out: Path, rate: float) -> dict[str, Any]:
@@ -93,11 +53,11 @@ def test_fastslam_node_killed_mid_replay_resumes_mapping_from_its_last_saved_pos
     ex.add_node(watcher)
     first_out, second_out = tmp_path / 'first', tmp_path / 'second'
     specs = _specs(first_out, rate=5.0)
-    procs: dict[str, Proc] = {}
+    procs: dict[str, OutputProcess] = {}
     try:
         for name in ('prior_map_node', 'depth_to_scan_node', 'fastslam_node',
                      'bag_player_node'):
-            procs[name] = Proc(specs[name].command())
+            procs[name] = node_process(specs[name].command())
             if name == 'prior_map_node':
                 assert procs[name].wait_for(r'published prior', 60.0), procs[name].text
         slam = procs['fastslam_node']
@@ -112,7 +72,7 @@ def test_fastslam_node_killed_mid_replay_resumes_mapping_from_its_last_saved_pos
         spec = specs['fastslam_node']
         spec.parameters = {**spec.parameters, 'initial_pose': resume,
                            'output_dir': str(second_out)}
-        again = procs['fastslam_node'] = Proc(spec.command())
+        again = procs['fastslam_node'] = node_process(spec.command())
         assert again.wait_for(r'prior received', 60.0), again.text
         assert again.wait_for(r'mapping started: .* with a prior', 60.0), again.text
         assert procs['bag_player_node'].proc.wait(120.0) == 0, procs['bag_player_node'].text
@@ -146,11 +106,11 @@ def test_prior_map_node_restarted_re_latches_the_prior_for_late_subscribers(
     spec = _specs_prior(plan)
     qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-    first = Proc(spec)
+    first = node_process(spec)
     try:
         assert first.wait_for(r'published prior', 60.0), first.text
         first.stop(signal.SIGKILL)      # killed: no chance to say goodbye
-        second = Proc(spec)
+        second = node_process(spec)
         try:
             assert second.wait_for(r'published prior', 60.0), second.text
             # a subscriber that joins only now, after the restart, still gets the prior

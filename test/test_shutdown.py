@@ -9,17 +9,14 @@ from __future__ import annotations
 
 import os
 import random
-import re
 import signal
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from processes import alive, bringup
 
 REPO = Path(__file__).resolve().parents[1]
 BAG = REPO / 'bags' / 'arena_short'
@@ -28,58 +25,6 @@ RATE = 4.0              # the 16 s bag plays in about 4 s
 EXIT_BOUND = 20.0       # s from the signal to every process gone (nodes need ~1 s to save)
 
 pytestmark = [pytest.mark.dds, pytest.mark.slow]
-
-
-class Bringup:
-    """`prior-slam bringup` as a subprocess whose output lines are collected as they come."""
-
-    def __init__(self, *args: str) -> None:
-        exe = Path(sys.executable).with_name('prior-slam')
-        self.proc = subprocess.Popen([str(exe), 'bringup', *args], stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, env=dict(os.environ),
-                                     stdin=subprocess.DEVNULL)
-        self.lines: list[str] = []
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip('\n'))
-
-    def wait_for(self, pattern: str, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if any(re.search(pattern, ln) for ln in list(self.lines)):
-                return True
-            if self.proc.poll() is not None:
-                self._t.join(2.0)
-                return any(re.search(pattern, ln) for ln in self.lines)
-            time.sleep(0.02)  # polling a condition with a timeout
-        return False
-
-    def pids(self) -> dict[str, int]:
-        out = {}
-        for line in list(self.lines):
-            m = re.search(r'started (\S+) \(pid (\d+)\)', line)
-            if m:
-                out[m.group(1)] = int(m.group(2))
-        return out
-
-    def kill(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-        for pid in self.pids().values():
-            if alive(pid):
-                os.kill(pid, signal.SIGKILL)
-
-
-def alive(pid: int) -> bool:
-    try:
-        stat = Path(f'/proc/{pid}/stat').read_text()
-    except OSError:
-        return False
-    return stat.rsplit(')', 1)[1].split()[0] != 'Z'
 
 
 def check_saved(out: Path) -> int:
@@ -114,7 +59,7 @@ def test_bringup_stops_cleanly_and_saves_loadable_maps_whenever_a_signal_arrives
     for run in range(RUNS):
         sig = (signal.SIGINT, signal.SIGTERM)[run % 2]
         out = tmp_path / f'run{run}'
-        b = Bringup('--bag', str(BAG), '--rate', str(RATE), '--output-dir', str(out))
+        b = bringup('--bag', str(BAG), '--rate', str(RATE), '--output-dir', str(out))
         try:
             assert b.wait_for(r'\[bag_player_node\].*playing', 60.0), '\n'.join(b.lines)
             # a seeded moment: from right after playback starts to past the bag's end
@@ -128,7 +73,7 @@ def test_bringup_stops_cleanly_and_saves_loadable_maps_whenever_a_signal_arrives
                 b.proc.send_signal(sig)
             code = b.proc.wait(EXIT_BOUND)
             took = time.monotonic() - signalled
-            b._t.join(5.0)
+            b.join()
             left = [n for n, pid in pids.items() if alive(pid)]
             assert not left, f'still running after {took:.1f} s: {left}'
             assert code in (0, 1), (code, '\n'.join(b.lines[-30:]))

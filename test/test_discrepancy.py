@@ -182,6 +182,62 @@ def test_analyse_does_not_flag_a_wall_sliver_seen_free_along_an_unobserved_wall(
     assert [r.kind for r in d.regions] == ['missing']
 
 
+def _thick_wall(spec: GridSpec, top: int, thickness: int) -> np.ndarray:
+    l0 = np.full(spec.shape, L_SPACE)
+    l0[top:top + thickness, 5:55] = L_WALL
+    return l0
+
+
+@pytest.mark.parametrize('vertical', [False, True])
+def test_analyse_does_not_flag_a_thick_wall_seen_at_its_far_face(vertical: bool) -> None:
+    """A drawn wall four cells (0.2 m) thick, seen at its far face: the three near rows are
+    crossed free, the wall stands 0.15 m behind the drawn face, beyond the tolerance of the
+    first row but within the drawn wall: the same wall, not a change."""
+    spec = GridSpec(0.05, 60, 60)
+    l0 = _thick_wall(spec, 30, 4)
+    free = np.zeros(spec.shape, bool)
+    free[10:33, 5:55] = True
+    hit = np.zeros(spec.shape, bool)
+    hit[33, 5:55] = True
+    if vertical:
+        l0, free, hit = l0.T.copy(), free.T.copy(), hit.T.copy()
+    post, counts = _observe(l0, {'free': (free, 4), 'hit': (hit, 4)})
+    assert analyse(l0, post, counts, spec).regions == []
+    d = analyse(l0, post, counts, spec, DiscrepancyConfig(tolerance=0.0))
+    assert [r.kind for r in d.regions] == ['missing']
+
+
+def test_analyse_finds_a_thick_wall_crossed_free_through_and_beyond() -> None:
+    """The same thick wall removed: beams cross all its rows and the room behind, so it is
+    missing; a wall standing farther than the tolerance behind its far face does not explain
+    it either."""
+    spec = GridSpec(0.05, 60, 60)
+    l0 = _thick_wall(spec, 30, 4)
+    free = np.zeros(spec.shape, bool)
+    free[10:40, 5:55] = True
+    hit = np.zeros(spec.shape, bool)
+    hit[40, 5:55] = True               # 0.15 m behind the drawn far face
+    post, counts = _observe(l0, {'free': (free, 4), 'hit': (hit, 4)})
+    d = analyse(l0, post, counts, spec)
+    assert 'missing' in [r.kind for r in d.regions]
+    region = next(r for r in d.regions if r.kind == 'missing')
+    assert region.bbox[1] == pytest.approx(30 * 0.05) and region.bbox[3] == pytest.approx(34 * 0.05)
+    # Its rows beyond the tolerance of the far wall are judged missing across the whole length
+    # but the ends, where the cross-section no longer lies on a straight wall.
+    assert (d.classes[30:32, 10:50] == MISSING).all()
+
+
+def test_analyse_does_not_judge_a_thick_wall_whose_band_beyond_was_not_observed() -> None:
+    """Beams crossed the drawn wall but nothing behind its far face was observed: the wall may
+    stand right there, so nothing is missing."""
+    spec = GridSpec(0.05, 60, 60)
+    l0 = _thick_wall(spec, 30, 4)
+    free = np.zeros(spec.shape, bool)
+    free[10:34, 5:55] = True
+    post, counts = _observe(l0, {'free': (free, 4)})
+    assert analyse(l0, post, counts, spec).regions == []
+
+
 def test_analyse_of_an_exact_plan_seen_with_noise_has_no_region() -> None:
     rng = np.random.default_rng(7)
     spec = GridSpec(0.05, 100, 80)

@@ -25,9 +25,15 @@ sub-cell pose noise of the map) is not a change: a ``missing`` cell with an obse
 cell, or a drawn-wall cell not observed enough to judge, within ``tolerance`` metres is demoted
 to ``agrees`` (the second case is a wall face seen only along its length: the drawn wall covers
 a sliver of the cell the beams cross free, the wall behind is never seen), and so is an
-``obstruction`` cell within ``tolerance`` of a drawn wall. Cells of one kind are grouped into regions (connected
+``obstruction`` cell within ``tolerance`` of a drawn wall. A ``missing`` cell also needs the
+whole CROSS-SECTION of its drawn wall seen free: along the wall's normal, through the drawn
+wall to both faces and ``tolerance`` beyond them, every cell observed and none occupied. So a
+thick drawn wall the map shows thinner, or displaced within its drawn thickness (a SLAM map's
+small registration error against the drawing), is the same wall, while a wall the beams
+crossed and went on beyond is missing. Cells of one kind are grouped into regions (connected
 components, 8-neighbour, bridging gaps up to ``merge_distance``); regions smaller than
-``min_region_area`` square metres are dropped and their cells demoted to ``agrees``.
+``min_region_area`` square metres are dropped and their cells demoted to ``agrees``. With
+``tolerance`` 0 every cell is judged on its own (none of these demotions).
 """
 from __future__ import annotations
 
@@ -172,6 +178,68 @@ def _cells(metres: float, resolution: float) -> int:
     return int(math.floor(metres / resolution + 1e-9))
 
 
+def wall_normals(drawn_wall: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normal (x = column, y = row components) of the drawn walls at every cell.
+
+    The dominant gradient orientation of the wall mask (the structure tensor, averaged over
+    a window of about the thickest wall's size), so a cell in the middle of a thick wall gets
+    the normal of its two faces. The sign is arbitrary (the cross-section goes both ways).
+    """
+    mask = drawn_wall.astype(np.float32)
+    inside = cv2.distanceTransform(drawn_wall.astype(np.uint8), cv2.DIST_L2, 5)
+    half = float(inside.max()) if inside.size else 0.0
+    smooth = cv2.GaussianBlur(mask, (0, 0), 1.0)
+    gx = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)
+    sigma = max(1.0, half)
+    jxx = cv2.GaussianBlur(gx * gx, (0, 0), sigma)
+    jxy = cv2.GaussianBlur(gx * gy, (0, 0), sigma)
+    jyy = cv2.GaussianBlur(gy * gy, (0, 0), sigma)
+    theta = 0.5 * np.arctan2(2.0 * jxy, jxx - jyy)
+    return np.cos(theta), np.sin(theta)
+
+
+def wall_seen_across(drawn_wall: np.ndarray, seen_occupied: np.ndarray, observed: np.ndarray,
+                     cells: np.ndarray, tol_cells: float) -> np.ndarray:
+    """Which of ``cells`` (drawn-wall cells) have their wall seen, or not judged, across it.
+
+    From each cell the cross-section runs along the wall's normal both ways, through the
+    drawn wall to its faces and ``tol_cells`` beyond them. True where a cell of it is
+    observed occupied, or is not observed enough to judge (the wall may stand there); False
+    where the whole cross-section was seen free, i.e. where beams crossed the drawn wall and
+    went on beyond the tolerance: the wall is not there.
+    """
+    out = np.zeros(drawn_wall.shape, dtype=bool)
+    rows, cols = np.nonzero(cells)
+    if rows.size == 0:
+        return out
+    h, w = drawn_wall.shape
+    nx, ny = wall_normals(drawn_wall)
+    nx, ny = nx[rows, cols], ny[rows, cols]
+    inside = cv2.distanceTransform(drawn_wall.astype(np.uint8), cv2.DIST_L2, 5)
+    step = 0.5
+    reach = 2.0 * float(inside.max()) + tol_cells + 1.0
+    s = np.arange(0.0, reach + step, step)
+    blocked = np.zeros(rows.size, dtype=bool)
+    for sign in (1.0, -1.0):
+        rr = np.rint(rows[:, None] + sign * s[None, :] * ny[:, None]).astype(np.int64)
+        cc = np.rint(cols[:, None] + sign * s[None, :] * nx[:, None]).astype(np.int64)
+        valid = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        rr, cc = np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)
+        in_wall = drawn_wall[rr, cc] & valid
+        left = np.logical_or.accumulate(~in_wall, axis=1)
+        # Distance walked since the cross-section left the drawn wall (the face is half a
+        # step before the first sample outside it).
+        first_out = np.where(left.any(axis=1), left.argmax(axis=1), s.size)
+        s_face = np.where(first_out < s.size, s[np.minimum(first_out, s.size - 1)] - step / 2,
+                          np.inf)
+        band = ~left | (s[None, :] - s_face[:, None] <= tol_cells)
+        bad = (seen_occupied[rr, cc] | ~observed[rr, cc] | ~valid) & band
+        blocked |= bad.any(axis=1)
+    out[rows[blocked], cols[blocked]] = True
+    return out
+
+
 def classify(l0: np.ndarray, logodds: np.ndarray, counts: np.ndarray,
              config: DiscrepancyConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per-cell classes (before tolerance and region filtering) and the evidence."""
@@ -224,6 +292,11 @@ def analyse(l0: np.ndarray, logodds: np.ndarray, counts: np.ndarray, spec: GridS
         # its length, where the drawing's wall covers a sliver of the cell seen free).
         unjudged_wall = drawn_wall & ~observed
         missing &= ~_near(seen_occupied | unjudged_wall, tol)
+        # ... or anywhere across the drawn wall's thickness and the tolerance band beyond its
+        # faces: a thick drawn wall the map shows thinner or displaced within its drawn body
+        # is the same wall. Missing needs that whole cross-section observed and none of it
+        # occupied.
+        missing &= ~wall_seen_across(drawn_wall, seen_occupied, observed, missing, tol)
         obstruction &= ~_near(drawn_wall, tol)
     classes[(classes == MISSING) & ~missing] = AGREES
     classes[(classes == OBSTRUCTION) & ~obstruction] = AGREES

@@ -68,9 +68,10 @@ def run(particles: int, beams: int, mode: str, updates: int, occ: np.ndarray) ->
             times.append(dt * 1000.0)
             cpu.append(dc * 1000.0)
         if mode == 'per_particle' and k in (5, n // 4, n // 2, 3 * n // 4, n - 1):
-            grids = slam._grids
-            memory.append((k, grids.patch_bytes() / particles / 1024.0,
-                           grids.full_copy_bytes() / particles / 1024.0))
+            # map and likelihood-field patches against a dense map and field per particle
+            grids, field = slam._grids, slam._pfield
+            memory.append((k, (grids.patch_bytes() + field.patch_bytes()) / particles / 1024.0,
+                           2 * grids.full_copy_bytes() / particles / 1024.0))
     ms = np.array(times)
     cs = np.array(cpu)
     line = (f'{mode:12s} particles {particles:4d} beams {beams:4d}: wall median '
@@ -78,7 +79,7 @@ def run(particles: int, beams: int, mode: str, updates: int, occ: np.ndarray) ->
             f'{np.median(cs):7.1f} ms, p95 {np.percentile(cs, 95):7.1f} ms per update '
             f'(load {os.getloadavg()[0]:.1f})')
     if memory:
-        line += '; map KiB/particle (update: patches vs full copy) ' + ', '.join(
+        line += '; map+field KiB/particle (update: patches vs full copies) ' + ', '.join(
             f'{k}: {a:.0f} vs {b:.0f}' for k, a, b in memory)
     print(line, flush=True)
 

@@ -225,6 +225,8 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
             source = ((t, msg) for _, t, msg in reader.messages([scan_topic]))
         slam: FastSlam | None = None
         rows: list[tuple[float, float, float, float]] = []
+        # per row: the update it follows (index into the filter's lineage) and its odometry
+        anchors: list[tuple[int, tuple[float, float, float]]] = []
         skipped: dict[str, int] = {}
         snap_dir = out / 'snapshots'
         bar = None
@@ -262,11 +264,13 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                 skipped[kind] = skipped.get(kind, 0) + 1
                 try:
                     rows.append((stamp * 1e-9, *slam.propagate(pose)))
+                    anchors.append(slam.anchor(pose))
                 except PriorSlamError:
                     pass
                 continue
             t_core += time.perf_counter() - c0
             rows.append((stamp * 1e-9, *slam.pose))
+            anchors.append(slam.anchor(pose))
             if updated and snapshot_every > 0 and slam.stats['updates'] % snapshot_every == 0:
                 _write_snapshot(snap_dir, slam, stamp)
         if bar is not None:
@@ -277,6 +281,8 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
     out.mkdir(parents=True, exist_ok=True)
     _write_snapshot(snap_dir, slam, int(round(rows[-1][0] * 1e9)))
     traj = np.asarray(rows, dtype=np.float64)
+    if config.map_mode == 'per_particle':
+        traj = slam.lineage_trajectory(traj, anchors)
     m = slam.map
     p_occ = m.probability()
     unknown = m.unknown()

@@ -80,7 +80,8 @@ def test_per_particle_maps_build_a_map_and_share_most_patches() -> None:
         slam.process(tuple(pose), scan_at(occ, pose, k + 1))
     m = slam.map
     assert (m.probability() > 0.5).sum() > 200            # walls were mapped
-    assert slam.stats['map_bytes'] < 8 * m.spec.width * m.spec.height * 4 / 2
+    # maps and fields of 8 particles in less than half of 8 dense float32 copies of both
+    assert slam.stats['map_bytes'] < 8 * 2 * m.spec.width * m.spec.height * 4 / 2
     assert math.hypot(slam.pose[0] - truth[-1][0], slam.pose[1] - truth[-1][1]) < 0.1
 
 
@@ -211,3 +212,47 @@ def test_usable_range_follows_the_hits_and_stops_no_return_beams_there() -> None
     kinect = FastSlam(FastSlamConfig())
     k = Scan(np.linspace(0.8, 3.0, 100).astype(np.float32), -0.5, 0.01, 0.4, 3.0)
     assert kinect.usable_range(k) == pytest.approx(3.0, abs=0.05)
+
+
+def test_per_particle_fields_equal_a_fresh_transform_of_each_particles_map() -> None:
+    """The incrementally refreshed, shared-patch fields are exact, through resampling."""
+    from prior_slam.core.measurement import distance_transform
+
+    occ = world()
+    truth = path(10)
+    prior = PriorGrid(np.where(occ, 0.7, 0.4), WORLD)     # walls and mildly free rooms
+    cfg = FastSlamConfig(particles=6, map_mode='per_particle', seed=4, patch_size=16,
+                         minimum_travel_distance=0.0, minimum_travel_heading=0.0,
+                         resample_threshold=0.9)
+    slam = FastSlam(cfg, prior=prior, initial_pose=tuple(truth[0]))
+    for k, pose in enumerate(truth):
+        slam.process(tuple(pose), scan_at(occ, pose, k + 1))
+        grids, field = slam._grids, slam._pfield
+        l0 = grids.l0.astype(np.float32)
+        for j in range(grids.count):
+            lo = grids.dense(j).astype(np.float32)
+            observed = lo != l0
+            holds = np.where(observed, lo > cfg.match_threshold, l0 > 0)
+            want = distance_transform(holds, grids.spec.resolution, cfg.likelihood_max_dist)
+            np.testing.assert_array_equal(field.dense(j), want)
+    assert slam.stats['resamples'] > 0
+    # rooms at p_space 0.6 (l0 -0.41, above match_threshold -1) are not obstacles
+    assert field.base[80, 100] == pytest.approx(cfg.likelihood_max_dist)
+
+
+def test_best_path_follows_the_resampling_parents_back() -> None:
+    slam = FastSlam(FastSlamConfig(particles=3), initial_pose=(0.0, 0.0, 0.0))
+    p = [np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]),
+         np.array([[10.0, 0, 0], [11, 0, 0], [12, 0, 0]]),
+         np.array([[20.0, 0, 0], [21, 0, 0], [22, 0, 0]])]
+    odom = (0.0, 0.0, 0.0)
+    # update 1 resampled: particle i came from particle parents[i] of update 0
+    slam._lineage = [(p[0], None, odom), (p[1], np.array([2, 2, 0]), odom), (p[2], None, odom)]
+    slam._best = 1
+    np.testing.assert_array_equal(slam.best_path()[:, 0], [2.0, 11.0, 21.0])
+    slam._best = 2
+    np.testing.assert_array_equal(slam.best_path()[:, 0], [0.0, 12.0, 22.0])
+    # a row after update 2, odometry 0.5 m further: its lineage pose moved by that
+    traj = np.array([[1.0, 0.0, 0.0, 0.0]])
+    out = slam.lineage_trajectory(traj, [(2, (0.5, 0.0, 0.0))])
+    np.testing.assert_allclose(out[0], [1.0, 22.5, 0.0, 0.0])

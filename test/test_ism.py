@@ -94,3 +94,24 @@ def test_copy_on_write_never_changes_another_particles_map() -> None:
     assert grids.dense(1)[40, 40] == pytest.approx(1.0)   # untouched patch still shared
     assert grids.stored_patches() == stored + 1           # exactly one patch was copied
     assert grids.patch_bytes() < grids.full_copy_bytes() / 4
+
+
+@pytest.mark.parametrize('sensor_model', ['accurate', 'thesis_exact'])
+def test_cells_of_many_poses_at_once_equal_one_pose_at_a_time(sensor_model: str) -> None:
+    from prior_slam.core.ism import scan_cells, scan_cells_many
+
+    rng = np.random.default_rng(3)
+    spec = GridSpec(0.05, 100, 100, -2.5, -2.5)
+    angles = np.linspace(-1.5, 1.5, 40)
+    lengths = rng.uniform(0.2, 3.0, 40)
+    hit = rng.random(40) < 0.7
+    poses = np.column_stack([rng.uniform(-0.5, 0.5, (11, 2)), rng.uniform(-3, 3, 11)])
+    layers, rows, cols, delta = scan_cells_many(spec, poses, angles, lengths, hit, 3.0,
+                                                sensor_model)
+    for i, pose in enumerate(poses):
+        r, c, d = scan_cells(spec, tuple(pose), angles, lengths, hit, 3.0, sensor_model)
+        mine = layers == i
+        want = sorted(zip(r.tolist(), c.tolist(), np.round(d, 12).tolist()))
+        got = sorted(zip(rows[mine].tolist(), cols[mine].tolist(),
+                         np.round(delta[mine], 12).tolist()))
+        assert got == want and len(want) > 100

@@ -30,12 +30,12 @@ import numpy as np
 
 from prior_slam.core.grid import LOG_ODDS_CLAMP, GridSpec
 from prior_slam.core.ism import (SENSOR_MODELS, UPDATE_RULES, OccupancyGridMap, check_choice,
-                                 scan_cells, usable_beams)
+                                 scan_cells_many, usable_beams)
 from prior_slam.core.measurement import (LikelihoodField, beam_log_likelihood, bilinear,
                                          bilinear_with_gradient, distance_transform,
                                          likelihood_field_log_likelihood, transform_points)
 from prior_slam.core.motion import OdometryMotionModel, check_pose, wrap
-from prior_slam.core.particle_maps import PatchedGrids
+from prior_slam.core.particle_maps import PatchedField, PatchedGrids
 from prior_slam.core.resample import (effective_sample_size, normalise_log_weights,
                                       systematic_resample)
 from prior_slam.core.scan import Scan
@@ -82,6 +82,12 @@ class FastSlamConfig:
     sigma_hit: float = 0.1                # m, likelihood-field / beam model spread
     z_hit: float = 0.9
     z_rand: float = 0.1
+    # The beams of one scan are not independent (neighbours see the same wall), so their
+    # summed log-likelihood is far too sure of itself: weights collapse onto one particle
+    # and resampling wipes out the hypotheses a later loop closure needs. The scan's
+    # log-likelihood is divided by this before it enters the weights (GMapping's ogain
+    # does the same; 1 = the plain product of beam likelihoods).
+    observation_gain: float = 1.0
     likelihood_max_dist: float = 0.5      # m, cap of the distance field
     match_threshold: float = -1.0         # log-odds above which a known cell holds a scan
     scanmatch_method: str = 'gauss_newton'
@@ -113,6 +119,7 @@ class FastSlamConfig:
                'max_laser_range': (0.0, 1000.0), 'resample_threshold': (0.0, 1.0),
                'seed': (0, 2 ** 63 - 1), 'sigma_hit': (1e-3, 10.0), 'z_hit': (0.0, 1.0),
                'z_rand': (1e-6, 1.0), 'likelihood_max_dist': (0.01, 10.0),
+               'observation_gain': (1.0, 1e6),
                'match_threshold': (-10.0, 10.0),
                'scanmatch_sigma': (1e-3, 10.0), 'scanmatch_sigma_start': (1e-3, 10.0),
                'scanmatch_search_turn': (0.0, 3.2),
@@ -228,12 +235,15 @@ class FastSlam:
         self._field = LikelihoodField(self._map.spec, self._map.match_occupied(),
                                       config.likelihood_max_dist)
         self._grids: PatchedGrids | None = None
+        self._pfield: PatchedField | None = None
         if config.map_mode == 'per_particle':
             self._grids = PatchedGrids(self._map.spec, n, self._map.l0, chunk,
                                        config.update_rule, config.log_odds_clamp)
             if self._grids.spec != self._map.spec:
                 self._map.ensure_cells(0, self._grids.spec.height - 1, 0,
                                        self._grids.spec.width - 1)
+            self._pfield = PatchedField(self._grids, config.likelihood_max_dist,
+                                        config.match_threshold)
         self.particle_poses = np.tile(np.asarray(self.initial_pose, dtype=np.float64), (n, 1))
         self.log_weights = np.zeros(n)
         self.pose: tuple[float, float, float] = tuple(self.initial_pose)  # type: ignore[assignment]
@@ -244,6 +254,10 @@ class FastSlam:
         self._update_pose: tuple[float, float, float] = self.pose
         self._last_stamp: int | None = None
         self._range_hist = np.zeros(_RANGE_BINS, dtype=np.int64)   # hit ranges seen so far
+        # every update's particle poses and resampling parents: the best particle's whole
+        # path is read back through them (the RBPF's path posterior; see best_path)
+        self._lineage: list[tuple[np.ndarray, np.ndarray | None,
+                                  tuple[float, float, float]]] = []
         self.stats: dict[str, Any] = {'scans': 0, 'updates': 0, 'resamples': 0,
                                       'n_eff': float(n), 'gated': 0, 'no_hits': 0,
                                       'odometry_jumps': 0}
@@ -325,6 +339,8 @@ class FastSlam:
         self.pose = (float(pose[0]), float(pose[1]), float(pose[2]))
         self._update_pose = self.pose
         self._update_odom = self._last_odom
+        if self._last_odom is not None:
+            self._lineage.append((self.particle_poses.copy(), None, self._last_odom))
         self.covariance = self._covariance(np.full(n, 1.0 / n))
 
     def process(self, odom_pose: tuple[float, float, float], scan: Scan) -> bool:
@@ -346,6 +362,7 @@ class FastSlam:
                 self._last_odom = odom
                 self._update_odom = odom
                 self._update_pose = self.pose
+                self._lineage.append((self.particle_poses.copy(), None, odom))
                 msg = (f'odometry pose jumped {jump:.3f} m since the previous scan (more than '
                        f'max_odometry_jump {self.config.max_odometry_jump} m); scan dropped')
                 raise PoseError(msg)
@@ -355,7 +372,7 @@ class FastSlam:
         self._last_odom = odom
         if self._update_odom is None:       # first scan: map it where the robot starts
             self._update_odom = odom
-            if self._field.has_obstacles and self._grids is None:
+            if self._field.has_obstacles:
                 # A prior holds walls already: match the first scan against them before it
                 # is mapped, so a slightly wrong initial pose is corrected at once.
                 self._update(beams, odom, odom)
@@ -472,7 +489,8 @@ class FastSlam:
                 poses = np.where(weak[:, None], sampled, poses)
                 self.stats['weak_matches'] = self.stats.get('weak_matches', 0) + int(weak.sum())
         if has_hits:
-            self.log_weights = self.log_weights + self._log_likelihood(poses, beams)
+            self.log_weights = self.log_weights + (self._log_likelihood(poses, beams)
+                                                   / cfg.observation_gain)
         self.particle_poses = poses
         w = normalise_log_weights(self.log_weights)
         self._estimate(w)
@@ -484,9 +502,54 @@ class FastSlam:
             self.log_weights = np.zeros(n)
             if self._grids is not None:
                 self._grids.resample(idx)
+                self._pfield.resample(idx)
             self._best = int(np.searchsorted(idx, self._best)) if self._best in idx else 0
             self.stats['resamples'] += 1
+        self._lineage.append((self.particle_poses.copy(),
+                              idx if self.stats['n_eff'] < cfg.resample_threshold * n else None,
+                              odom_to))
         self._integrate(beams, w)
+
+    # -- the path posterior --------------------------------------------------------------------
+    @property
+    def lineage_length(self) -> int:
+        """Updates recorded so far; index k of best_path() is the k-th of them."""
+        return len(self._lineage)
+
+    def best_path(self) -> np.ndarray:
+        """(K, 3) poses of the current best particle's ancestors at every recorded update.
+
+        In ``per_particle`` mode this is the RBPF's path estimate (what GMapping reports): a
+        loop closed late re-ranks whole lineages, and the winner's path is consistent with its
+        map. A reset (initialpose) starts the lineage again from the reset particles.
+        """
+        out = np.empty((len(self._lineage), 3))
+        i = self._best
+        for k in range(len(self._lineage) - 1, -1, -1):
+            poses, parents, _ = self._lineage[k]
+            out[k] = poses[i]
+            if parents is not None:
+                i = int(parents[i])
+        return out
+
+    def anchor(self, odom_pose: tuple[float, float, float]) -> tuple[int, tuple[float, ...]]:
+        """Where a scan just processed sits on the lineage: (last update, its odometry)."""
+        return (len(self._lineage) - 1, tuple(odom_pose))
+
+    def lineage_trajectory(self, traj: np.ndarray,
+                           anchors: list[tuple[int, tuple[float, ...]]]) -> np.ndarray:
+        """``traj`` rows (t, x, y, yaw) moved onto the final best particle's path.
+
+        Row i follows update ``anchors[i][0]`` by the odometry since it (``anchors[i][1]``
+        is its odometry pose, from :meth:`anchor`); rows before the first update keep theirs.
+        """
+        path = self.best_path()
+        out = np.array(traj, dtype=np.float64, copy=True)
+        for i, (k, odom) in enumerate(anchors):
+            if 0 <= k < len(path):
+                rel = compose(inverse(self._lineage[k][2]), odom)
+                out[i, 1:4] = compose(path[k], rel)
+        return out
 
     def _estimate(self, w: np.ndarray) -> None:
         n = len(w)
@@ -529,59 +592,27 @@ class FastSlam:
 
     # -- distance fields -----------------------------------------------------------------------
     def _distance_fn(self, poses: np.ndarray, beams: _Beams, weights: bool = False):  # noqa: ANN202
-        if self._grids is None:
+        if self._pfield is None:
             field_ = self._field
             return lambda x, y, rows: field_.distances(x, y)
-        stack, spec = self._particle_stack(poses, beams)
-        cap = self.config.likelihood_max_dist
-        return lambda x, y, rows: bilinear(stack, spec, x, y, cap, layers=rows)
+        pf = self._pfield
+        return lambda x, y, rows: bilinear(pf, pf.spec, x, y, pf.max_dist, layers=rows)
 
     def _gradient_fn(self, poses: np.ndarray, beams: _Beams):  # noqa: ANN202
-        if self._grids is None:
+        if self._pfield is None:
             dist, spec, cap = self._field.dist, self._field.spec, self._field.max_dist
             return lambda x, y, rows: bilinear_with_gradient(dist, spec, x, y, cap)
-        stack, spec = self._particle_stack(poses, beams)
-        cap = self.config.likelihood_max_dist
-        return lambda x, y, rows: bilinear_with_gradient(stack, spec, x, y, cap, layers=rows)
-
-    def _particle_stack(self, poses: np.ndarray, beams: _Beams) -> tuple[np.ndarray, GridSpec]:
-        """Every particle's distance field over the window its scan can reach (cached)."""
-        key = id(beams)
-        cached = beams.extra.get('stack')
-        if cached is not None and cached[0] == key:
-            return cached[1], cached[2]
-        grids = self._grids
-        assert grids is not None
-        spec = grids.spec
-        pts = beams.match_points
-        reach = self.config.scanmatch_linear_step * 2.0 + 0.5
-        ext = float(np.max(np.abs(pts))) + reach if len(pts) else reach
-        x0 = poses[:, 0].min() - ext
-        x1 = poses[:, 0].max() + ext
-        y0 = poses[:, 1].min() - ext
-        y1 = poses[:, 1].max() + ext
-        # clip the window to the end points' actual extent around the particles
-        r0, c0 = spec.world_to_cell(x0, y0)
-        r1, c1 = spec.world_to_cell(x1, y1)
-        m = int(math.ceil(self.config.likelihood_max_dist / spec.resolution)) + 1
-        r0, c0 = max(int(r0) - m, 0), max(int(c0) - m, 0)
-        r1, c1 = min(int(r1) + m + 1, spec.height), min(int(c1) + m + 1, spec.width)
-        if r1 <= r0 or c1 <= c0:
-            r0, r1, c0, c1 = 0, 1, 0, 1
-        wspec = GridSpec(spec.resolution, c1 - c0, r1 - r0, spec.origin_x + c0 * spec.resolution,
-                         spec.origin_y + r0 * spec.resolution)
-        stack = np.empty((grids.count, r1 - r0, c1 - c0), dtype=np.float32)
-        for j in range(grids.count):
-            occ = grids.window(j, r0, r1, c0, c1) > 0.0
-            stack[j] = distance_transform(occ, spec.resolution, self.config.likelihood_max_dist)
-        beams.extra['stack'] = (key, stack, wspec)
-        return stack, wspec
+        pf = self._pfield
+        return lambda x, y, rows: bilinear_with_gradient(pf, pf.spec, x, y, pf.max_dist,
+                                                         layers=rows)
 
     def _particle_field(self, j: int) -> LikelihoodField:
-        grids = self._grids
-        assert grids is not None
-        occ = grids.dense(j) > 0.0
-        return LikelihoodField(grids.spec, occ, self.config.likelihood_max_dist)
+        pf = self._pfield
+        assert pf is not None
+        out = LikelihoodField.__new__(LikelihoodField)
+        out.spec, out.max_dist, out.dist = pf.spec, pf.max_dist, pf.dense(j)
+        out.has_obstacles = bool((out.dist < pf.max_dist).any())
+        return out
 
     # -- mapping -------------------------------------------------------------------------------
     def _integrate(self, beams: _Beams, weights: np.ndarray | None) -> None:
@@ -596,29 +627,31 @@ class FastSlam:
         grids = self._grids
         if grids.spec != self._map.spec:
             self._grow_grids()
-        cells = []
-        r_lo = c_lo = 1 << 60
-        r_hi = c_hi = -(1 << 60)
-        for j in range(grids.count):
-            sp = compose(tuple(self.particle_poses[j]), self.sensor_pose)
-            rows, cols, delta = scan_cells(grids.spec, sp, beams.angles, beams.lengths,
-                                           beams.hit, beams.max_range, self.config.sensor_model)
-            cells.append((sp, rows, cols, delta))
-            if rows.size:
-                r_lo, r_hi = min(r_lo, int(rows.min())), max(r_hi, int(rows.max()))
-                c_lo, c_hi = min(c_lo, int(cols.min())), max(c_hi, int(cols.max()))
-        if r_hi >= r_lo and (r_lo < 0 or c_lo < 0 or r_hi >= grids.spec.height
-                             or c_hi >= grids.spec.width):
-            self._map.ensure_cells(r_lo, r_hi, c_lo, c_hi)
+        poses = self.particle_poses
+        sx, sy, syaw = self.sensor_pose
+        c, s_ = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        sensors = np.column_stack([poses[:, 0] + c * sx - s_ * sy, poses[:, 1] + s_ * sx + c * sy,
+                                   poses[:, 2] + syaw])
+
+        def cells() -> tuple[np.ndarray, ...]:
+            return scan_cells_many(grids.spec, sensors, beams.angles, beams.lengths, beams.hit,
+                                   beams.max_range, self.config.sensor_model)
+
+        layers, rows, cols, delta = cells()
+        if rows.size and (rows.min() < 0 or cols.min() < 0 or rows.max() >= grids.spec.height
+                          or cols.max() >= grids.spec.width):
+            self._map.ensure_cells(int(rows.min()), int(rows.max()), int(cols.min()),
+                                   int(cols.max()))
             self._grow_grids()
-            cells = [(sp, *scan_cells(grids.spec, sp, beams.angles, beams.lengths, beams.hit,
-                                      beams.max_range, self.config.sensor_model))
-                     for sp, _, _, _ in cells]
-        for j, (_, rows, cols, delta) in enumerate(cells):
-            if rows.size:
-                grids.update(j, rows, cols, delta)
+            layers, rows, cols, delta = cells()     # the same cells on the grown lattice
+        flips = grids.update_many(layers, rows, cols, delta,
+                                  threshold=self.config.match_threshold)
+        pf = self._pfield
+        assert pf is not None
+        pf.refresh(*flips)
         self.stats['patches'] = grids.stored_patches()
-        self.stats['map_bytes'] = grids.patch_bytes()
+        self.stats['field_patches'] = pf.stored_patches()
+        self.stats['map_bytes'] = grids.patch_bytes() + pf.patch_bytes()
 
     def _grow_grids(self) -> None:
         grids = self._grids
@@ -635,3 +668,5 @@ class FastSlam:
             self._map.ensure_cells(-dr, grids.spec.height - dr - 1, -dc,
                                    grids.spec.width - dc - 1)
         grids.l0 = self._map.l0
+        assert self._pfield is not None
+        self._pfield.follow_growth()

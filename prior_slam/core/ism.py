@@ -71,14 +71,31 @@ def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: 
 
     ``angles`` are in the sensor frame; ``sensor_pose`` is the sensor's pose in the map frame.
     """
+    _, rows, cols, delta = scan_cells_many(spec, np.asarray([sensor_pose], dtype=np.float64),
+                                           angles, lengths, hit, max_range, sensor_model)
+    return rows, cols, delta
+
+
+# particles whose samples are put through one counting pass together
+_POSES_PER_PASS = 8
+
+
+def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray,
+                    lengths: np.ndarray, hit: np.ndarray, max_range: float, sensor_model: str
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`scan_cells` of one scan seen from each of ``sensor_poses`` (N, 3) at once.
+
+    Returns (layers, rows, cols, ism_logodds): the cells pose i observes carry layer i, each
+    cell at most once per layer. The samples along the beams are laid out once and reused for
+    every pose.
+    """
     p_free, p_hit = SENSOR_MODELS[sensor_model]
-    sx, sy, syaw = sensor_pose
     res = spec.resolution
     step = res / SAMPLES_PER_CELL
-    world = angles + syaw
-    cos_a, sin_a = np.cos(world), np.sin(world)
-    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
-    if len(angles) == 0:
+    poses = np.asarray(sensor_poses, dtype=np.float64).reshape(-1, 3)
+    e_i = np.zeros(0, np.int64)
+    empty = (e_i, e_i, e_i, np.zeros(0))
+    if len(angles) == 0 or len(poses) == 0:
         return empty
     # free samples: d = (k + 0.5) step for d < length
     n_free = np.floor(lengths / step - 0.5).astype(np.int64) + 1
@@ -88,51 +105,72 @@ def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: 
     start = np.cumsum(n_free) - n_free
     k = np.arange(beam.size) - np.repeat(start, n_free)
     d = (k + 0.5) * step
-    fx = sx + cos_a[beam] * d
-    fy = sy + sin_a[beam] * d
-    frow, fcol = spec.world_to_cell(fx, fy)
-    ex = sx + cos_a * lengths
-    ey = sy + sin_a * lengths
-    erow, ecol = spec.world_to_cell(ex, ey)
     hb = np.flatnonzero(hit)
-    # free samples in their own beam's end cell belong to the hit
-    in_end = hit[beam] & (frow == erow[beam]) & (fcol == ecol[beam])
+    in_hit_beam = hit[beam]
     if HIT_MARGIN_CELLS > 0:
         # the last cell before a hit is not cleared either: a beam meeting a wall at a grazing
         # angle, or a pose a few cm off, would otherwise clear the wall's own cells on its way
         # in (one free reading outweighs a prior wall: logit 0.9 > logit 0.8)
-        in_end |= hit[beam] & (d > lengths[beam] - HIT_MARGIN_CELLS * res)
-    frow, fcol = frow[~in_end], fcol[~in_end]
-    hrow = np.repeat(erow[hb], SAMPLES_PER_CELL)
-    hcol = np.repeat(ecol[hb], SAMPLES_PER_CELL)
-    if sensor_model == 'thesis_exact' and hb.size:
+        near_hit = in_hit_beam & (d > lengths[beam] - HIT_MARGIN_CELLS * res)
+    else:
+        near_hit = None
+    exact = sensor_model == 'thesis_exact' and hb.size
+    if exact:
         n_b = np.maximum(np.floor((max_range - lengths[hb]) / step).astype(np.int64), 0)
         _check_samples(int(n_b.sum()), lengths, max_range)
         bb = np.repeat(hb, n_b)
         st = np.cumsum(n_b) - n_b
         kk = np.arange(bb.size) - np.repeat(st, n_b) + 1
         db = lengths[bb] + kk * step
-        brow, bcol = spec.world_to_cell(sx + cos_a[bb] * db, sy + sin_a[bb] * db)
-        beyond = (brow != erow[bb]) | (bcol != ecol[bb])
-        hrow = np.concatenate([hrow, brow[beyond]])
-        hcol = np.concatenate([hcol, bcol[beyond]])
-    rows = np.concatenate([frow, hrow])
-    cols = np.concatenate([fcol, hcol])
-    if rows.size == 0:
+    out = []
+    for lo in range(0, len(poses), _POSES_PER_PASS):
+        chunk = poses[lo:lo + _POSES_PER_PASS]
+        n = len(chunk)
+        sx, sy = chunk[:, 0:1], chunk[:, 1:2]
+        world = angles[None, :] + chunk[:, 2:3]
+        cos_a, sin_a = np.cos(world), np.sin(world)               # (n, B)
+        frow, fcol = spec.world_to_cell(sx + cos_a[:, beam] * d, sy + sin_a[:, beam] * d)
+        erow, ecol = spec.world_to_cell(sx + cos_a * lengths, sy + sin_a * lengths)
+        # free samples in their own beam's end cell belong to the hit
+        in_end = in_hit_beam & (frow == erow[:, beam]) & (fcol == ecol[:, beam])
+        if near_hit is not None:
+            in_end |= near_hit
+        keep = ~in_end
+        flay = np.broadcast_to(np.arange(n)[:, None], frow.shape)[keep]
+        frow, fcol = frow[keep], fcol[keep]
+        hrow = np.repeat(erow[:, hb], SAMPLES_PER_CELL, axis=1)
+        hcol = np.repeat(ecol[:, hb], SAMPLES_PER_CELL, axis=1)
+        if exact:
+            brow, bcol = spec.world_to_cell(sx + cos_a[:, bb] * db, sy + sin_a[:, bb] * db)
+            beyond = (brow != erow[:, bb]) | (bcol != ecol[:, bb])
+            blay = np.broadcast_to(np.arange(n)[:, None], brow.shape)[beyond]
+            hlay = np.concatenate([np.repeat(np.arange(n), hrow.shape[1]), blay])
+            hrow = np.concatenate([hrow.ravel(), brow[beyond]])
+            hcol = np.concatenate([hcol.ravel(), bcol[beyond]])
+        else:
+            hlay = np.repeat(np.arange(n), hrow.shape[1])
+            hrow, hcol = hrow.ravel(), hcol.ravel()
+        if frow.size + hrow.size == 0:
+            continue
+        rows = np.concatenate([frow, hrow])
+        cols = np.concatenate([fcol, hcol])
+        r0, c0 = rows.min(), cols.min()
+        w = int(cols.max() - c0 + 1)
+        size = int((rows.max() - r0 + 1) * w)
+        flat_f = flay * size + (frow - r0) * w + (fcol - c0)
+        flat_h = hlay * size + (hrow - r0) * w + (hcol - c0)
+        nf = np.bincount(flat_f, minlength=n * size).astype(np.float64)
+        nh = np.bincount(flat_h, minlength=n * size).astype(np.float64)
+        obs = np.flatnonzero(nf + nh > 0)
+        frac = nf[obs] / (nf[obs] + nh[obs])
+        p_empty = p_hit + (p_free - p_hit) * frac
+        p_occ = 1.0 - p_empty
+        cell = obs % size
+        out.append((obs // size + lo, cell // w + r0, cell % w + c0,
+                    np.log(p_occ / (1.0 - p_occ))))
+    if not out:
         return empty
-    r0, c0 = rows.min(), cols.min()
-    w = int(cols.max() - c0 + 1)
-    flat_f = (frow - r0) * w + (fcol - c0)
-    flat_h = (hrow - r0) * w + (hcol - c0)
-    size = int((rows.max() - r0 + 1) * w)
-    nf = np.bincount(flat_f, minlength=size).astype(np.float64)
-    nh = np.bincount(flat_h, minlength=size).astype(np.float64)
-    obs = np.flatnonzero(nf + nh > 0)
-    frac = nf[obs] / (nf[obs] + nh[obs])
-    p_empty = p_hit + (p_free - p_hit) * frac
-    p_occ = 1.0 - p_empty
-    delta = np.log(p_occ / (1.0 - p_occ))
-    return obs // w + r0, obs % w + c0, delta
+    return tuple(np.concatenate(parts) for parts in zip(*out))  # type: ignore[return-value]
 
 
 def _check_samples(total: int, lengths: np.ndarray, max_range: float) -> None:
@@ -258,13 +296,14 @@ class OccupancyGridMap:
                                            max_range, self.sensor_model)
             r0, r1, c0, c1 = int(rows.min()), int(rows.max()), int(cols.min()), int(cols.max())
         before = self.logodds[rows, cols]
-        known_before = (self.counts[rows, cols] > 0) | (self.l0[rows, cols] != 0.0)
+        seen_before = self.counts[rows, cols] > 0
         after = apply_update(before, self.l0[rows, cols], delta, self.update_rule, self.clamp)
         self.logodds[rows, cols] = after
         self.counts[rows, cols] += 1
         self.last_window = (r0, r1 + 1, c0, c1 + 1)
         thr = self.match_threshold
-        flipped = ((before > thr) & known_before) != (after > thr)
+        was = np.where(seen_before, before > thr, self.l0[rows, cols] > 0.0)
+        flipped = was != (after > thr)
         if flipped.any():
             fr, fc = rows[flipped], cols[flipped]
             self.flip_window = (int(fr.min()), int(fr.max()) + 1, int(fc.min()),
@@ -278,18 +317,20 @@ class OccupancyGridMap:
 
     def match_occupied(self, logodds: np.ndarray | None = None,
                        window: tuple[int, int, int, int] | None = None) -> np.ndarray:
-        """Cells a scan is matched against: observed or prior cells above match_threshold.
+        """Cells a scan is matched against: observed cells above match_threshold, and
+        never-observed cells the prior calls walls (l0 > 0).
 
         With match_threshold < 0, a wall cell that one stray free reading pushed just below
         0 (hit once, missed once) still holds the scan, as GMapping's hit/visit ratio above
-        0.25 does; never-observed cells without a prior are never obstacles.
+        0.25 does. The threshold applies to observed cells only: a prior that calls free
+        space only mildly free (p_space 0.55, l0 -0.2) must not turn every room into a wall.
         """
         lo = self.logodds if logodds is None else logodds
         if window is None:
-            return (lo > self.match_threshold) & ((self.counts > 0) | (self.l0 != 0.0))
+            return np.where(self.counts > 0, lo > self.match_threshold, self.l0 > 0.0)
         r0, r1, c0, c1 = window
-        return (lo[r0:r1, c0:c1] > self.match_threshold) & (
-            (self.counts[r0:r1, c0:c1] > 0) | (self.l0[r0:r1, c0:c1] != 0.0))
+        return np.where(self.counts[r0:r1, c0:c1] > 0, lo[r0:r1, c0:c1] > self.match_threshold,
+                        self.l0[r0:r1, c0:c1] > 0.0)
 
     def occupied(self) -> np.ndarray:
         """Cells more likely occupied than not (prior walls count before they are seen)."""

@@ -84,7 +84,10 @@ class LikelihoodField:
 def _cell_corners(field: np.ndarray, spec: GridSpec, x: np.ndarray, y: np.ndarray,
                   layers: np.ndarray | None) -> tuple[np.ndarray, ...]:
     """The four cell-centre values around each point, its position inside them, and a mask of
-    points outside the grid (their corners are clipped to the edge)."""
+    points outside the grid (their corners are clipped to the edge).
+
+    ``field`` is an array (H, W), a stack (L, H, W) read through ``layers``, or an object with
+    ``shape`` and ``corners(layers, r0, c0)`` (each particle's own field, patched)."""
     h, w = field.shape[-2:]
     inv = np.float32(1.0 / spec.resolution)
     fx = (np.asarray(x, dtype=np.float32) - np.float32(spec.origin_x)) * inv - np.float32(0.5)
@@ -98,6 +101,8 @@ def _cell_corners(field: np.ndarray, spec: GridSpec, x: np.ndarray, y: np.ndarra
     outside_mask = (c0 < 0) | (r0 < 0) | (c0 >= w - 1) | (r0 >= h - 1)
     np.clip(c0, 0, w - 2, out=c0)
     np.clip(r0, 0, h - 2, out=r0)
+    if not isinstance(field, np.ndarray):     # a per-particle field (core/particle_maps.py)
+        return (*field.corners(layers, r0, c0), tx, ty, outside_mask)
     flat = field.reshape(-1)
     idx = r0 * w + c0
     if layers is not None:

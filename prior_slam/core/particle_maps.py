@@ -1,4 +1,4 @@
-"""Per-particle log-odds maps that share unchanged patches (copy on write).
+"""Per-particle log-odds maps and distance fields that share unchanged patches (copy on write).
 
 The grid is cut into ``patch`` x ``patch`` cell blocks. Each particle holds a table of patch
 ids; a patch is stored once however many particles refer to it, with a reference count.
@@ -6,14 +6,91 @@ Resampling copies tables (a few bytes per patch), never cells. Writing into a pa
 particles also hold first copies that one patch. A patch no particle has written reads as the
 prior (``l0``) and costs nothing. Memory therefore grows with what the particles' maps do NOT
 share: roughly the patches each particle has changed since its lineage split.
+
+Every particle also has its own likelihood field (distance to its nearest matching obstacle),
+stored the same way (:class:`PatchedField`). It is refreshed incrementally: only the field
+patches within the distance cap of a cell whose matching occupancy flipped in that particle's
+map are recomputed, all of them in one OpenCV call over a mosaic of patch blocks. Lookups read
+every particle's own field in one vectorised gather, so scan matching and weighting cost about
+what they cost on one shared field.
+
+All patches live in one array per kind (a pool), so reads and writes over many particles are
+single numpy gathers and scatters rather than loops over patches.
 """
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from prior_slam.core.grid import GridSpec
 from prior_slam.core.ism import apply_update, grown_spec
+from prior_slam.core.measurement import distance_transform
 from prior_slam.errors import ConfigError
+
+
+class _Pool:
+    """Reference-counted (capacity, p, p) float32 patch storage."""
+
+    def __init__(self, patch: int) -> None:
+        self.patch = patch
+        self.data = np.zeros((16, patch, patch), dtype=np.float32)
+        self.refs = np.zeros(16, dtype=np.int64)
+        self._free: list[int] = list(range(15, -1, -1))
+
+    def alloc(self, k: int) -> np.ndarray:
+        """``k`` fresh ids, each with reference count 1 (contents undefined)."""
+        if k > len(self._free):
+            old = len(self.refs)
+            new = max(2 * old, old + k)
+            data = np.empty((new, self.patch, self.patch), dtype=np.float32)
+            data[:old] = self.data
+            self.data = data
+            self.refs = np.concatenate([self.refs, np.zeros(new - old, dtype=np.int64)])
+            self._free.extend(range(new - 1, old - 1, -1))
+        ids = np.array(self._free[len(self._free) - k:][::-1], dtype=np.int64)
+        del self._free[len(self._free) - k:]
+        self.refs[ids] = 1
+        return ids
+
+    def recount(self, tables: np.ndarray) -> None:
+        """Reference counts from the tables; ids no table holds any more are freed."""
+        refs = np.bincount(tables[tables >= 0].ravel(), minlength=len(self.refs))
+        freed = np.flatnonzero((refs == 0) & (self.refs > 0))
+        self._free.extend(int(i) for i in freed)
+        self.refs = refs.astype(np.int64)
+
+    def release(self, ids: np.ndarray) -> None:
+        """Drop one reference of each of ``ids`` (repeats allowed); free what reaches 0."""
+        np.subtract.at(self.refs, ids, 1)
+        gone = np.unique(ids[self.refs[ids] == 0])
+        self._free.extend(int(i) for i in gone)
+
+    def live(self) -> int:
+        return int(np.count_nonzero(self.refs))
+
+
+def _unique_keys(keys: np.ndarray, size: int) -> np.ndarray:
+    """Sorted distinct values of non-negative ``keys`` below ``size`` (a counting pass)."""
+    return np.flatnonzero(np.bincount(keys, minlength=size))
+
+
+def _blocks(dense: np.ndarray, p: int) -> np.ndarray:
+    """(rows/p, cols/p, p, p) view of a dense grid cut into patches."""
+    h, w = dense.shape
+    return dense.reshape(h // p, p, w // p, p).transpose(0, 2, 1, 3)
+
+
+def _gather(tables: np.ndarray, pool: _Pool, base: np.ndarray, layers: np.ndarray,
+            r: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Values at cells (r, c) of particles ``layers`` (broadcast); ``base`` where unwritten."""
+    p = pool.patch
+    pid = tables[layers, r // p, c // p]
+    vals = pool.data[np.maximum(pid, 0), r % p, c % p]
+    own = pid >= 0
+    if not own.all():
+        vals = np.where(own, vals, base[r, c])
+    return vals
 
 
 class PatchedGrids:
@@ -35,41 +112,37 @@ class PatchedGrids:
         self.update_rule = update_rule
         self.clamp = float(clamp)
         self.l0 = np.zeros(spec.shape) if l0 is None else np.asarray(l0, dtype=np.float64)
+        self._l0f = self.l0.astype(np.float32)
         ph, pw = spec.height // patch, spec.width // patch
-        self.tables = np.full((count, ph, pw), -1, dtype=np.int32)
-        self._data: list[np.ndarray | None] = []     # patch id -> (patch, patch) float32
-        self._refs = np.zeros(0, dtype=np.int64)
-        self._free: list[int] = []
+        self.tables = np.full((count, ph, pw), -1, dtype=np.int64)
+        self._pool = _Pool(self.patch)
+        # matching occupancy of every stored patch (same ids), kept beside the log-odds so
+        # field refreshes read bytes, not floats
+        self._occ = np.zeros((len(self._pool.refs), patch, patch), dtype=bool)
+        self.threshold = 0.0
         self.copies = 0                              # patches copied on write so far
 
     @property
     def count(self) -> int:
         return self.tables.shape[0]
 
-    # -- storage -------------------------------------------------------------------------------
-    def _new_patch(self, data: np.ndarray) -> int:
-        if self._free:
-            pid = self._free.pop()
-            self._data[pid] = data
-        else:
-            pid = len(self._data)
-            self._data.append(data)
-            if pid >= len(self._refs):
-                self._refs = np.concatenate([self._refs, np.zeros(max(16, len(self._refs)),
-                                                                  dtype=np.int64)])
-        self._refs[pid] = 1
-        return pid
+    @property
+    def l0(self) -> np.ndarray:
+        return self._l0
 
-    def _l0_patch(self, pr: int, pc: int) -> np.ndarray:
-        p = self.patch
-        return self.l0[pr * p:(pr + 1) * p, pc * p:(pc + 1) * p].astype(np.float32)
+    @l0.setter
+    def l0(self, value: np.ndarray) -> None:
+        self._l0 = np.asarray(value, dtype=np.float64)
+        self._l0f = self._l0.astype(np.float32)
+        self._l0_occ = self._l0f > 0.0      # an unobserved cell holds a scan if a prior wall
 
+    # -- memory --------------------------------------------------------------------------------
     def patch_bytes(self) -> int:
         """Bytes held by stored patches (the per-particle map memory)."""
-        return sum(d.nbytes for d in self._data if d is not None) + self.tables.nbytes
+        return self.stored_patches() * self.patch * self.patch * 4 + self.tables.nbytes
 
     def stored_patches(self) -> int:
-        return sum(1 for d in self._data if d is not None)
+        return self._pool.live()
 
     def full_copy_bytes(self) -> int:
         """What one dense float32 map per particle would take."""
@@ -82,71 +155,261 @@ class PatchedGrids:
         if row_min >= 0 and col_min >= 0 and row_max < s.height and col_max < s.width:
             return False
         new, dr, dc = grown_spec(s, row_min, row_max, col_min, col_max, self.patch)
-        tables = np.full((self.count, new.height // self.patch, new.width // self.patch), -1,
-                         dtype=np.int32)
-        pr, pc = dr // self.patch, dc // self.patch
-        tables[:, pr:pr + self.tables.shape[1], pc:pc + self.tables.shape[2]] = self.tables
+        self.tables = _grow_tables(self.tables, new, dr, dc, self.patch)
         if l0 is None:
             l0 = np.zeros(new.shape)
             l0[dr:dr + s.height, dc:dc + s.width] = self.l0
-        self.tables, self.l0, self.spec = tables, l0, new
+        self.l0, self.spec = l0, new
         return True
 
     def resample(self, indexes: np.ndarray) -> None:
         """Particle i becomes a copy of particle indexes[i] (tables only; patches shared)."""
         self.tables = self.tables[np.asarray(indexes)]
-        refs = np.bincount(self.tables[self.tables >= 0].ravel(), minlength=len(self._refs))
-        for pid in np.flatnonzero((refs == 0) & (self._refs > 0)):
-            self._data[pid] = None
-            self._free.append(int(pid))
-        self._refs = refs.astype(np.int64)
+        self._pool.recount(self.tables)
 
-    # -- reading and writing -------------------------------------------------------------------
+    # -- reading -------------------------------------------------------------------------------
+    def values(self, layers: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """float32 log-odds of particles ``layers`` at cells (rows, cols), inside the grid."""
+        return _gather(self.tables, self._pool, self._l0f, layers, rows, cols)
+
     def window(self, j: int, r0: int, r1: int, c0: int, c1: int) -> np.ndarray:
         """Particle ``j``'s log-odds over rows r0:r1, cols c0:c1 (clipped to the grid)."""
-        p = self.patch
         r0, c0 = max(r0, 0), max(c0, 0)
         r1, c1 = min(r1, self.spec.height), min(c1, self.spec.width)
-        out = self.l0[r0:r1, c0:c1].astype(np.float32)
-        table = self.tables[j]
-        for pr in range(r0 // p, (r1 - 1) // p + 1):
-            for pc in range(c0 // p, (c1 - 1) // p + 1):
-                pid = table[pr, pc]
-                if pid < 0:
-                    continue
-                a0, a1 = max(pr * p, r0), min((pr + 1) * p, r1)
-                b0, b1 = max(pc * p, c0), min((pc + 1) * p, c1)
-                out[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = \
-                    self._data[pid][a0 - pr * p:a1 - pr * p, b0 - pc * p:b1 - pc * p]
-        return out
+        rr = np.arange(r0, r1)[:, None]
+        cc = np.arange(c0, c1)[None, :]
+        return self.values(np.int64(j), rr, cc)
 
     def dense(self, j: int) -> np.ndarray:
         """Particle ``j``'s whole log-odds grid (float64)."""
-        return self.window(j, 0, self.spec.height, 0, self.spec.width).astype(np.float64)
+        p = self.patch
+        pid = self.tables[j]
+        blocks = np.where((pid >= 0)[:, :, None, None], self._pool.data[np.maximum(pid, 0)],
+                          _blocks(self._l0f, p))
+        return blocks.transpose(0, 2, 1, 3).reshape(self.spec.shape).astype(np.float64)
 
+    def occupied_blocks(self, layers: np.ndarray, prs: np.ndarray, pcs: np.ndarray,
+                        margin: int) -> np.ndarray:
+        """Matching occupancy (K, p + 2m, p + 2m) around patches (prs, pcs) of ``layers``.
+
+        A cell holds a scan when the particle observed it above ``threshold`` (as given to
+        :meth:`update_many`), or never observed it and the prior calls it a wall (l0 > 0).
+        Cells outside the grid are free.
+        """
+        p, m = self.patch, margin
+        ph, pw = self.tables.shape[1:]
+        k = len(prs)
+        out = np.zeros((k, p + 2 * m, p + 2 * m), dtype=bool)
+        base = _blocks(self._l0_occ, p)
+        # (offset in patches, source rows/cols inside that patch, destination rows/cols)
+        parts = ((-1, slice(p - m, p), slice(0, m)), (0, slice(0, p), slice(m, m + p)),
+                 (1, slice(0, m), slice(m + p, p + 2 * m)))
+        for dr, src_r, dst_r in parts:
+            nr = prs + dr
+            for dc, src_c, dst_c in parts:
+                nc = pcs + dc
+                ok = (nr >= 0) & (nr < ph) & (nc >= 0) & (nc < pw)
+                if not ok.any():
+                    continue
+                sel = np.flatnonzero(ok)
+                r, c = nr[sel], nc[sel]
+                pid = self.tables[layers[sel], r, c]
+                piece = np.where((pid >= 0)[:, None, None],
+                                 self._occ[np.maximum(pid, 0), src_r, src_c],
+                                 base[r, c, src_r, src_c])
+                out[sel, dst_r, dst_c] = piece
+        return out
+
+    # -- writing -------------------------------------------------------------------------------
     def update(self, j: int, rows: np.ndarray, cols: np.ndarray, delta: np.ndarray) -> None:
         """Apply ISM log-odds ``delta`` to particle ``j``'s cells (copying shared patches)."""
+        self.update_many(np.full(len(rows), j, dtype=np.int64), rows, cols, delta)
+
+    def update_many(self, layers: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                    delta: np.ndarray, threshold: float | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Apply ``delta`` at (layers, rows, cols); no cell may repeat within one particle.
+
+        Shared patches are copied first (unwritten ones start from l0). With ``threshold``,
+        returns the (layers, rows, cols) whose matching occupancy (see
+        :meth:`occupied_blocks`) flipped.
+        """
+        if len(rows) == 0:
+            return None if threshold is None else (rows, rows, rows)
         p = self.patch
-        key = (rows // p) * self.tables.shape[2] + cols // p
-        order = np.argsort(key, kind='stable')
-        key, rows, cols, delta = key[order], rows[order], cols[order], delta[order]
-        bounds = np.flatnonzero(np.diff(key)) + 1
-        starts = np.concatenate([[0], bounds])
-        ends = np.concatenate([bounds, [len(key)]])
-        table = self.tables[j]
-        for a, b in zip(starts, ends):
-            pr, pc = int(rows[a]) // p, int(cols[a]) // p
-            pid = int(table[pr, pc])
-            if pid < 0:
-                pid = self._new_patch(self._l0_patch(pr, pc))
-                table[pr, pc] = pid
-            elif self._refs[pid] > 1:
-                self._refs[pid] -= 1
-                pid = self._new_patch(self._data[pid].copy())
-                table[pr, pc] = pid
-                self.copies += 1
-            data = self._data[pid]
-            lr, lc = rows[a:b] - pr * p, cols[a:b] - pc * p
-            l0 = self.l0[rows[a:b], cols[a:b]]
-            data[lr, lc] = apply_update(data[lr, lc].astype(np.float64), l0, delta[a:b],
-                                        self.update_rule, self.clamp)
+        layers = np.asarray(layers, dtype=np.int64)
+        rows = np.asarray(rows, dtype=np.int64)
+        cols = np.asarray(cols, dtype=np.int64)
+        ph, pw = self.tables.shape[1:]
+        key = layers * (ph * pw) + (rows // p) * pw + cols // p
+        ukey = _unique_keys(key, self.tables.size)
+        flat = self.tables.reshape(-1)
+        pid = flat[ukey]
+        pool = self._pool
+        shared = pid >= 0
+        shared[shared] = pool.refs[pid[shared]] > 1
+        fresh = pid < 0
+        need = shared | fresh
+        if need.any():
+            new = pool.alloc(int(need.sum()))
+            src = pid[need]
+            kpos = ukey[need] % (ph * pw)
+            block = np.where((src >= 0)[:, None, None], pool.data[np.maximum(src, 0)],
+                             _blocks(self._l0f, p)[kpos // pw, kpos % pw])
+            pool.data[new] = block
+            if len(self._occ) < len(pool.refs):
+                occ = np.zeros((len(pool.refs), p, p), dtype=bool)
+                occ[:len(self._occ)] = self._occ
+                self._occ = occ
+            self._occ[new] = np.where((src >= 0)[:, None, None],
+                                      self._occ[np.maximum(src, 0)],
+                                      _blocks(self._l0_occ, p)[kpos // pw, kpos % pw])
+            old = src[src >= 0]
+            if old.size:
+                pool.release(old)
+                self.copies += int(old.size)
+            flat[ukey[need]] = new
+        cell_pid = flat[key]
+        lr, lc = rows % p, cols % p
+        before = pool.data[cell_pid, lr, lc]
+        l0 = self._l0[rows, cols]
+        after = apply_update(before.astype(np.float64), l0, delta, self.update_rule,
+                             self.clamp).astype(np.float32)
+        pool.data[cell_pid, lr, lc] = after
+        thr = self.threshold if threshold is None else float(threshold)
+        self.threshold = thr
+        # an observed cell holds a scan above the threshold (its value differs from l0)
+        l0f = self._l0f[rows, cols]
+        was = self._occ[cell_pid, lr, lc]
+        now = (after > thr) & ((after != l0f) | (l0f > 0.0))
+        self._occ[cell_pid, lr, lc] = now
+        if threshold is None:
+            return None
+        flip = was != now
+        return layers[flip], rows[flip], cols[flip]
+
+
+def _grow_tables(tables: np.ndarray, new: GridSpec, dr: int, dc: int, p: int) -> np.ndarray:
+    out = np.full((tables.shape[0], new.height // p, new.width // p), -1, dtype=np.int64)
+    pr, pc = dr // p, dc // p
+    out[:, pr:pr + tables.shape[1], pc:pc + tables.shape[2]] = tables
+    return out
+
+
+class PatchedField:
+    """Each particle's capped distance field over the grids' lattice, copy-on-write patches.
+
+    Unwritten patches read ``base``: the field of the prior's walls (l0 > 0), the same for
+    every particle. :meth:`refresh` recomputes exactly the patches a set of occupancy flips
+    can reach; :meth:`corners` serves the bilinear lookups of core/measurement.py.
+    """
+
+    def __init__(self, grids: PatchedGrids, max_dist: float, threshold: float) -> None:
+        self.grids = grids
+        self.max_dist = float(max_dist)
+        self.threshold = float(threshold)
+        grids.threshold = self.threshold     # the occupancy its patches keep
+        self.patch = grids.patch
+        self.spec = grids.spec
+        self.margin = int(math.ceil(self.max_dist / grids.spec.resolution)) + 1
+        if self.margin > self.patch:
+            msg = (f'likelihood_max_dist {max_dist} m spans {self.margin} cells, more than the '
+                   f'patch size {self.patch}: raise patch_size')
+            raise ConfigError(msg)
+        self.tables = np.full(grids.tables.shape, -1, dtype=np.int64)
+        self._pool = _Pool(self.patch)
+        self._base_from_prior()
+        self.recomputed = 0                  # field patches refreshed so far
+        self.distinct = 0                    # of them, distinct blocks transformed
+
+    def _base_from_prior(self) -> None:
+        self.base = distance_transform(self.grids.l0 > 0.0, self.spec.resolution,
+                                       self.max_dist)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.spec.shape
+
+    def follow_growth(self) -> None:
+        """Match the grids after they grew (same lattice, shifted by whole patches)."""
+        g = self.grids.spec
+        if g == self.spec:
+            return
+        res = g.resolution
+        dr = int(round((self.spec.origin_y - g.origin_y) / res))
+        dc = int(round((self.spec.origin_x - g.origin_x) / res))
+        self.tables = _grow_tables(self.tables, g, dr, dc, self.patch)
+        self.spec = g
+        self._base_from_prior()
+
+    def resample(self, indexes: np.ndarray) -> None:
+        self.tables = self.tables[np.asarray(indexes)]
+        self._pool.recount(self.tables)
+
+    def stored_patches(self) -> int:
+        return self._pool.live()
+
+    def patch_bytes(self) -> int:
+        """Bytes held by stored field patches and the tables."""
+        return self.stored_patches() * self.patch * self.patch * 4 + self.tables.nbytes
+
+    def refresh(self, layers: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> None:
+        """Recompute every field patch within the cap of the flipped cells (layers, rows, cols)."""
+        self.follow_growth()
+        if len(rows) == 0:
+            return
+        p, m = self.patch, self.margin
+        ph, pw = self.tables.shape[1:]
+        # the patches each flip's cap square touches (m <= p: at most 3 x 3 of them, and
+        # steps of m reach each one)
+        keys = []
+        for dr in (-m, 0, m):
+            for dc in (-m, 0, m):
+                pr = np.clip((rows + dr) // p, 0, ph - 1)
+                pc = np.clip((cols + dc) // p, 0, pw - 1)
+                keys.append(layers * (ph * pw) + pr * pw + pc)
+        ukey = _unique_keys(np.concatenate(keys), self.tables.size)
+        lay = ukey // (ph * pw)
+        pos = ukey % (ph * pw)
+        prs, pcs = pos // pw, pos % pw
+        occ = self.grids.occupied_blocks(lay, prs, pcs, m)
+        k, side = occ.shape[0], occ.shape[1]
+        # particles' maps mostly agree cell for cell: transform each distinct block once
+        packed = np.ascontiguousarray(np.packbits(occ.reshape(k, -1), axis=1))
+        _, first, inverse, counts = np.unique(packed.view(f'V{packed.shape[1]}').ravel(),
+                                              return_index=True, return_inverse=True,
+                                              return_counts=True)
+        u = len(first)
+        # one transform over the blocks stacked; a block's centre is more than the cap away
+        # from any other block, so they cannot see each other
+        dist = distance_transform(occ[first].reshape(u * side, side), self.spec.resolution,
+                                  self.max_dist).reshape(u, side, side)
+        flat = self.tables.reshape(-1)
+        old = flat[ukey]
+        held = old >= 0
+        if held.any():
+            self._pool.release(old[held])
+        ids = self._pool.alloc(u)
+        self._pool.data[ids] = dist[:, m:m + p, m:m + p]
+        self._pool.refs[ids] = counts
+        flat[ukey] = ids[inverse.ravel()]
+        self.distinct += u
+        self.recomputed += k
+
+    def corners(self, layers: np.ndarray | None, r0: np.ndarray, c0: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Field at the four cell centres (r0, c0), (r0, c0+1), (r0+1, c0), (r0+1, c0+1)."""
+        if layers is None:
+            raise ConfigError('a per-particle field is read with one layer per point row')
+        lay = np.asarray(layers, dtype=np.int64)[:, None]
+        r1, c1 = r0 + 1, c0 + 1
+        g = self.tables, self._pool, self.base
+        return (_gather(*g, lay, r0, c0), _gather(*g, lay, r0, c1),
+                _gather(*g, lay, r1, c0), _gather(*g, lay, r1, c1))
+
+    def dense(self, j: int) -> np.ndarray:
+        """Particle ``j``'s whole field (float32)."""
+        pid = self.tables[j]
+        blocks = np.where((pid >= 0)[:, :, None, None], self._pool.data[np.maximum(pid, 0)],
+                          _blocks(self.base, self.patch))
+        return blocks.transpose(0, 2, 1, 3).reshape(self.spec.shape)

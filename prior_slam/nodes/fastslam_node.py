@@ -53,6 +53,8 @@ CORE_DESCRIPTIONS: dict[str, str] = {
     'max_laser_range': ('usable range, m (0 = automatic: no-return beams clear free space to '
                         'the 99th percentile of the hit ranges seen so far)'),
     'resample_threshold': 'resample when N_eff / N falls below this',
+    'observation_gain': ('a scan\'s log-likelihood is divided by this before it enters the '
+                         'weights (beams are not independent; GMapping\'s ogain)'),
     'seed': 'random seed of the filter',
 }
 
@@ -284,6 +286,7 @@ def _make_node_class() -> type:
             self.prior: Any = None
             self.pending: deque[Any] = deque(maxlen=20)
             self.trajectory: list[tuple[float, float, float, float]] = []
+            self.anchors: list[tuple[int, tuple[float, ...]]] = []   # see FastSlam.anchor
             self.last_scan_ns: int | None = None
             self.last_map_to_odom: tuple[float, float, float] = (0.0, 0.0, 0.0)
             self.map_version_published = -1
@@ -473,6 +476,7 @@ def _make_node_class() -> type:
             self.last_scan_ns = scan.stamp_ns
             pose = tuple(float(v) for v in self.slam.pose)
             self.trajectory.append((scan.stamp_ns * 1e-9, *pose))
+            self.anchors.append(self.slam.anchor(odom))
             self.last_map_to_odom = map_to_odom(pose, raw_odom)
             self._publish_pose(scan.stamp_ns)
             if float(self.params['transform_publish_period']) == 0.0:
@@ -561,7 +565,7 @@ def _make_node_class() -> type:
             stamp = self.last_scan_ns or self._now_ns()
             if len(self.trajectory) != self.trajectory_published:
                 self.trajectory_published = len(self.trajectory)
-                self.pub_traj.publish(path_msg(np.asarray(self.trajectory), frame, stamp))
+                self.pub_traj.publish(path_msg(self.trajectory_array(), frame, stamp))
             grid = self.slam.map
             version = getattr(grid, 'version', len(self.trajectory))
             if version == self.map_version_published:
@@ -583,6 +587,14 @@ def _make_node_class() -> type:
                 self.pub_regions.publish(region_markers(disc.regions, frame, stamp,
                                                         KIND_COLOURS))
 
+        def trajectory_array(self) -> np.ndarray:
+            """Every processed scan's pose; in per_particle mode along the best particle's
+            path (the RBPF's path estimate, which a late loop closure corrects)."""
+            traj = np.asarray(self.trajectory, dtype=np.float64)
+            if self.slam is not None and self.slam.config.map_mode == 'per_particle':
+                traj = self.slam.lineage_trajectory(traj, self.anchors)
+            return traj
+
         # ---- saving ----------------------------------------------------------------------
         def save(self) -> str:
             """Write the map files into output_dir; returns a one-line summary."""
@@ -601,9 +613,10 @@ def _make_node_class() -> type:
             save_map(out / 'map.yaml', p_occ, grid.spec, mode='trinary', unknown=unknown)
             save_map(out / 'map_probability.yaml', p_occ, grid.spec, mode='scale',
                      unknown=unknown)
-            write_tum(out / 'trajectory.tum', np.asarray(self.trajectory))
+            traj = self.trajectory_array()
+            write_tum(out / 'trajectory.tum', traj)
             save_map_state(out / 'map_state.npz', grid.logodds, grid.l0, grid.counts, grid.spec)
-            x, y, yaw = self.trajectory[-1][1:]
+            x, y, yaw = traj[-1][1:]
             write_text_atomic(out / 'last_pose.yaml',
                               f'# last estimate in {self.params["map_frame"]}; restart with '
                               f'initial_pose: [{x:.4f}, {y:.4f}, {yaw:.5f}]\n'

@@ -20,7 +20,9 @@ the aligned ATE RMSE) with the exact building, with the altered one (a wrong pri
 the uninformative prior on the altered one.
 
 The defaults of DiscrepancyConfig were tuned on the scenario marked ``tuning`` only
-(``--tune`` prints that sweep); the others are held out.
+(``--tune`` prints that sweep); the others are held out. ``mlstruct302`` is a real building:
+the west part of floor 302 of MLSTRUCT-FP (/work/shared/datasets/floorplans_mlstruct_fp, read
+in place), its wall rectangles rasterised into a plan under --out with the facade closed.
 
 Run: .venv/bin/python benchmarks/discrepancy_eval.py [--only arena_s0] [--pictures docs/images]
      [--tune] [--rerun]
@@ -86,11 +88,57 @@ ARENA_OTHER = (
     'add_box:0.4,2.9,0.8,3.3',              # a block in room B
     'shift_wall:1.42,3.52,1.58,3.88,0.5,0.0',  # the B/C partition's head stands 0.5 m east
 )
+# Held out: a real building, the west part of MLSTRUCT-FP floor 302 (a row of rooms either
+# side of a corridor, 16 cm walls), with its facade closed (the drawing has window gaps).
+MLSTRUCT_DIR = Path('/work/shared/datasets/floorplans_mlstruct_fp')
+MLSTRUCT_PLAN = 'plans/mlstruct302_west.yaml'    # made under --out by mlstruct_plan()
+MLSTRUCT = (
+    'remove_wall:1.0,7.45,2.0,7.73',        # 1 m of the corridor's north wall gone
+    'add_box:10.0,2.5,10.6,3.1',            # a block in the south-east room
+    'block_door:5.0,7.51,5.89,7.67',        # the north-west room's east door (it has two)
+    'shift_wall:7.75,9.5,7.99,11.5,0.5,0.0',  # 2 m of the north partition stands 0.5 m east
+)
 SCENARIOS = (
     Scenario('arena_s0', 'config/plans/arena.yaml', 0, ARENA, 'tuning'),
     Scenario('office_s0', 'config/plans/office.yaml', 0, OFFICE, 'test'),
     Scenario('arena_s1', 'config/plans/arena.yaml', 1, ARENA_OTHER, 'test'),
+    Scenario('mlstruct302', MLSTRUCT_PLAN, 0, MLSTRUCT, 'test'),
 )
+
+
+def mlstruct_plan(out: Path, x_range: tuple[float, float] = (1.0, 15.6), floor: int = 302,
+                  resolution: float = 0.02, facade: float = 0.16) -> Path | None:
+    """Rasterise an MLSTRUCT-FP floor's wall rectangles (``fp.json``) over ``x_range`` into a
+    plan (PNG + YAML) under ``out``, the crop's lower-left corner at the map origin, with a
+    ``facade`` m wall around it. None when the data set is not there."""
+    import cv2
+    import yaml
+
+    src = MLSTRUCT_DIR / 'fp.json'
+    if not src.is_file():
+        return None
+    yaml_path = out / MLSTRUCT_PLAN
+    if yaml_path.is_file():
+        return yaml_path
+    rects = [r for r in json.loads(src.read_text())['rect'].values() if r['floorID'] == floor]
+    y0 = min(min(r['y']) for r in rects)
+    y1 = max(max(r['y']) for r in rects)
+    x0, x1 = x_range
+    w, h = round((x1 - x0) / resolution), round((y1 - y0) / resolution)
+    img = np.full((h, w), 255, np.uint8)
+    for r in rects:
+        pts = np.stack([(np.array(r['x']) - x0) / resolution,
+                        (y1 - np.array(r['y'])) / resolution], axis=1)
+        cv2.fillPoly(img, [np.round(pts).astype(np.int32)], 0)
+    t = round(facade / resolution)
+    img[:t, :] = img[-t:, :] = 0
+    img[:, :t] = img[:, -t:] = 0
+    yaml_path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(yaml_path.with_suffix('.png')), img)
+    yaml_path.write_text(yaml.safe_dump({
+        'image': yaml_path.with_suffix('.png').name, 'resolution': resolution,
+        'origin': [0.0, 0.0, 0.0]}))
+    return yaml_path
 
 
 def sh(cmd: list[str], log: list[str]) -> None:
@@ -204,6 +252,12 @@ def prepare(scn: Scenario, out: Path, rerun: bool, pose_sources: list[str], jobs
             ) -> Prepared:
     name = Path(scn.plan).stem
     log: list[str] = []
+    if scn.plan == MLSTRUCT_PLAN:
+        made = mlstruct_plan(out)
+        if made is None:
+            msg = f'{scn.name} needs the MLSTRUCT-FP data in {MLSTRUCT_DIR}'
+            raise FileNotFoundError(msg)
+        scn = Scenario(scn.name, str(made), scn.seed, scn.alterations, scn.role)
     prior = out / 'priors' / f'{name}.yaml'
     if rerun or not prior.is_file():
         sh([*CLI, 'prior', scn.plan, '-o', str(prior.with_suffix('')), '--force'], log)

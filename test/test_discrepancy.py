@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -383,3 +384,53 @@ def test_discrepancy_finds_exactly_a_removed_wall_and_a_box_in_a_simulated_arena
     assert main(['discrepancy', str(run), '--known-poses', str(bag),
                  '--prior', f'{prior}.yaml']) == 2
     assert '--force' in capsys.readouterr().err
+
+
+def _band(spec: GridSpec, angle: float, lo: float, hi: float) -> np.ndarray:
+    """Cells whose signed distance (cells) from a line through the grid's centre at ``angle``
+    lies in [lo, hi)."""
+    rows, cols = np.indices(spec.shape)
+    d = (cols - spec.width / 2) * -np.sin(angle) + (rows - spec.height / 2) * np.cos(angle)
+    return (d >= lo) & (d < hi)
+
+
+@pytest.mark.parametrize('angle_deg', [30.0, 45.0, 120.0])
+def test_analyse_judges_a_sloping_thick_wall_across_its_thickness(angle_deg: float) -> None:
+    """Walls need not be axis-aligned: a 4-cell-thick wall at an angle, seen at its far face,
+    is no change; crossed free through and beyond, it is missing."""
+    spec = GridSpec(0.05, 80, 80)
+    a = math.radians(angle_deg)
+    l0 = np.full(spec.shape, L_SPACE)
+    l0[_band(spec, a, 0.0, 4.0)] = L_WALL
+    near_side = _band(spec, a, -20.0, 3.0)
+    far_face = _band(spec, a, 3.0, 4.0)
+    post, counts = _observe(l0, {'free': (near_side, 4), 'hit': (far_face, 4)})
+    assert analyse(l0, post, counts, spec).regions == []
+    through = _band(spec, a, -20.0, 20.0)
+    post, counts = _observe(l0, {'free': (through, 4)})
+    d = analyse(l0, post, counts, spec)
+    assert [r.kind for r in d.regions] == ['missing']
+    # All of the wall but its ends at the grid's edge, where the cross-section leaves the map.
+    interior = _band(spec, a, 0.0, 4.0) & (np.hypot(*(np.indices(spec.shape) - 40.0)) < 30)
+    assert (d.classes[interior] == MISSING).mean() > 0.9
+
+
+def test_analyse_judges_thin_walls_beside_a_large_solid_block() -> None:
+    """A drawing with a large solid block (a stairwell, a shaft) keeps judging its ordinary
+    walls: a thin wall seen one cell off is no change, a removed stretch of it is missing."""
+    spec = GridSpec(0.05, 100, 80)
+    l0 = np.full(spec.shape, L_SPACE)
+    l0[50:75, 60:95] = L_WALL          # a solid block 1.25 x 1.75 m
+    l0[30:32, 5:55] = L_WALL           # a wall 2 cells thick
+    free = np.zeros(spec.shape, bool)
+    free[10:32, 5:55] = True
+    hit = np.zeros(spec.shape, bool)
+    hit[32, 5:55] = True               # seen one cell behind its drawn far face
+    post, counts = _observe(l0, {'free': (free, 4), 'hit': (hit, 4)})
+    assert analyse(l0, post, counts, spec).regions == []
+    hit[32, 20:40] = False
+    free[30:45, 20:40] = True          # a metre of it gone: seen through into the room behind
+    post, counts = _observe(l0, {'free': (free, 4), 'hit': (hit, 4)})
+    d = analyse(l0, post, counts, spec)
+    assert [r.kind for r in d.regions] == ['missing']
+    assert d.regions[0].centroid[0] == pytest.approx(1.5, abs=0.1)

@@ -162,6 +162,10 @@ class Discrepancy:
                 'cells': self.summary(), 'regions': [r.to_dict() for r in self.regions]}
 
 
+# Cells: the largest averaging window (Gaussian sigma) of the wall-normal estimate.
+_NORMAL_WINDOW_MAX = 4.0
+
+
 def _disk(radius_cells: int) -> np.ndarray:
     size = 2 * radius_cells + 1
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
@@ -182,16 +186,19 @@ def wall_normals(drawn_wall: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit normal (x = column, y = row components) of the drawn walls at every cell.
 
     The dominant gradient orientation of the wall mask (the structure tensor, averaged over
-    a window of about the thickest wall's size), so a cell in the middle of a thick wall gets
-    the normal of its two faces. The sign is arbitrary (the cross-section goes both ways).
+    a window of about the walls' half thickness), so a cell in the middle of a thick wall
+    gets the normal of its two faces. The sign is arbitrary (the cross-section goes both
+    ways). The window is sized by the thickest 5 % of wall cells and capped at
+    ``_NORMAL_WINDOW_MAX`` cells, so one large solid block in a drawing does not blur the
+    normals of every wall near a junction.
     """
     mask = drawn_wall.astype(np.float32)
     inside = cv2.distanceTransform(drawn_wall.astype(np.uint8), cv2.DIST_L2, 5)
-    half = float(inside.max()) if inside.size else 0.0
+    half = float(np.percentile(inside[drawn_wall], 95)) if drawn_wall.any() else 0.0
     smooth = cv2.GaussianBlur(mask, (0, 0), 1.0)
     gx = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=3)
-    sigma = max(1.0, half)
+    sigma = min(max(1.0, half), _NORMAL_WINDOW_MAX)
     jxx = cv2.GaussianBlur(gx * gx, (0, 0), sigma)
     jxy = cv2.GaussianBlur(gx * gy, (0, 0), sigma)
     jyy = cv2.GaussianBlur(gy * gy, (0, 0), sigma)

@@ -56,8 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='log-odds the readings must add against the plan '
                              '(default %(default)s)')
     parser.add_argument('--tolerance', type=float, default=_DEFAULTS.tolerance,
-                        help='m: a wall this close to its drawn place is not a change '
-                             '(default %(default)s)')
+                        help='m: a wall this close to its drawn place, or anywhere within '
+                             'its drawn thickness, is not a change (default %(default)s)')
     parser.add_argument('--merge-distance', type=float, default=_DEFAULTS.merge_distance,
                         help='m: changed cells this close form one region (default %(default)s)')
     parser.add_argument('--min-region-area', type=float, default=_DEFAULTS.min_region_area,

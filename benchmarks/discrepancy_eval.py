@@ -23,6 +23,8 @@ The defaults of DiscrepancyConfig were tuned on the scenario marked ``tuning`` o
 (``--tune`` prints that sweep); the others are held out. ``mlstruct302`` is a real building:
 the west part of floor 302 of MLSTRUCT-FP (/work/shared/datasets/floorplans_mlstruct_fp, read
 in place), its wall rectangles rasterised into a plan under --out with the facade closed.
+``office_s1`` and ``mlstruct302_s1`` (other seeds, other changes) were added after the analysis
+was last changed and first run with it as it is.
 
 Run: .venv/bin/python benchmarks/discrepancy_eval.py [--only arena_s0] [--pictures docs/images]
      [--tune] [--rerun]
@@ -98,11 +100,26 @@ MLSTRUCT = (
     'block_door:5.0,7.51,5.89,7.67',        # the north-west room's east door (it has two)
     'shift_wall:7.75,9.5,7.99,11.5,0.5,0.0',  # 2 m of the north partition stands 0.5 m east
 )
+# Held out, added after the analysis was last changed: other seeds, other changes.
+OFFICE_OTHER = (
+    'remove_wall:0.6,4.7,1.4,4.9',          # a stretch of the corridor's north wall gone
+    'add_box:10.2,6.0,10.8,6.6',            # a block in the north-east room
+    'block_door:7.2,3.36,8.09,3.44',        # a south room's corridor door (it has another way in)
+    'shift_wall:7.9,5.8,8.1,7.3,-0.5,0.0',  # 1.5 m of a north partition stands 0.5 m west
+)
+MLSTRUCT_OTHER = (
+    'remove_wall:8.5,5.9,9.5,6.16',         # 1 m of the corridor's south wall gone
+    'add_box:3.5,10.0,4.1,10.6',            # a block in the north-west room
+    'block_door:3.01,7.51,3.61,7.67',       # the north-west room's west door (it has two)
+    'shift_wall:7.75,2.0,7.99,4.0,-0.5,0.0',  # 2 m of the south partition stands 0.5 m west
+)
 SCENARIOS = (
     Scenario('arena_s0', 'config/plans/arena.yaml', 0, ARENA, 'tuning'),
     Scenario('office_s0', 'config/plans/office.yaml', 0, OFFICE, 'test'),
     Scenario('arena_s1', 'config/plans/arena.yaml', 1, ARENA_OTHER, 'test'),
     Scenario('mlstruct302', MLSTRUCT_PLAN, 0, MLSTRUCT, 'test'),
+    Scenario('office_s1', 'config/plans/office.yaml', 1, OFFICE_OTHER, 'test'),
+    Scenario('mlstruct302_s1', MLSTRUCT_PLAN, 1, MLSTRUCT_OTHER, 'test'),
 )
 
 

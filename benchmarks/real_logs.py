@@ -15,7 +15,7 @@ per run the accuracy, the wall time of the whole `prior-slam slam` process, its 
 core time and the machine's load average. numpy runs on one thread (OMP_NUM_THREADS=1).
 
 Usage: .venv/bin/python benchmarks/real_logs.py [--only intel,csail,turtlebot] [--images DIR]
-       [--particles N] [--seeds 0,1,2] [--map-mode M] [--json PATH]
+       [--particles N] [--seeds 0,1,2] [--map-mode M] [--config FILE] [--json PATH]
 """
 from __future__ import annotations
 
@@ -220,6 +220,7 @@ def main() -> int:
     parser.add_argument('--particles', type=int)
     parser.add_argument('--seeds', default='0', help='comma-separated seeds, one run each')
     parser.add_argument('--map-mode')
+    parser.add_argument('--config', type=Path, help='a fastslam parameter file for every run')
     parser.add_argument('--json', type=Path, default=REPO / 'out' / 'real_logs.json')
     args = parser.parse_args()
     if not (DATASETS / 'README.md').is_file():
@@ -230,6 +231,8 @@ def main() -> int:
         extra += ['--particles', str(args.particles)]
     if args.map_mode:
         extra += ['--map-mode', args.map_mode]
+    if args.config:
+        extra += ['--config', str(args.config.resolve())]
     RESULTS.update({'cpu_count': os.cpu_count(), 'omp_num_threads': 1,
                     'load_average_start': list(os.getloadavg())})
     with tempfile.TemporaryDirectory(prefix='prior_slam_real_') as d:

@@ -4,7 +4,7 @@ fastslam_node:
   ros__parameters:
     # Particles and proposal
     particles: 30
-    map_mode: 'shared'
+    map_mode: 'per_particle'             # per_particle (RBPF, closes loops) | shared (thesis Alg. 6.1, faster)
     proposal: 'scanmatch'
     estimate_fraction: 0.1
     resample_threshold: 0.5
@@ -14,8 +14,10 @@ fastslam_node:
     alpha2: 0.0025
     alpha3: 0.01
     alpha4: 0.0025
-    minimum_travel_distance: 0.2
-    minimum_travel_heading: 0.2
+    minimum_travel_distance: 1.0       # m (at most; see travel_gate_range_fraction)
+    minimum_travel_heading: 0.5        # rad (at most; see travel_gate_fov_fraction)
+    travel_gate_range_fraction: 0.07  # distance gate <= this x usable range (0 = off)
+    travel_gate_fov_fraction: 0.16    # heading gate <= this x field of view (0 = off)
     max_odometry_jump: 2.0
     # Measurement model
     measurement_model: 'likelihood_field'

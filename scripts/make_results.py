@@ -600,7 +600,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--real', default=str(REPO / 'out' / 'real_logs.txt'),
                     help='printed output of benchmarks/real_logs.py')
     ap.add_argument('--doc', default=str(REPO / 'docs' / 'RESULTS.md'))
+    ap.add_argument('--real-only', action='store_true',
+                    help='regenerate only the real-data section of an existing --doc (the '
+                         'experiments\' cached runs are not needed)')
     args = ap.parse_args(argv)
+    real_path = Path(args.real)
+    real = real_path.read_text(encoding='utf-8') if real_path.is_file() else None
+    if args.real_only:
+        doc_path = Path(args.doc)
+        old = doc_path.read_text(encoding='utf-8') if doc_path.is_file() else ''
+        head = old.split('\n## 5. Real data')[0]
+        if not head.strip():
+            print(f'make_results: {args.doc} has no sections to keep; run without --real-only',
+                  file=sys.stderr)
+            return 2
+        write_text_atomic(args.doc, head.rstrip('\n') + '\n\n' + section_real(real, real_path))
+        print(f'rewrote the real-data section of {args.doc}')
+        return 0
     import matplotlib
 
     matplotlib.use('Agg')
@@ -625,8 +641,6 @@ def main(argv: list[str] | None = None) -> int:
             parts.append(f'## {name}\n\nNot run yet: `prior-slam experiments {name}`.\n')
         else:
             parts.append(fn(doc))
-    real_path = Path(args.real)
-    real = real_path.read_text(encoding='utf-8') if real_path.is_file() else None
     parts.append(section_real(real, real_path))
     write_text_atomic(args.doc, '\n'.join(parts))
     print(f'wrote {args.doc}')

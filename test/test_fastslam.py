@@ -231,8 +231,14 @@ def test_per_particle_fields_equal_a_fresh_transform_of_each_particles_map() -> 
         l0 = grids.l0.astype(np.float32)
         for j in range(grids.count):
             lo = grids.dense(j).astype(np.float32)
-            observed = lo != l0
-            holds = np.where(observed, lo > cfg.match_threshold, l0 > 0)
+            holds = grids.occupancy(j)
+            # observed cells (their log-odds left l0) hold a scan above the threshold, the
+            # others where the prior draws a wall; a cell back at exactly l0 is ambiguous here
+            moved = lo != l0
+            np.testing.assert_array_equal(holds[moved], lo[moved] > cfg.match_threshold)
+            same = ~moved
+            assert holds[same & (l0 > 0)].all()
+            assert not holds[same & (l0 <= cfg.match_threshold)].any()
             want = distance_transform(holds, grids.spec.resolution, cfg.likelihood_max_dist)
             np.testing.assert_array_equal(field.dense(j), want)
     assert slam.stats['resamples'] > 0
@@ -256,3 +262,32 @@ def test_best_path_follows_the_resampling_parents_back() -> None:
     traj = np.array([[1.0, 0.0, 0.0, 0.0]])
     out = slam.lineage_trajectory(traj, [(2, (0.5, 0.0, 0.0))])
     np.testing.assert_allclose(out[0], [1.0, 22.5, 0.0, 0.0])
+
+
+def test_the_travel_gate_follows_the_sensor_range_and_field_of_view() -> None:
+    occ = world()
+    pose = np.array([0.0, 0.0, 0.0])
+    wide = scan_at(occ, pose, 1)                          # 180 deg, walls 2.5-5 m away
+    a = np.radians(np.arange(-29, 29, 1.0))               # a 58 deg depth-camera scan, 3 m
+    r = cast_rays(occ, WORLD, 0.0, 0.0, a, 8.0)
+    r[r > 3.0] = np.inf
+    narrow = Scan(r.astype(np.float32), float(a[0]), math.radians(1.0), 0.05, 3.0, stamp_ns=1)
+    cfg = FastSlamConfig(particles=3)
+    gates = {}
+    for name, scan in (('wide', wide), ('narrow', narrow)):
+        slam = FastSlam(cfg, initial_pose=(0.0, 0.0, 0.0))
+        beams = slam._prepare(scan)
+        gates[name] = (slam.travel_gate(beams), beams.extra['usable_range'])
+    (wd, wh), wide_range = gates['wide']
+    (nd, nh), narrow_range = gates['narrow']
+    assert wh == pytest.approx(min(0.5, 0.16 * math.radians(178.0)))   # 2 deg beams
+    assert wd == pytest.approx(min(1.0, 0.07 * wide_range))
+    assert nh == pytest.approx(0.16 * math.radians(57.0))
+    assert nd == pytest.approx(0.07 * narrow_range) and nd <= 0.21
+    # the same 0.2 m step updates the filter behind the short sensor only
+    for scan, want in ((wide, False), (narrow, True)):
+        slam = FastSlam(cfg, initial_pose=(0.0, 0.0, 0.0))
+        slam.process((0.0, 0.0, 0.0), scan)
+        moved = Scan(scan.ranges, scan.angle_min, scan.angle_increment, scan.range_min,
+                     scan.range_max, stamp_ns=2)
+        assert slam.process((0.2, 0.0, 0.0), moved) is want

@@ -57,7 +57,7 @@ class FastSlamConfig:
     """Every parameter of the filter core (config/fastslam.yaml holds the same keys)."""
 
     particles: int = 30
-    map_mode: str = 'shared'
+    map_mode: str = 'per_particle'
     proposal: str = 'scanmatch'
     measurement_model: str = 'likelihood_field'
     beams: int = 60                       # beams used to weight particles
@@ -72,8 +72,16 @@ class FastSlamConfig:
     alpha2: float = 0.0025                # rotation noise from translation (rad^2 / m^2)
     alpha3: float = 0.01                  # translation noise from translation
     alpha4: float = 0.0025                # translation noise from rotation (m^2 / rad^2)
-    minimum_travel_distance: float = 0.2  # m of odometry between updates
-    minimum_travel_heading: float = 0.2   # rad of odometry between updates
+    # Updates are gated as GMapping's are (1 m, 0.5 rad), scaled down for a sensor that sees
+    # less: the gate is at most ``travel_gate_range_fraction`` of the usable range and
+    # ``travel_gate_fov_fraction`` of the field of view, so consecutive updates' scans overlap
+    # alike for a 180 deg, 15 m laser (1 m, 0.5 rad) and a 58 deg, 3 m Kinect scan (0.21 m,
+    # 0.16 rad). Each match adds a little error, so fewer, well-overlapping updates drift less
+    # (measured on MIT CSAIL: 0.2 m / 0.2 rad gave 0.80 m ATE, 1 m / 0.5 rad 0.155 m).
+    minimum_travel_distance: float = 1.0  # m of odometry between updates (at most)
+    minimum_travel_heading: float = 0.5   # rad of odometry between updates (at most)
+    travel_gate_range_fraction: float = 0.07   # 0 = the distance gate is not scaled
+    travel_gate_fov_fraction: float = 0.16     # 0 = the heading gate is not scaled
     sensor_model: str = 'accurate'
     update_rule: str = 'bayes'
     max_laser_range: float = 0.0          # m; 0 = automatic (see usable_range)
@@ -116,6 +124,7 @@ class FastSlamConfig:
                'resolution': (0.005, 2.0), 'alpha1': (0.0, 10.0), 'alpha2': (0.0, 10.0),
                'alpha3': (0.0, 10.0), 'alpha4': (0.0, 10.0),
                'minimum_travel_distance': (0.0, 100.0), 'minimum_travel_heading': (0.0, 7.0),
+               'travel_gate_range_fraction': (0.0, 10.0), 'travel_gate_fov_fraction': (0.0, 10.0),
                'max_laser_range': (0.0, 1000.0), 'resample_threshold': (0.0, 1.0),
                'seed': (0, 2 ** 63 - 1), 'sigma_hit': (1e-3, 10.0), 'z_hit': (0.0, 1.0),
                'z_rand': (1e-6, 1.0), 'likelihood_max_dist': (0.01, 10.0),
@@ -385,8 +394,8 @@ class FastSlam:
         delta = compose(inverse(self._update_odom), odom)
         moved = math.hypot(delta[0], delta[1])
         turned = abs(delta[2])
-        if moved < self.config.minimum_travel_distance and \
-                turned < self.config.minimum_travel_heading:
+        gate_distance, gate_heading = self.travel_gate(beams)
+        if moved < gate_distance and turned < gate_heading:
             self.pose = compose(self._update_pose, delta)
             self.stats['gated'] += 1
             return False
@@ -425,8 +434,20 @@ class FastSlam:
         k = int(np.searchsorted(cum, AUTO_RANGE_PERCENTILE / 100.0 * total))
         return min(scan.range_max, (k + 1) * _RANGE_BIN)
 
+    def travel_gate(self, beams: _Beams) -> tuple[float, float]:
+        """(m, rad) of odometry that trigger the next update for this scan's sensor."""
+        cfg = self.config
+        distance, heading = cfg.minimum_travel_distance, cfg.minimum_travel_heading
+        if cfg.travel_gate_range_fraction > 0:
+            distance = min(distance, cfg.travel_gate_range_fraction * beams.extra['usable_range'])
+        if cfg.travel_gate_fov_fraction > 0 and len(beams.angles) > 1:
+            fov = float(beams.angles.max() - beams.angles.min())
+            heading = min(heading, cfg.travel_gate_fov_fraction * fov)
+        return distance, heading
+
     def _prepare(self, scan: Scan) -> _Beams:
         max_range = self.usable_range(scan)
+        usable = max_range
         if self.config.max_laser_range > 0:     # a fixed range bounds hits too
             angles, lengths, hit = usable_beams(scan, max_range)
         else:
@@ -450,7 +471,7 @@ class FastSlam:
         wb_idx = even_subset(np.arange(len(angles)), int(self.config.beams))
         wb_ranges = np.where(hit[wb_idx], lengths[wb_idx], np.inf)
         return _Beams(angles, lengths, hit, max_range, points(m_idx), points(w_idx),
-                      angles[wb_idx], wb_ranges)
+                      angles[wb_idx], wb_ranges, extra={'usable_range': usable})
 
     def _update(self, beams: _Beams, odom_from: tuple[float, float, float],
                 odom_to: tuple[float, float, float]) -> None:

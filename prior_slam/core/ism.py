@@ -76,8 +76,9 @@ def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: 
     return rows, cols, delta
 
 
-# particles whose samples are put through one counting pass together
-_POSES_PER_PASS = 8
+# poses counted per pass (the samples are laid out once for all; one pose per pass keeps the
+# counting arrays small enough to stay in cache, measured fastest)
+_POSES_PER_PASS = 1
 
 
 def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray,
@@ -122,26 +123,50 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
         st = np.cumsum(n_b) - n_b
         kk = np.arange(bb.size) - np.repeat(st, n_b) + 1
         db = lengths[bb] + kk * step
+    # the samples in the sensor frame, once; each pose then only rotates and shifts them
+    # (float32 keeps the per-pose arrays small: cell indexes stay exact to well below a cell
+    # within kilometres of the origin)
+    ca, sa = np.cos(angles), np.sin(angles)
+    fx0 = (ca[beam] * d).astype(np.float32)
+    fy0 = (sa[beam] * d).astype(np.float32)
+    ex0 = (ca * lengths).astype(np.float32)
+    ey0 = (sa * lengths).astype(np.float32)
+    # only a free sample within a cell diagonal of its beam's hit can share the hit's cell
+    check = np.flatnonzero(in_hit_beam & (d >= lengths[beam] - 1.5 * res))
+    drop = near_hit if near_hit is not None else np.zeros(beam.size, dtype=bool)
+    inv = np.float32(1.0 / res)
+    ox, oy = np.float32(spec.origin_x), np.float32(spec.origin_y)
+
+    def cells_of(x0: np.ndarray, y0: np.ndarray, c: np.ndarray, s: np.ndarray,
+                 px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = (x0 - ox) + c * px - s * py
+        y = (y0 - oy) + s * px + c * py
+        return (np.floor(y * inv).astype(np.int64), np.floor(x * inv).astype(np.int64))
+
     out = []
     for lo in range(0, len(poses), _POSES_PER_PASS):
         chunk = poses[lo:lo + _POSES_PER_PASS]
         n = len(chunk)
-        sx, sy = chunk[:, 0:1], chunk[:, 1:2]
-        world = angles[None, :] + chunk[:, 2:3]
-        cos_a, sin_a = np.cos(world), np.sin(world)               # (n, B)
-        frow, fcol = spec.world_to_cell(sx + cos_a[:, beam] * d, sy + sin_a[:, beam] * d)
-        erow, ecol = spec.world_to_cell(sx + cos_a * lengths, sy + sin_a * lengths)
+        x0 = chunk[:, 0:1].astype(np.float32)
+        y0 = chunk[:, 1:2].astype(np.float32)
+        c = np.cos(chunk[:, 2:3]).astype(np.float32)
+        s = np.sin(chunk[:, 2:3]).astype(np.float32)
+        frow, fcol = cells_of(x0, y0, c, s, fx0[None, :], fy0[None, :])
+        erow, ecol = cells_of(x0, y0, c, s, ex0[None, :], ey0[None, :])
         # free samples in their own beam's end cell belong to the hit
-        in_end = in_hit_beam & (frow == erow[:, beam]) & (fcol == ecol[:, beam])
-        if near_hit is not None:
-            in_end |= near_hit
+        in_end = np.broadcast_to(drop, frow.shape).copy()
+        if check.size:
+            cb = beam[check]
+            in_end[:, check] |= (frow[:, check] == erow[:, cb]) & (fcol[:, check] == ecol[:, cb])
         keep = ~in_end
         flay = np.broadcast_to(np.arange(n)[:, None], frow.shape)[keep]
         frow, fcol = frow[keep], fcol[keep]
         hrow = np.repeat(erow[:, hb], SAMPLES_PER_CELL, axis=1)
         hcol = np.repeat(ecol[:, hb], SAMPLES_PER_CELL, axis=1)
         if exact:
-            brow, bcol = spec.world_to_cell(sx + cos_a[:, bb] * db, sy + sin_a[:, bb] * db)
+            bx0 = (ca[bb] * db).astype(np.float32)
+            by0 = (sa[bb] * db).astype(np.float32)
+            brow, bcol = cells_of(x0, y0, c, s, bx0[None, :], by0[None, :])
             beyond = (brow != erow[:, bb]) | (bcol != ecol[:, bb])
             blay = np.broadcast_to(np.arange(n)[:, None], brow.shape)[beyond]
             hlay = np.concatenate([np.repeat(np.arange(n), hrow.shape[1]), blay])
@@ -152,17 +177,19 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
             hrow, hcol = hrow.ravel(), hcol.ravel()
         if frow.size + hrow.size == 0:
             continue
-        rows = np.concatenate([frow, hrow])
-        cols = np.concatenate([fcol, hcol])
-        r0, c0 = rows.min(), cols.min()
-        w = int(cols.max() - c0 + 1)
-        size = int((rows.max() - r0 + 1) * w)
+        rr = [v for v in (frow, hrow) if v.size]
+        cc = [v for v in (fcol, hcol) if v.size]
+        r0, r1 = min(int(v.min()) for v in rr), max(int(v.max()) for v in rr)
+        c0, c1 = min(int(v.min()) for v in cc), max(int(v.max()) for v in cc)
+        w = int(c1 - c0 + 1)
+        size = int((r1 - r0 + 1) * w)
         flat_f = flay * size + (frow - r0) * w + (fcol - c0)
         flat_h = hlay * size + (hrow - r0) * w + (hcol - c0)
-        nf = np.bincount(flat_f, minlength=n * size).astype(np.float64)
-        nh = np.bincount(flat_h, minlength=n * size).astype(np.float64)
-        obs = np.flatnonzero(nf + nh > 0)
-        frac = nf[obs] / (nf[obs] + nh[obs])
+        nf = np.bincount(flat_f, minlength=n * size)
+        nh = np.bincount(flat_h, minlength=n * size)
+        obs = np.flatnonzero(nf + nh)
+        f, h_ = nf[obs].astype(np.float64), nh[obs].astype(np.float64)
+        frac = f / (f + h_)
         p_empty = p_hit + (p_free - p_hit) * frac
         p_occ = 1.0 - p_empty
         cell = obs % size

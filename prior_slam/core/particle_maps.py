@@ -188,6 +188,14 @@ class PatchedGrids:
                           _blocks(self._l0f, p))
         return blocks.transpose(0, 2, 1, 3).reshape(self.spec.shape).astype(np.float64)
 
+    def occupancy(self, j: int) -> np.ndarray:
+        """Particle ``j``'s matching occupancy over the whole grid (see occupied_blocks)."""
+        p = self.patch
+        pid = self.tables[j]
+        blocks = np.where((pid >= 0)[:, :, None, None], self._occ[np.maximum(pid, 0)],
+                          _blocks(self._l0_occ, p))
+        return blocks.transpose(0, 2, 1, 3).reshape(self.spec.shape)
+
     def occupied_blocks(self, layers: np.ndarray, prs: np.ndarray, pcs: np.ndarray,
                         margin: int) -> np.ndarray:
         """Matching occupancy (K, p + 2m, p + 2m) around patches (prs, pcs) of ``layers``.
@@ -269,20 +277,25 @@ class PatchedGrids:
                 pool.release(old)
                 self.copies += int(old.size)
             flat[ukey[need]] = new
-        cell_pid = flat[key]
-        lr, lc = rows % p, cols % p
-        before = pool.data[cell_pid, lr, lc]
-        l0 = self._l0[rows, cols]
-        after = apply_update(before.astype(np.float64), l0, delta, self.update_rule,
-                             self.clamp).astype(np.float32)
-        pool.data[cell_pid, lr, lc] = after
+        # one flat index per cell into the pools and one into the dense prior
+        at = flat[key] * (p * p) + (rows % p) * p + cols % p
+        grid_at = rows * self.spec.width + cols
+        data = pool.data.reshape(-1)
+        before = data[at]
+        if self.update_rule == 'bayes':      # l0 enters only the literal rule
+            after = np.clip(before + delta.astype(np.float32), -self.clamp, self.clamp)
+        else:
+            after = apply_update(before.astype(np.float64), self._l0.reshape(-1)[grid_at],
+                                 delta, self.update_rule, self.clamp).astype(np.float32)
+        data[at] = after
         thr = self.threshold if threshold is None else float(threshold)
         self.threshold = thr
-        # an observed cell holds a scan above the threshold (its value differs from l0)
-        l0f = self._l0f[rows, cols]
-        was = self._occ[cell_pid, lr, lc]
-        now = (after > thr) & ((after != l0f) | (l0f > 0.0))
-        self._occ[cell_pid, lr, lc] = now
+        # every cell written here is observed: it holds a scan above the threshold (a wall
+        # hit once and missed once, back at exactly l0, still does)
+        occ = self._occ.reshape(-1)
+        was = occ[at]
+        now = after > thr
+        occ[at] = now
         if threshold is None:
             return None
         flip = was != now

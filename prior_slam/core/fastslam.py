@@ -94,8 +94,11 @@ class FastSlamConfig:
     # summed log-likelihood is far too sure of itself: weights collapse onto one particle
     # and resampling wipes out the hypotheses a later loop closure needs. The scan's
     # log-likelihood is divided by this before it enters the weights (GMapping's ogain
-    # does the same; 1 = the plain product of beam likelihoods).
-    observation_gain: float = 1.0
+    # does the same; 1 = the plain product of beam likelihoods). Measured with 30 particles:
+    # 10 against 1 gave Intel 0.028 against 0.032 m mean relation error, MIT CSAIL 0.20
+    # against 0.46 m ATE (one of three seeds lost track with 1), and kept a Kinect tour with a
+    # wrong prior on track (0.13 m against 4.1 m).
+    observation_gain: float = 10.0
     likelihood_max_dist: float = 0.5      # m, cap of the distance field
     match_threshold: float = -1.0         # log-odds above which a known cell holds a scan
     scanmatch_method: str = 'gauss_newton'

@@ -614,7 +614,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f'make_results: {args.doc} has no sections to keep; run without --real-only',
                   file=sys.stderr)
             return 2
-        write_text_atomic(args.doc, head.rstrip('\n') + '\n\n' + section_real(real, real_path))
+        note = ('This section was regenerated on its own (`--real-only`) from the latest '
+                'benchmark output; sections 1-4 keep the cached runs they were generated '
+                'from, with the FastSLAM defaults of that time (until December 2026: a '
+                'shared map, a 0.2 m / 0.2 rad update gate, observation_gain 1).')
+        body = section_real(real, real_path).replace('\n\n', f'\n\n{note}\n\n', 1)
+        write_text_atomic(args.doc, head.rstrip('\n') + '\n\n' + body)
         print(f'rewrote the real-data section of {args.doc}')
         return 0
     import matplotlib

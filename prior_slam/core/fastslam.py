@@ -567,12 +567,24 @@ class FastSlam:
         Row i follows update ``anchors[i][0]`` by the odometry since it (``anchors[i][1]``
         is its odometry pose, from :meth:`anchor`); rows before the first update keep theirs.
         """
-        path = self.best_path()
         out = np.array(traj, dtype=np.float64, copy=True)
-        for i, (k, odom) in enumerate(anchors):
-            if 0 <= k < len(path):
-                rel = compose(inverse(self._lineage[k][2]), odom)
-                out[i, 1:4] = compose(path[k], rel)
+        if not anchors or not self._lineage:
+            return out
+        path = self.best_path()
+        k = np.array([a[0] for a in anchors], dtype=np.int64)
+        use = (k >= 0) & (k < len(path))
+        k = k[use]
+        odom = np.array([a[1] for a in anchors], dtype=np.float64)[use]
+        ref = np.array([entry[2] for entry in self._lineage], dtype=np.float64)[k]
+        # rel = ref^-1 (+) odom, then pose = path[k] (+) rel, for every row at once
+        c, s_ = np.cos(ref[:, 2]), np.sin(ref[:, 2])
+        dx, dy = odom[:, 0] - ref[:, 0], odom[:, 1] - ref[:, 1]
+        rx, ry = c * dx + s_ * dy, -s_ * dx + c * dy
+        p = path[k]
+        c, s_ = np.cos(p[:, 2]), np.sin(p[:, 2])
+        out[use, 1] = p[:, 0] + c * rx - s_ * ry
+        out[use, 2] = p[:, 1] + s_ * rx + c * ry
+        out[use, 3] = wrap(p[:, 2] + odom[:, 2] - ref[:, 2])
         return out
 
     def _estimate(self, w: np.ndarray) -> None:

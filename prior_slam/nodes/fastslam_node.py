@@ -616,7 +616,7 @@ def _make_node_class() -> type:
             traj = self.trajectory_array()
             write_tum(out / 'trajectory.tum', traj)
             save_map_state(out / 'map_state.npz', grid.logodds, grid.l0, grid.counts, grid.spec)
-            x, y, yaw = traj[-1][1:]
+            x, y, yaw = (float(v) for v in traj[-1][1:])
             write_text_atomic(out / 'last_pose.yaml',
                               f'# last estimate in {self.params["map_frame"]}; restart with '
                               f'initial_pose: [{x:.4f}, {y:.4f}, {yaw:.5f}]\n'

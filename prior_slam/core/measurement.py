@@ -20,8 +20,17 @@ def distance_transform(occupied: np.ndarray, resolution: float, max_dist: float)
     """float32 distance (m) to the nearest True cell of ``occupied``, capped at ``max_dist``."""
     if not occupied.any():
         return np.full(occupied.shape, max_dist, dtype=np.float32)
+    return exact_metres(cell_distances(occupied), resolution, max_dist)
+
+
+def cell_distances(occupied: np.ndarray) -> np.ndarray:
+    """OpenCV's float32 distance, in cells, to the nearest True cell (see distance_transform)."""
     src = np.where(occupied, 0, 255).astype(np.uint8)
-    dist = cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
+def exact_metres(dist: np.ndarray, resolution: float, max_dist: float) -> np.ndarray:
+    """:func:`cell_distances` output made exact and turned into capped metres (in place)."""
     # The exact distance in cells is the root of an integer (dr^2 + dc^2). OpenCV's float
     # result can differ in its last bit from call to call (its vector code depends on the
     # buffer's alignment), which made runs with the same seed drift apart: recover the

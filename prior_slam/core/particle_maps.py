@@ -25,7 +25,7 @@ import numpy as np
 
 from prior_slam.core.grid import GridSpec
 from prior_slam.core.ism import apply_update, grown_spec
-from prior_slam.core.measurement import distance_transform
+from prior_slam.core.measurement import cell_distances, distance_transform, exact_metres
 from prior_slam.errors import ConfigError
 
 
@@ -393,17 +393,24 @@ class PatchedField:
                                               return_index=True, return_inverse=True,
                                               return_counts=True)
         u = len(first)
-        # one transform over the blocks stacked; a block's centre is more than the cap away
-        # from any other block, so they cannot see each other
-        dist = distance_transform(occ[first].reshape(u * side, side), self.spec.resolution,
-                                  self.max_dist).reshape(u, side, side)
+        centres = np.full((u, p, p), np.float32(self.max_dist), dtype=np.float32)
+        blocks = occ[first]
+        busy = np.flatnonzero(blocks.any(axis=(1, 2)))   # an empty block's field is the cap
+        if busy.size:
+            # one transform over the blocks stacked; a block's centre is more than the cap
+            # away from any other block, so they cannot see each other; only the centres are
+            # kept, so only they are made exact (elementwise, the same as on the whole)
+            raw = cell_distances(blocks[busy].reshape(busy.size * side, side))
+            centres[busy] = exact_metres(
+                np.ascontiguousarray(raw.reshape(busy.size, side, side)[:, m:m + p, m:m + p]),
+                self.spec.resolution, self.max_dist)
         flat = self.tables.reshape(-1)
         old = flat[ukey]
         held = old >= 0
         if held.any():
             self._pool.release(old[held])
         ids = self._pool.alloc(u)
-        self._pool.data[ids] = dist[:, m:m + p, m:m + p]
+        self._pool.data[ids] = centres
         self._pool.refs[ids] = counts
         flat[ukey] = ids[inverse.ravel()]
         self.distinct += u

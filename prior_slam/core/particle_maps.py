@@ -81,6 +81,13 @@ def _blocks(dense: np.ndarray, p: int) -> np.ndarray:
     return dense.reshape(h // p, p, w // p, p).transpose(0, 2, 1, 3)
 
 
+def _assemble(table: np.ndarray, data: np.ndarray, base: np.ndarray, p: int) -> np.ndarray:
+    """One particle's dense grid from its patch ``table`` (``base`` where unwritten)."""
+    blocks = np.where((table >= 0)[:, :, None, None], data[np.maximum(table, 0)],
+                      _blocks(base, p))
+    return blocks.transpose(0, 2, 1, 3).reshape(base.shape)
+
+
 def _gather(tables: np.ndarray, pool: _Pool, base: np.ndarray, layers: np.ndarray,
             r: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Values at cells (r, c) of particles ``layers`` (broadcast); ``base`` where unwritten."""
@@ -182,19 +189,12 @@ class PatchedGrids:
 
     def dense(self, j: int) -> np.ndarray:
         """Particle ``j``'s whole log-odds grid (float64)."""
-        p = self.patch
-        pid = self.tables[j]
-        blocks = np.where((pid >= 0)[:, :, None, None], self._pool.data[np.maximum(pid, 0)],
-                          _blocks(self._l0f, p))
-        return blocks.transpose(0, 2, 1, 3).reshape(self.spec.shape).astype(np.float64)
+        return _assemble(self.tables[j], self._pool.data, self._l0f,
+                         self.patch).astype(np.float64)
 
     def occupancy(self, j: int) -> np.ndarray:
         """Particle ``j``'s matching occupancy over the whole grid (see occupied_blocks)."""
-        p = self.patch
-        pid = self.tables[j]
-        blocks = np.where((pid >= 0)[:, :, None, None], self._occ[np.maximum(pid, 0)],
-                          _blocks(self._l0_occ, p))
-        return blocks.transpose(0, 2, 1, 3).reshape(self.spec.shape)
+        return _assemble(self.tables[j], self._occ, self._l0_occ, self.patch)
 
     def occupied_blocks(self, layers: np.ndarray, prs: np.ndarray, pcs: np.ndarray,
                         margin: int) -> np.ndarray:
@@ -429,7 +429,4 @@ class PatchedField:
 
     def dense(self, j: int) -> np.ndarray:
         """Particle ``j``'s whole field (float32)."""
-        pid = self.tables[j]
-        blocks = np.where((pid >= 0)[:, :, None, None], self._pool.data[np.maximum(pid, 0)],
-                          _blocks(self.base, self.patch))
-        return blocks.transpose(0, 2, 1, 3).reshape(self.spec.shape)
+        return _assemble(self.tables[j], self._pool.data, self.base, self.patch)

@@ -616,8 +616,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         note = ('This section was regenerated on its own (`--real-only`) from the latest '
                 'benchmark output; sections 1-4 keep the cached runs they were generated '
-                'from, with the FastSLAM defaults of that time (until December 2026: a '
-                'shared map, a 0.2 m / 0.2 rad update gate, observation_gain 1).')
+                'from (sections 1, 2 and 4 map at known poses; section 3 ran the filter '
+                'with the defaults of its time).')
         body = section_real(real, real_path).replace('\n\n', f'\n\n{note}\n\n', 1)
         write_text_atomic(args.doc, head.rstrip('\n') + '\n\n' + body)
         print(f'rewrote the real-data section of {args.doc}')

@@ -352,7 +352,7 @@ class FastSlam:
         self._update_pose = self.pose
         self._update_odom = self._last_odom
         if self._last_odom is not None:
-            self._lineage.append((self.particle_poses.copy(), None, self._last_odom))
+            self._record_lineage(None, self._last_odom)
         self.covariance = self._covariance(np.full(n, 1.0 / n))
 
     def process(self, odom_pose: tuple[float, float, float], scan: Scan) -> bool:
@@ -374,7 +374,7 @@ class FastSlam:
                 self._last_odom = odom
                 self._update_odom = odom
                 self._update_pose = self.pose
-                self._lineage.append((self.particle_poses.copy(), None, odom))
+                self._record_lineage(None, odom)
                 msg = (f'odometry pose jumped {jump:.3f} m since the previous scan (more than '
                        f'max_odometry_jump {self.config.max_odometry_jump} m); scan dropped')
                 raise PoseError(msg)
@@ -520,8 +520,10 @@ class FastSlam:
         self._estimate(w)
         n = len(w)
         self.stats['n_eff'] = effective_sample_size(w)
+        parents = None
         if self.stats['n_eff'] < cfg.resample_threshold * n:
             idx = systematic_resample(w, self.rng)
+            parents = idx
             self.particle_poses = self.particle_poses[idx]
             self.log_weights = np.zeros(n)
             if self._grids is not None:
@@ -529,12 +531,17 @@ class FastSlam:
                 self._pfield.resample(idx)
             self._best = int(np.searchsorted(idx, self._best)) if self._best in idx else 0
             self.stats['resamples'] += 1
-        self._lineage.append((self.particle_poses.copy(),
-                              idx if self.stats['n_eff'] < cfg.resample_threshold * n else None,
-                              odom_to))
+        self._record_lineage(parents, odom_to)
         self._integrate(beams, w)
 
     # -- the path posterior --------------------------------------------------------------------
+    def _record_lineage(self, parents: np.ndarray | None,
+                        odom: tuple[float, float, float]) -> None:
+        """Keep this update's particle poses and resampling parents (per_particle mode only:
+        a shared map's path is the filter estimate, so a long run keeps nothing extra)."""
+        if self._grids is not None:
+            self._lineage.append((self.particle_poses.copy(), parents, odom))
+
     @property
     def lineage_length(self) -> int:
         """Updates recorded so far; index k of best_path() is the k-th of them."""

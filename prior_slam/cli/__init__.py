@@ -17,6 +17,7 @@ from prior_slam.errors import PriorSlamError
 COMMANDS: dict[str, tuple[str, str]] = {
     'walls': ('walls', 'extract the walls of a floor plan (walls.png + preview)'),
     'prior': ('prior', 'build the informative prior grid of a floor plan (nav2 map + .npy)'),
+    'register': ('register', "move a prior onto a bag's first scans (a drawing placed by hand)"),
     'convert-depth': ('convert_depth', 'add a LaserScan topic computed from a depth topic to a copy of a bag'),
     'simulate': ('simulate', 'drive a simulated TurtleBot + Kinect through a plan, record a bag'),
     'play': ('play', 'replay a bag over DDS with /clock'),

@@ -1,0 +1,154 @@
+"""`prior-slam register PRIOR.yaml BAG -o OUT.yaml`: register a prior to a bag's first scans.
+
+The drawing behind a prior is placed in the map frame by hand; the robot's first scans, at
+their odometry poses from the start pose (``--initial-pose``, in that map frame), show where
+the walls really are. The prior is moved by the rigid correction that brings its walls onto
+the scans (core/registration.py) and written in the same format as `prior-slam prior`.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from prior_slam.errors import BagError, ConfigError, PriorSlamError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from prior_slam.core.registration import RegistrationConfig
+
+    d = RegistrationConfig()
+    parser.add_argument('prior', type=Path, help='prior YAML made by `prior-slam prior`')
+    parser.add_argument('bag', help='rosbag2 directory (or ROS 1 .bag) with scans and odometry')
+    parser.add_argument('-o', '--output', type=Path, required=True,
+                        help='output stem or YAML: writes NAME.yaml, .pgm, .npy and .png')
+    parser.add_argument('--scans', type=int, default=d.scans, metavar='K',
+                        help=f'register to the first K scans (default {d.scans})')
+    parser.add_argument('--initial-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
+                        default=(0.0, 0.0, 0.0),
+                        help='start pose in the map frame (m, m, rad), as for `prior-slam slam`')
+    parser.add_argument('--scan-topic', default='/scan')
+    parser.add_argument('--odom-topic', default='/odom')
+    parser.add_argument('--depth-topic', default='/camera/depth/image_raw')
+    parser.add_argument('--camera-info-topic', default='/camera/depth/camera_info')
+    parser.add_argument('--sensor-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
+                        help='sensor pose on the robot (default: from /tf_static, else 0 0 0)')
+    parser.add_argument('--min-inlier-fraction', type=float, default=d.min_inlier_fraction,
+                        help='refuse the result when fewer end points end on a prior wall '
+                             f'(default {d.min_inlier_fraction})')
+    parser.add_argument('--rigid', action='store_true',
+                        help="keep the scans at their odometry poses (do not refine them)")
+    parser.add_argument('--force', action='store_true', help='overwrite existing outputs')
+
+
+def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, float],
+                     scan_topic: str = '/scan', odom_topic: str = '/odom',
+                     depth_topic: str = '/camera/depth/image_raw',
+                     camera_info_topic: str = '/camera/depth/camera_info',
+                     sensor_pose: tuple[float, float, float] | None = None
+                     ) -> tuple[list[Any], list[tuple[float, float, float]]]:
+    """The first ``count`` scans of a bag (made from depth images when it has no scan topic,
+    as `prior-slam slam` does) and the sensor's map-frame pose at each: the odometry moved
+    so that the first scan's robot pose is ``initial_pose``."""
+    from prior_slam.conversions.scan import scan_from_msg
+    from prior_slam.conversions.time import stamp_to_ns
+    from prior_slam.core.fastslam import compose, inverse
+    from prior_slam.core.scan import Scan
+    from prior_slam.io.bag import BagReader
+    from prior_slam.offline import (_depth_scans, _pose_of, _static_transforms,
+                                    interpolate_odometry, sensor_pose_from_tf)
+
+    if not Path(bag).exists():
+        msg = f'bag {bag!r} does not exist'
+        raise BagError(msg)
+    with BagReader(bag) as reader:
+        topics = reader.topics
+        use_depth = scan_topic not in topics and depth_topic in topics \
+            and camera_info_topic in topics
+        reader.require_topics([odom_topic] + ([] if use_depth else [scan_topic]))
+        rows = []
+        for _, t, msg in reader.messages([odom_topic]):
+            try:
+                x, y, yaw = _pose_of(msg)
+            except PriorSlamError:
+                continue
+            rows.append((stamp_to_ns(msg.header.stamp) or t, x, y, yaw))
+        if not rows:
+            msg = f'bag {bag!r}: topic {odom_topic!r} holds no usable odometry'
+            raise BagError(msg)
+        odom = np.asarray(sorted(rows), dtype=np.float64)
+        static = _static_transforms(reader)
+        if use_depth:
+            source = _depth_scans(reader, depth_topic, camera_info_topic)
+        else:
+            source = ((t, m) for _, t, m in reader.messages([scan_topic]))
+        scans: list[Scan] = []
+        poses: list[tuple[float, float, float]] = []
+        first_odom = None
+        mount = sensor_pose
+        for t_bag, item in source:
+            try:
+                scan = item if isinstance(item, Scan) else scan_from_msg(item)
+            except PriorSlamError:
+                continue
+            pose = interpolate_odometry(odom, scan.stamp_ns or t_bag)
+            if pose is None:
+                continue
+            if first_odom is None:
+                first_odom = pose
+                if mount is None:
+                    mount = (sensor_pose_from_tf(static, scan.frame_id) if scan.frame_id
+                             else None) or (0.0, 0.0, 0.0)
+            base = compose(initial_pose, compose(inverse(first_odom), pose))
+            scans.append(scan)
+            poses.append(compose(base, mount))
+            if len(scans) >= count:
+                break
+    if not scans:
+        msg = f'bag {bag!r}: no scan with odometry to register to'
+        raise BagError(msg)
+    return scans, poses
+
+
+def run(args: argparse.Namespace) -> int:
+    from prior_slam.core.registration import (RegistrationConfig, apply_correction,
+                                              register_prior)
+    from prior_slam.io.atomic import refuse_existing
+    from prior_slam.io.prior_file import load_prior, prior_paths, save_prior
+
+    if args.scans < 1:
+        msg = f'--scans must be >= 1, got {args.scans}'
+        raise ConfigError(msg)
+    pose = tuple(float(v) for v in args.initial_pose)
+    if not all(math.isfinite(v) for v in pose):
+        msg = f'--initial-pose must be finite, got {pose!r}'
+        raise ConfigError(msg)
+    cfg = RegistrationConfig(scans=args.scans, min_inlier_fraction=args.min_inlier_fraction,
+                             refine_poses=not args.rigid)
+    cfg.validate()
+    paths = prior_paths(args.output)
+    for p in paths.values():
+        refuse_existing(p, args.force)
+    if not Path(args.prior).is_file():
+        msg = f'prior {str(args.prior)!r} does not exist'
+        raise ConfigError(msg)
+    prior = load_prior(args.prior)
+    scans, poses = read_first_scans(args.bag, args.scans, pose, args.scan_topic,
+                                    args.odom_topic, args.depth_topic, args.camera_info_topic,
+                                    tuple(args.sensor_pose) if args.sensor_pose else None)
+    reg = register_prior(prior, scans, poses, cfg)
+    save_prior(args.output, apply_correction(prior, reg))
+    d = reg.diagnostics
+    print(f'{paths["yaml"]}: correction dx {reg.dx:+.3f} m, dy {reg.dy:+.3f} m, '
+          f'dyaw {math.degrees(reg.dyaw):+.2f} deg about ({reg.centre[0]:.3f}, '
+          f'{reg.centre[1]:.3f}) (the grid centre)')
+    print(f'{d["scans"]} scans, {d["points"]} end points ({d["points_used"]} used); within '
+          f'{d["inlier_distance"]} m of a wall: {d["inlier_fraction_before"]:.2f} before, '
+          f'{d["inlier_fraction_after"]:.2f} after; their RMS distance '
+          f'{d["rms_before"]:.3f} m before, {d["rms_after"]:.3f} m after; '
+          f'{d["iterations"] + d["iterations_joint"]} iterations; constraint '
+          f'{d["constraint"]:.2f}')
+    return 0

@@ -1,0 +1,228 @@
+"""Registering a prior to scans: a drawing placed off by a known amount is put back."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from prior_slam.cli import main
+from prior_slam.core.grid import GridSpec
+from prior_slam.core.prior import PriorGrid
+from prior_slam.core.registration import (RegistrationConfig, RegistrationError,
+                                          apply_correction, correction_matrix, grid_centre,
+                                          register_points, register_prior, scan_endpoints)
+from prior_slam.core.scan import Scan
+
+REPO = Path(__file__).resolve().parents[1]
+RES = 0.05
+SPEC = GridSpec(RES, 180, 140, 0.0, 0.0)
+# wall boxes (x0, y0, x1, y1) of the drawing, their faces on cell edges: two rooms, a door,
+# two pillars
+BOXES = [(0.5, 0.5, 8.5, 0.7), (0.5, 6.3, 8.5, 6.5), (0.5, 0.5, 0.7, 6.5), (8.3, 0.5, 8.5, 6.5),
+         (4.4, 0.7, 4.5, 3.0), (4.4, 4.0, 4.5, 6.3), (2.0, 2.0, 2.6, 2.4), (6.2, 4.6, 7.0, 5.0)]
+POSES = [(2.0, 3.5, 0.3), (3.0, 1.5, 1.8), (6.5, 2.0, -2.0), (6.0, 5.5, 3.0), (1.5, 5.0, -0.7)]
+
+
+def drawing_prior(boxes: list[tuple[float, float, float, float]] = BOXES) -> PriorGrid:
+    walls = np.zeros(SPEC.shape, bool)
+    for x0, y0, x1, y1 in boxes:
+        walls[round(y0 / RES):round(y1 / RES), round(x0 / RES):round(x1 / RES)] = True
+    inside = np.zeros(SPEC.shape, bool)
+    inside[10:130, 10:170] = True
+    p = np.where(walls, 0.8, 0.1)
+    p[~inside] = 0.5
+    return PriorGrid(p_occ=p, spec=SPEC, walls=walls, inside=inside, unknown=~inside)
+
+
+def ray_box(ox: float, oy: float, dx: np.ndarray, dy: np.ndarray,
+            box: tuple[float, float, float, float]) -> np.ndarray:
+    """Distance along unit rays from (ox, oy) to an axis-aligned box (+inf: missed)."""
+    x0, y0, x1, y1 = box
+    tmin = np.full(dx.shape, -np.inf)
+    tmax = np.full(dx.shape, np.inf)
+    for o, d, lo, hi in ((ox, dx, x0, x1), (oy, dy, y0, y1)):
+        with np.errstate(divide='ignore', invalid='ignore'):
+            t1, t2 = (lo - o) / d, (hi - o) / d
+        inside = lo <= o <= hi
+        a = np.where(d == 0, -np.inf if inside else np.inf, np.minimum(t1, t2))
+        b = np.where(d == 0, np.inf if inside else -np.inf, np.maximum(t1, t2))
+        tmin, tmax = np.maximum(tmin, a), np.minimum(tmax, b)
+    return np.where((tmax >= tmin) & (tmin > 0), tmin, np.inf)
+
+
+def scans_of_moved_building(correction: tuple[float, float, float],
+                            poses: list[tuple[float, float, float]], noise: float = 0.0,
+                            beams: int = 360, fov: float = 2 * math.pi, seed: int = 0,
+                            boxes: list[tuple[float, float, float, float]] = BOXES
+                            ) -> list[Scan]:
+    """Exact scans at map-frame sensor poses of a building that is the drawing moved by
+    ``correction`` (dx, dy, dyaw about the grid centre)."""
+    inv = np.linalg.inv(correction_matrix(*correction, grid_centre(SPEC)))
+    rng = np.random.default_rng(seed)
+    inc = fov / beams
+    amin = -fov / 2
+    out = []
+    for x, y, yaw in poses:
+        o = inv @ np.array([x, y, 1.0])
+        ang = amin + inc * np.arange(beams) + yaw - correction[2]
+        r = np.full(beams, np.inf)
+        for b in boxes:
+            r = np.minimum(r, ray_box(o[0], o[1], np.cos(ang), np.sin(ang), b))
+        r = r + noise * rng.standard_normal(beams)
+        r[r > 6.0] = np.inf
+        out.append(Scan(ranges=r, angle_min=amin, angle_increment=inc, range_min=0.05,
+                        range_max=6.0))
+    return out
+
+
+@pytest.mark.parametrize('correction', [(0.04, -0.03, 1.0), (-0.1, 0.07, -1.5),
+                                        (0.3, 0.0, 5.0), (-0.21, 0.21, -5.0)])
+def test_a_known_misplacement_is_recovered(correction: tuple[float, float, float]) -> None:
+    corr = (correction[0], correction[1], math.radians(correction[2]))
+    scans = scans_of_moved_building(corr, POSES)
+    reg = register_prior(drawing_prior(), scans, POSES)
+    assert reg.centre == pytest.approx(grid_centre(SPEC))
+    assert math.hypot(reg.dx - corr[0], reg.dy - corr[1]) < 0.01
+    assert abs(math.degrees(reg.dyaw) - correction[2]) < 0.2
+    d = reg.diagnostics
+    assert d['inlier_fraction_after'] > 0.99
+    assert d['rms_after'] < d['rms_before']
+    assert d['scans'] == len(POSES)
+
+
+def test_noisy_scans_are_registered_within_a_centimetre() -> None:
+    corr = (0.1, 0.05, math.radians(-1.5))
+    scans = scans_of_moved_building(corr, POSES, noise=0.01, seed=3)
+    reg = register_prior(drawing_prior(), scans, POSES)
+    assert math.hypot(reg.dx - corr[0], reg.dy - corr[1]) < 0.01
+    assert abs(math.degrees(reg.dyaw - corr[2])) < 0.2
+
+
+def test_drifting_odometry_is_absorbed_by_refining_the_scan_poses() -> None:
+    corr = (0.08, -0.06, math.radians(1.5))
+    true_poses = [(2.0, 3.5, k * 1.2) for k in range(6)]
+    scans = scans_of_moved_building(corr, true_poses, beams=90, fov=math.radians(57))
+    # odometry from the exact start: yaw drifts by 1 deg per scan
+    odom = [(x, y, yaw + math.radians(1.0) * k) for k, (x, y, yaw) in enumerate(true_poses)]
+    rigid = register_prior(drawing_prior(), scans, odom, RegistrationConfig(refine_poses=False))
+    joint = register_prior(drawing_prior(), scans, odom)
+    err = [abs(math.degrees(r.dyaw - corr[2])) for r in (rigid, joint)]
+    assert err[1] < 0.3
+    assert err[1] < err[0]
+
+
+def test_applying_a_correction_moves_the_prior_on_its_own_cells() -> None:
+    prior = drawing_prior()
+    moved = apply_correction(prior, (0.1, -0.05, 0.0))     # 2 cells right, 1 down
+    assert moved.spec == prior.spec
+    assert np.array_equal(moved.p_occ[:-1, 2:], prior.p_occ[1:, :-2])
+    assert np.array_equal(moved.walls[:-1, 2:], prior.walls[1:, :-2])
+    # cells that came from outside the grid are unknown
+    assert np.all(moved.p_occ[:, :2] == 0.5) and moved.unknown[:, :2].all()
+    assert not moved.walls[:, :2].any()
+    # a rotation keeps the categories: every value is one the prior had
+    turned = apply_correction(prior, (0.0, 0.0, math.radians(3.0)))
+    assert set(np.unique(turned.p_occ)) <= set(np.unique(prior.p_occ))
+    assert not np.array_equal(turned.walls, prior.walls)
+
+
+def test_registering_the_applied_correction_undoes_it() -> None:
+    corr = (0.12, -0.04, math.radians(2.0))
+    scans = scans_of_moved_building(corr, POSES)
+    prior = drawing_prior()
+    reg = register_prior(prior, scans, POSES)
+    again = register_prior(apply_correction(prior, reg), scans, POSES)
+    # what is left is below the cells' quantisation of the rotated drawing
+    assert math.hypot(again.dx, again.dy) < 0.03
+    assert abs(math.degrees(again.dyaw)) < 0.3
+
+
+def test_too_few_end_points_are_refused_naming_the_count() -> None:
+    scans = scans_of_moved_building((0.0, 0.0, 0.0), POSES[:1], beams=40)
+    n = len(scan_endpoints(scans, POSES[:1]))
+    assert 0 < n < 100
+    with pytest.raises(RegistrationError, match=rf'too few scan end points.*: {n} \(need at '
+                                                r'least 100'):
+        register_prior(drawing_prior(), scans, POSES[:1])
+
+
+def test_scans_of_another_building_are_refused() -> None:
+    other = [(1.0, 1.0, 3.0, 1.3), (1.0, 1.0, 1.3, 5.5), (3.5, 2.0, 7.5, 2.4), (6.0, 3.0, 6.4, 6.0)]
+    scans = scans_of_moved_building((0.0, 0.0, 0.0), POSES, boxes=other)
+    prior = drawing_prior(BOXES[6:])          # only the two pillars
+    with pytest.raises(RegistrationError, match='inlier fraction 0.[0-4][0-9] after'):
+        register_prior(prior, scans, POSES)
+
+
+def test_one_long_wall_does_not_fix_the_position_and_is_refused() -> None:
+    wall = [(0.5, 0.5, 8.5, 0.7)]
+    scans = scans_of_moved_building((0.0, 0.05, 0.0), [(4.0, 2.0, -math.pi / 2)],
+                                    beams=200, fov=math.radians(120), boxes=wall)
+    with pytest.raises(RegistrationError, match='constraint 0.0[0-4][0-9]* is below'):
+        register_prior(drawing_prior(wall), scans, [(4.0, 2.0, -math.pi / 2)])
+
+
+def test_a_prior_without_walls_is_refused() -> None:
+    prior = drawing_prior()
+    flat = PriorGrid(p_occ=np.full(SPEC.shape, 0.5), spec=SPEC, walls=np.zeros(SPEC.shape, bool),
+                     inside=np.ones(SPEC.shape, bool), unknown=np.ones(SPEC.shape, bool))
+    pts = scan_endpoints(scans_of_moved_building((0, 0, 0), POSES), POSES)
+    assert len(pts) > 1000
+    register_points(prior, pts)
+    with pytest.raises(RegistrationError, match='no wall cells'):
+        register_points(flat, pts)
+
+
+# ------------------------------------------------------------------------------------ CLI
+
+@pytest.fixture
+def misplaced_prior(tmp_path: Path) -> Path:
+    """The arena's prior moved off by (0.1 m, -0.05 m, 2 deg), written as `prior` writes it."""
+    from prior_slam.io.prior_file import load_prior, save_prior
+
+    assert main(['prior', str(REPO / 'config' / 'plans' / 'arena.yaml'), '-o',
+                 str(tmp_path / 'arena')]) == 0
+    prior = load_prior(tmp_path / 'arena.yaml')
+    save_prior(tmp_path / 'off', apply_correction(prior, (0.1, -0.05, math.radians(2.0))))
+    return tmp_path / 'off.yaml'
+
+
+def test_cli_writes_the_registered_prior_and_refuses_to_overwrite(
+        misplaced_prior: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from prior_slam.io.prior_file import load_prior
+
+    capsys.readouterr()
+    out = tmp_path / 'registered.yaml'
+    # the bundled arena bag starts at (1.025, 1.025, 0) in the arena's frame
+    argv = ['register', str(misplaced_prior), str(REPO / 'bags' / 'arena_short'), '-o',
+            str(out), '--initial-pose', '1.025', '1.025', '0']
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert 'correction dx' in printed and 'after' in printed
+    for suffix in ('.yaml', '.pgm', '.npy', '.png'):
+        assert out.with_suffix(suffix).is_file()
+    before, after = load_prior(misplaced_prior), load_prior(out)
+    truth = load_prior(tmp_path / 'arena.yaml')
+    assert after.spec == before.spec
+    # the registered walls overlap the drawing's true placement better than the misplaced ones
+    overlap = [np.count_nonzero(g.walls & truth.walls) for g in (before, after)]
+    assert overlap[1] > 1.5 * overlap[0]
+    stamp = out.stat().st_mtime_ns
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'exists' in err[0] and '--force' in err[0]
+    assert out.stat().st_mtime_ns == stamp
+    assert main([*argv, '--force']) == 0
+
+
+def test_cli_missing_bag_is_one_line_and_exit_2(misplaced_prior: Path, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    capsys.readouterr()
+    out = tmp_path / 'x.yaml'
+    assert main(['register', str(misplaced_prior), str(tmp_path / 'no_such_bag'), '-o',
+                 str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'no_such_bag' in err[0]
+    assert not out.exists()

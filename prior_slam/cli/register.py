@@ -149,6 +149,6 @@ def run(args: argparse.Namespace) -> int:
           f'{d["inlier_distance"]} m of a wall: {d["inlier_fraction_before"]:.2f} before, '
           f'{d["inlier_fraction_after"]:.2f} after; their RMS distance '
           f'{d["rms_before"]:.3f} m before, {d["rms_after"]:.3f} m after; '
-          f'{d["iterations"] + d["iterations_joint"]} iterations; constraint '
-          f'{d["constraint"]:.2f}')
+          f'{d["iterations"] + d["iterations_joint"]} iterations; standard deviation '
+          f'{d["sd_shift"]:.3f} m, {d["sd_yaw_deg"]:.2f} deg; constraint {d["constraint"]:.2f}')
     return 0

@@ -14,9 +14,14 @@ transform (rotation about their centroid) that minimises the robust (Tukey) sum 
 field values, by Levenberg-Marquardt. Coarse to fine: the field is first blurred and the
 robust scale wide (a basin of tens of centimetres), then sharper; several starts (yaw and
 translation offsets) run, and the one with the lowest fine cost wins, so a drawing 0.3 m and
-5 deg off is found. The result is refused (RegistrationError, naming the value) when there are
-too few end points, too few of them end on a wall after registration, the walls seen do not
-fix every direction (a corridor), or the correction is larger than a hand placement can be.
+5 deg off is found. Odometry drifts within a few scans by as much as a drawing is off, so the
+scans' poses are then refined jointly with the correction (``refine_poses``): each pose may
+leave its odometry within the odometry's uncertainty (the motion model's alphas, per increment
+between scans), the first scan's pose being the anchor that ties the map frame to the start
+pose. The result is refused (RegistrationError, naming the value) when there are too few end
+points, too few of them end on a wall after registration, the walls seen do not fix every
+direction (a corridor), the correction's standard deviation (from the fit's Hessian) is too
+large, or the correction is larger than a hand placement can be.
 
 Convention: the correction moves the prior; a point x of the prior goes to
 R(dyaw) (x - centre) + centre + (dx, dy), ``centre`` being the centre of the prior's grid in
@@ -68,6 +73,8 @@ class RegistrationConfig:
     odometry_alphas: tuple[float, float, float, float] = (0.02, 0.0025, 0.01, 0.0025)
     point_sigma: float = 0.05         # m: a scan end point's distance noise
     effective_points: int = 60        # a scan's end points weigh as this many independent ones
+    max_sd_shift: float = 0.1         # m: a less certain correction is refused
+    max_sd_yaw: float = 2.0           # deg
 
     def validate(self) -> None:
         for name in ('scans', 'max_points', 'coarse_points', 'min_points', 'max_iterations'):
@@ -76,7 +83,8 @@ class RegistrationConfig:
                 msg = f'registration field {name!r} must be an integer >= 1, got {v!r}'
                 raise ConfigError(msg)
         for name in ('start_shift', 'inlier_distance', 'min_inlier_fraction', 'min_constraint',
-                     'max_shift', 'max_yaw', 'point_sigma', 'effective_points',
+                     'max_shift', 'max_yaw', 'point_sigma', 'effective_points', 'max_sd_shift',
+                     'max_sd_yaw',
                      *(f'odometry_alphas[{i}]' for i in range(4))):
             if name.startswith('odometry_alphas'):
                 if len(self.odometry_alphas) != 4:
@@ -385,9 +393,10 @@ def _odometry_terms(poses: np.ndarray, incs: np.ndarray, sd: np.ndarray) -> np.n
 
 def _refine_poses(fld: np.ndarray, spec: GridSpec, local: np.ndarray, idx: np.ndarray,
                   poses0: np.ndarray, ctr: np.ndarray, p0: np.ndarray, c: float,
-                  cfg: RegistrationConfig) -> tuple[np.ndarray, np.ndarray, int]:
+                  cfg: RegistrationConfig) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
     """Joint refinement of the correction and the scans' poses (the first pose fixed): Tukey
-    point terms plus the odometry between consecutive scans, by Levenberg-Marquardt."""
+    point terms plus the odometry between consecutive scans, by Levenberg-Marquardt. Returns
+    the correction's parameters, the poses, the iterations and the correction's covariance."""
     k = len(poses0)
     a1, a2, a3, a4 = cfg.odometry_alphas
     incs = np.array([_relative(poses0[i], poses0[i + 1]) for i in range(k - 1)])
@@ -396,9 +405,7 @@ def _refine_poses(fld: np.ndarray, spec: GridSpec, local: np.ndarray, idx: np.nd
     sd_t = np.sqrt(a3 * trans ** 2 + a4 * rot ** 2 + 1e-3 ** 2)
     sd_r = np.sqrt(a1 * rot ** 2 + a2 * trans ** 2 + math.radians(0.05) ** 2)
     sd = np.column_stack([sd_t, sd_t, sd_r])
-    counts = np.bincount(idx, minlength=k).astype(np.float64)
-    pw = np.minimum(1.0, cfg.effective_points / np.maximum(counts[idx], 1.0)) \
-        / cfg.point_sigma ** 2
+    pw = _point_weights(idx, k, cfg)
     n_var = 3 * k           # correction (3) and poses 1..k-1 (3 each)
 
     def unpack(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -418,11 +425,7 @@ def _refine_poses(fld: np.ndarray, spec: GridSpec, local: np.ndarray, idx: np.nd
         cost = float(np.sum(pw * rho) + 0.5 * np.sum(odo ** 2))
         return cost, (p, poses, e, val, gx, gy, w, dq, odo)
 
-    v = np.concatenate([p0, poses0[1:].ravel()])
-    cost, parts = total(v)
-    lam = 1e-3
-    it = 0
-    for it in range(1, cfg.max_iterations + 1):  # noqa: B007
+    def normal_equations(v: np.ndarray, parts: Any) -> tuple[np.ndarray, np.ndarray]:
         p, poses, e, val, gx, gy, w, dq, odo = parts
         ct, st = math.cos(p[2]), math.sin(p[2])
         # d r / d e = g^T R_T
@@ -462,6 +465,14 @@ def _refine_poses(fld: np.ndarray, spec: GridSpec, local: np.ndarray, idx: np.nd
                                       - base) / h
             hess += jac.T @ jac
             grad += jac.T @ base
+        return hess, grad
+
+    v = np.concatenate([p0, poses0[1:].ravel()])
+    cost, parts = total(v)
+    lam = 1e-3
+    it = 0
+    for it in range(1, cfg.max_iterations + 1):  # noqa: B007
+        hess, grad = normal_equations(v, parts)
         accepted = None
         for _ in range(8):
             a = hess + lam * np.diag(np.diag(hess) + 1e-12)
@@ -483,8 +494,34 @@ def _refine_poses(fld: np.ndarray, spec: GridSpec, local: np.ndarray, idx: np.nd
         cost = new
         if np.max(np.abs(step)) < 1e-6 or stalled:
             break
+    hess, _grad = normal_equations(v, parts)
     p, poses = unpack(v)
-    return p, poses, it
+    return p, poses, it, _marginal(hess)
+
+
+def _marginal(hess: np.ndarray) -> np.ndarray:
+    """3x3 covariance of the first three parameters (the correction) from a Hessian."""
+    try:
+        return np.linalg.inv(hess)[:3, :3]
+    except np.linalg.LinAlgError:
+        return np.full((3, 3), np.inf)
+
+
+def _point_weights(idx: np.ndarray, k: int, cfg: RegistrationConfig) -> np.ndarray:
+    """Information of each end point: 1 / point_sigma^2, a scan's points together weighing
+    at most as ``effective_points`` independent ones (their errors are correlated)."""
+    counts = np.bincount(idx, minlength=k).astype(np.float64)
+    return np.minimum(1.0, cfg.effective_points / np.maximum(counts[idx], 1.0)) \
+        / cfg.point_sigma ** 2
+
+
+def _rigid_covariance(fld: np.ndarray, spec: GridSpec, pts: np.ndarray, idx: np.ndarray,
+                      ctr: np.ndarray, p: np.ndarray, c: float, cfg: RegistrationConfig
+                      ) -> np.ndarray:
+    """Covariance of a rigid fit's parameters (Gauss-Newton Hessian of the point terms)."""
+    _cost_, (_val, w, jac) = _evaluate(fld, spec, pts, ctr, p, c)
+    ww = w * _point_weights(idx, int(idx.max()) + 1 if idx.size else 1, cfg)
+    return _marginal((jac * ww[:, None]).T @ jac)
 
 
 def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.ndarray,
@@ -517,7 +554,13 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
     poses = poses0
     it_joint = 0
     if refine and len(poses0) > 1:
-        p, poses, it_joint = _refine_poses(fine, spec, local, idx, poses0, ctr, p, c_fine, cfg)
+        p, poses, it_joint, cov = _refine_poses(fine, spec, local, idx, poses0, ctr, p, c_fine,
+                                                cfg)
+    else:
+        cov = _rigid_covariance(fine, spec, _pose_points(poses, local, idx), idx, ctr, p,
+                                c_fine, cfg)
+    sd_shift = float(math.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))
+    sd_yaw = float(math.degrees(math.sqrt(max(cov[2, 2], 0.0))))
     pts = _pose_points(poses, local, idx)
     cost = _cost(fine, spec, pts, ctr, p, c_fine)
 
@@ -555,6 +598,7 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
             'inlier_fraction_before': frac0, 'inlier_fraction_rigid': frac_r,
             'inlier_fraction_after': frac1,
             'rms_before': rms0, 'rms_rigid': rms_r, 'rms_after': rms1, 'constraint': constraint,
+            'sd_shift': sd_shift, 'sd_yaw_deg': sd_yaw,
             'pose_refinement_max_m': float(np.max(np.hypot(moves[:, 0], moves[:, 1]))),
             'pose_refinement_max_deg': float(np.degrees(np.max(np.abs(moves[:, 2]))))}
     reg = Registration(float(t[0]), float(t[1]), float(dyaw), centre, diag)
@@ -567,6 +611,12 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
         msg = (f'registration not trustworthy: constraint {constraint:.3f} is below '
                f'min_constraint {cfg.min_constraint} (the walls seen do not fix the position '
                f'in every direction; use more scans)')
+        raise RegistrationError(msg)
+    if not (sd_shift <= cfg.max_sd_shift and sd_yaw <= cfg.max_sd_yaw):
+        msg = (f'registration not trustworthy: its standard deviation {sd_shift:.3f} m, '
+               f'{sd_yaw:.2f} deg exceeds max_sd_shift {cfg.max_sd_shift} m or max_sd_yaw '
+               f'{cfg.max_sd_yaw} deg (too little of the prior seen, or seen only far from '
+               f'the start through drifting odometry)')
         raise RegistrationError(msg)
     # the largest displacement of a point the scans saw
     moved = float(np.linalg.norm(reg.transform(pts) - pts, axis=1).max())

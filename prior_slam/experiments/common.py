@@ -29,6 +29,8 @@ MAPPING_CODE = ('core/grid.py', 'core/ism.py', 'core/prior.py', 'core/walls.py',
                 'core/metrics.py', 'core/scan.py', 'core/depth.py', 'io/plan.py', 'io/bag.py',
                 'io/mapio.py', 'conversions/*.py', 'evaluation.py', 'experiments/common.py',
                 'experiments/data.py')
+# ... and of the experiments that register the misregistered prior (common.registered)
+REGISTRATION_CODE = MAPPING_CODE + ('core/registration.py',)
 
 # How far a drawing placed by hand in the map frame is off (the 'misregistered' prior): a
 # wall's thickness and a degree or two, the registration a user gets by eye from a PDF.
@@ -155,6 +157,16 @@ def prior_grid(plan_yaml: str | Path, resolution: float, mode: str = 'informativ
     return build_prior(plan, cfg, walls_top_first=walls)
 
 
+def misregistration(seed: int, shift: float = MISREGISTER_SHIFT,
+                    yaw_deg: float = MISREGISTER_YAW) -> tuple[float, float, float]:
+    """(dx, dy, dyaw rad) of the seeded misplacement: ``shift`` metres in a seeded direction
+    and ``yaw_deg`` with a seeded sign, the rotation about the grid's centre."""
+    rng = np.random.default_rng(10_000 + int(seed))
+    ang = rng.uniform(0.0, 2.0 * np.pi)
+    yaw = float(yaw_deg) * (1.0 if rng.random() < 0.5 else -1.0)
+    return shift * float(np.cos(ang)), shift * float(np.sin(ang)), float(np.radians(yaw))
+
+
 def misregistered(prior: Any, seed: int, shift: float = MISREGISTER_SHIFT,
                   yaw_deg: float = MISREGISTER_YAW) -> Any:
     """The prior moved rigidly by ``shift`` metres (seeded direction) and ``yaw_deg`` (seeded
@@ -168,15 +180,13 @@ def misregistered(prior: Any, seed: int, shift: float = MISREGISTER_SHIFT,
 
     from prior_slam.core.prior import PriorGrid
 
-    rng = np.random.default_rng(10_000 + int(seed))
-    ang = rng.uniform(0.0, 2.0 * np.pi)
-    yaw = float(yaw_deg) * (1.0 if rng.random() < 0.5 else -1.0)
+    dx, dy, yaw = misregistration(seed, shift, yaw_deg)
     res = prior.spec.resolution
     h, w = prior.spec.shape
     # cell (row up, col right) coordinates; cv2 works in (x=col, y=row)
-    m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), -yaw, 1.0)
-    m[0, 2] += shift * np.cos(ang) / res
-    m[1, 2] += shift * np.sin(ang) / res
+    m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), -np.degrees(yaw), 1.0)
+    m[0, 2] += dx / res
+    m[1, 2] += dy / res
 
     def warp(a: np.ndarray, border: float) -> np.ndarray:
         return cv2.warpAffine(a.astype(np.float64), m, (w, h), flags=cv2.INTER_NEAREST,
@@ -185,6 +195,57 @@ def misregistered(prior: Any, seed: int, shift: float = MISREGISTER_SHIFT,
     return PriorGrid(p_occ=warp(prior.p_occ, 0.5), spec=prior.spec,
                      walls=warp(prior.walls, 0.0) > 0.5, inside=warp(prior.inside, 0.0) > 0.5,
                      unknown=warp(prior.unknown, 1.0) > 0.5)
+
+
+def odometry_sensor_poses(run: Any) -> list[tuple[float, float, float]]:
+    """The sensor's map-frame pose at each scan as the filter sees it: the recorded odometry
+    moved so that the first scan's robot pose is the true start pose."""
+    def compose(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
+        c, s = np.cos(a[2]), np.sin(a[2])
+        return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
+
+    def inverse(a: tuple[float, ...]) -> tuple[float, float, float]:
+        c, s = np.cos(a[2]), np.sin(a[2])
+        return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])
+
+    if run.truth is None:
+        raise ConfigError('the run has no true start pose (/ground_truth)')
+    start, first = tuple(run.truth[0]), tuple(run.odom[0])
+    back = compose(start, inverse(first))
+    return [compose(compose(back, tuple(o)), run.sensor_pose) for o in run.odom]
+
+
+def registered(exact: Any, run: Any, seed: int) -> tuple[Any, dict[str, Any]]:
+    """The misregistered prior (``misregistered(exact, seed)``) registered to the run's first
+    scans at their odometry poses (core/registration.py, default settings), and how far the
+    result is from the exact placement. A registration that is refused leaves the prior as
+    placed by hand (what a user would keep), and says why."""
+    from prior_slam.core.registration import (apply_correction, correction_matrix,
+                                              grid_centre, register_prior)
+    from prior_slam.errors import PriorSlamError
+
+    mis = misregistered(exact, seed)
+    spec = exact.spec
+    m_mis = correction_matrix(*misregistration(seed), grid_centre(spec))
+    rows, cols = np.nonzero(exact.walls)
+    xy = np.column_stack(spec.cell_to_world(rows, cols))
+
+    def off(m: np.ndarray) -> dict[str, float]:
+        moved = xy @ m[:2, :2].T + m[:2, 2]
+        d = np.hypot(*(moved - xy).T)
+        return {'wall_shift_mean': float(d.mean()), 'wall_shift_max': float(d.max()),
+                'yaw_deg': float(np.degrees(np.arctan2(m[1, 0], m[0, 0])))}
+
+    info: dict[str, Any] = {'misregistration': off(m_mis)}
+    try:
+        reg = register_prior(mis, run.scans, odometry_sensor_poses(run))
+    except PriorSlamError as err:
+        info['refused'] = str(err)
+        info['residual'] = info['misregistration']
+        return mis, info
+    info['correction'] = reg.as_dict()
+    info['residual'] = off(reg.matrix() @ m_mis)
+    return apply_correction(mis, reg), info
 
 
 def observed_box(run: Any, spec: GridSpec, margin: float = 0.5

@@ -9,7 +9,9 @@ The simulated building is built from its drawing, so the informative prior place
 the truth (F2 1.0 before the first scan): its gain only measures how little the scans spoil it.
 The thesis's prior came from a drawing of a real building, placed by hand. So each run is also
 mapped from the ``misregistered`` prior (common.misregistered: the drawing 0.1 m and 1.5 deg
-off), the honest comparison. F2 is scored on the cells the tour explored (common.observed_box),
+off), and from the ``registered`` prior: the misregistered one registered to the run's first
+scans at their odometry poses (common.registered, core/registration.py), what a user gets who
+places the drawing by eye and lets the robot's first scans correct it: the honest comparison. F2 is scored on the cells the tour explored (common.observed_box),
 which is the whole building on a full tour. Each job also counts how many scans observe each
 true wall cell (the thesis's 1 reading per pose: each cell seen once or twice).
 """
@@ -24,8 +26,8 @@ import numpy as np
 from prior_slam.experiments import common
 from prior_slam.experiments.runner import Job, print_progress, run_jobs
 
-VERSION = '2'
-CODE = {'map_job': common.MAPPING_CODE + ('experiments/informative.py',)}
+VERSION = '3'
+CODE = {'map_job': common.REGISTRATION_CODE + ('experiments/informative.py',)}
 NAME = 'informative'
 READINGS = [3, 1]
 RESOLUTIONS = [0.05, 0.1]
@@ -37,8 +39,10 @@ def map_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     run = read_run(config['bag'])
     out: dict[str, Any] = {}
     exact = common.prior_grid(config['plan'], config['resolution'], mode='informative')
+    registered, registration = common.registered(exact, run, int(config['seed']))
     priors = {'informative': exact,
               'misregistered': common.misregistered(exact, int(config['seed'])),
+              'registered': registered,
               'uninformative': common.prior_grid(config['plan'], config['resolution'],
                                                  mode='uninformative')}
     truth = common.truth_on(exact.spec, config['truth'])
@@ -48,6 +52,7 @@ def map_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
         out[mode] = {'series': series, 'final': series[-1],
                      'mean': float(np.mean(series[1:])) if len(series) > 1 else series[0]}
     out['scans'] = len(run.scans)
+    out['registration'] = registration
     out['box'] = list(box)
     out['wall_observations'] = wall_observations(run, exact.spec, truth, box)
     return out
@@ -96,7 +101,7 @@ def run(opts: common.Options) -> dict[str, Any]:
             continue
         c = r.job.config
         inf, uni = r.result['informative'], r.result['uninformative']
-        mis = r.result['misregistered']
+        mis, reg = r.result['misregistered'], r.result['registered']
         rows.append({'building': c['building'], 'readings': c['readings'],
                      'resolution': c['resolution'], 'seed': c['seed'],
                      'scans': r.result['scans'],
@@ -107,7 +112,12 @@ def run(opts: common.Options) -> dict[str, Any]:
                      'final_misregistered': mis['final'], 'mean_misregistered': mis['mean'],
                      'gain_final_misregistered': common.gain(mis['final'], uni['final']),
                      'gain_mean_misregistered': common.gain(mis['mean'], uni['mean']),
+                     'final_registered': reg['final'], 'mean_registered': reg['mean'],
+                     'gain_final_registered': common.gain(reg['final'], uni['final']),
+                     'gain_mean_registered': common.gain(reg['mean'], uni['mean']),
+                     'registration': r.result['registration'],
                      'wall_observations': r.result['wall_observations'],
+                     'series_registered': reg['series'],
                      'series_misregistered': mis['series'],
                      'series_informative': inf['series'],
                      'series_uninformative': uni['series']})

@@ -2,7 +2,8 @@
 
 For each inverse sensor model (accurate 0.9/0.1, weak 0.8/0.2), every pair of a 0.05 grid over
 the unit square is scored by known-pose mapping on every scenario (building x readings per
-pose x the drawing placed exactly or misregistered, see common.misregistered; averaged over
+pose x the drawing placed exactly, misregistered (common.misregistered) or misregistered and
+then registered to the run's first scans (common.registered); averaged over
 seeds) by final and time-averaged F2, on the cells the tour explored; the non-dominated pairs
 are the Pareto shortlist, and the reported optimum is the shortlisted pair with the highest
 mean of all objectives (when several pairs tie for it, the centroid of the tied region, reported with
@@ -20,9 +21,10 @@ from prior_slam.experiments import common
 from prior_slam.experiments.runner import Job, print_progress, run_jobs
 from prior_slam.experiments.sweep import pareto_front, precompute, sweep
 
-VERSION = '2'
-CODE = {'sweep_job': common.MAPPING_CODE + ('experiments/sweep.py', 'experiments/optimise.py')}
-PLACEMENTS = ('exact', 'misregistered')
+VERSION = '3'
+CODE = {'sweep_job': common.REGISTRATION_CODE + ('experiments/sweep.py',
+                                                 'experiments/optimise.py')}
+PLACEMENTS = ('exact', 'misregistered', 'registered')
 NAME = 'optimise'
 SENSOR_MODELS = ('accurate', 'weak')
 PAPER_OPTIMUM = {'accurate': (0.2, 1.0), 'weak': (0.4, 0.75)}
@@ -43,9 +45,11 @@ def sweep_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     scored = np.zeros(exact.spec.shape, dtype=bool)
     scored[b0:b1, a0:a1] = True
     out: dict[str, Any] = {'scans': len(run.scans), 'precompute_s': t1 - t0, 'sweep_s': 0.0}
+    registered, out['registration'] = common.registered(exact, run, int(config['seed']))
+    placed = {'exact': exact, 'misregistered': common.misregistered(exact, int(config['seed'])),
+              'registered': registered}
     for placement in PLACEMENTS:
-        prior = exact if placement == 'exact' else common.misregistered(exact,
-                                                                         int(config['seed']))
+        prior = placed[placement]
         cls = np.zeros(prior.spec.shape, dtype=np.int8)
         cls[prior.inside] = 2
         cls[prior.walls] = 1
@@ -124,7 +128,8 @@ def run(opts: common.Options) -> dict[str, Any]:
         adm['distance_to_paper'] = float(np.hypot(adm['best'][0] - pw, adm['best'][1] - ps))
         sl['admissible'] = {k: adm[k] for k in ('best', 'best_score', 'tied_region', 'front',
                                                  'distance_to_paper')}
-        # the same per placement (exact drawing / misregistered), to show what decides p_wall
+        # the same per placement (exact / misregistered / registered), to show what decides
+        # p_wall
         sl['by_placement'] = {}
         for placement in PLACEMENTS:
             sel = [i for i, k in enumerate(keys) if k[2] == placement]
@@ -140,7 +145,12 @@ def run(opts: common.Options) -> dict[str, Any]:
         sl['precompute_s'] = float(np.mean([x['precompute_s'] for v in scen.values()
                                             for x in v]))
         models[model] = sl
+    registrations = [{'building': r.job.config['building'], 'readings': r.job.config['readings'],
+                      'seed': r.job.config['seed'], **r.result['registration']}
+                     for r in report.results
+                     if r.ok and r.job.config['sensor_model'] == SENSOR_MODELS[0]]
     doc = {'experiment': NAME, 'seeds': opts.seeds, 'grid': GRID.tolist(), 'models': models,
+           'registrations': registrations,
            'failed': [f.summary() for f in sim_report.failed + report.failed],
            'wall_s': time.perf_counter() - t0}
     common.save_results(opts, NAME, doc)

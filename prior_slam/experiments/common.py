@@ -215,11 +215,14 @@ def odometry_sensor_poses(run: Any) -> list[tuple[float, float, float]]:
     return [compose(compose(back, tuple(o)), run.sensor_pose) for o in run.odom]
 
 
-def registered(exact: Any, run: Any, seed: int) -> tuple[Any, dict[str, Any]]:
+def registered(exact: Any, run: Any, seed: int, box: tuple[int, int, int, int] | None = None
+               ) -> tuple[Any, dict[str, Any]]:
     """The misregistered prior (``misregistered(exact, seed)``) registered to the run's first
     scans at their odometry poses (core/registration.py, default settings), and how far the
-    result is from the exact placement. A registration that is refused leaves the prior as
-    placed by hand (what a user would keep), and says why."""
+    result is from the exact placement: the mean and largest displacement of the drawing's
+    wall cells (all of them, and those in ``box``, the explored region (r0, r1, c0, c1)) and
+    the rotation left. A registration that is refused leaves the prior as placed by hand
+    (what a user would keep), and says why."""
     from prior_slam.core.registration import (apply_correction, correction_matrix,
                                               grid_centre, register_prior)
     from prior_slam.errors import PriorSlamError
@@ -229,11 +232,16 @@ def registered(exact: Any, run: Any, seed: int) -> tuple[Any, dict[str, Any]]:
     m_mis = correction_matrix(*misregistration(seed), grid_centre(spec))
     rows, cols = np.nonzero(exact.walls)
     xy = np.column_stack(spec.cell_to_world(rows, cols))
+    r0, r1, c0, c1 = box if box is not None else (0, spec.height, 0, spec.width)
+    in_box = (rows >= r0) & (rows < r1) & (cols >= c0) & (cols < c1)
 
     def off(m: np.ndarray) -> dict[str, float]:
         moved = xy @ m[:2, :2].T + m[:2, 2]
         d = np.hypot(*(moved - xy).T)
+        db = d[in_box] if in_box.any() else d
         return {'wall_shift_mean': float(d.mean()), 'wall_shift_max': float(d.max()),
+                'explored_wall_shift_mean': float(db.mean()),
+                'explored_wall_shift_max': float(db.max()),
                 'yaw_deg': float(np.degrees(np.arctan2(m[1, 0], m[0, 0])))}
 
     info: dict[str, Any] = {'misregistration': off(m_mis)}

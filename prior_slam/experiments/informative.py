@@ -39,14 +39,14 @@ def map_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     run = read_run(config['bag'])
     out: dict[str, Any] = {}
     exact = common.prior_grid(config['plan'], config['resolution'], mode='informative')
-    registered, registration = common.registered(exact, run, int(config['seed']))
+    box = common.observed_box(run, exact.spec)
+    registered, registration = common.registered(exact, run, int(config['seed']), box)
     priors = {'informative': exact,
               'misregistered': common.misregistered(exact, int(config['seed'])),
               'registered': registered,
               'uninformative': common.prior_grid(config['plan'], config['resolution'],
                                                  mode='uninformative')}
     truth = common.truth_on(exact.spec, config['truth'])
-    box = common.observed_box(run, exact.spec)
     for mode, prior in priors.items():
         series = common.known_pose_f2(run, prior, truth, config['sensor_model'], box)
         out[mode] = {'series': series, 'final': series[-1],

@@ -45,7 +45,8 @@ def sweep_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     scored = np.zeros(exact.spec.shape, dtype=bool)
     scored[b0:b1, a0:a1] = True
     out: dict[str, Any] = {'scans': len(run.scans), 'precompute_s': t1 - t0, 'sweep_s': 0.0}
-    registered, out['registration'] = common.registered(exact, run, int(config['seed']))
+    registered, out['registration'] = common.registered(exact, run, int(config['seed']),
+                                                        (b0, b1, a0, a1))
     placed = {'exact': exact, 'misregistered': common.misregistered(exact, int(config['seed'])),
               'registered': registered}
     for placement in PLACEMENTS:

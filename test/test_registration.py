@@ -226,3 +226,20 @@ def test_cli_missing_bag_is_one_line_and_exit_2(misplaced_prior: Path, tmp_path:
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and 'no_such_bag' in err[0]
     assert not out.exists()
+
+
+def test_walls_seen_only_far_along_drifting_odometry_are_refused() -> None:
+    # the first scan (the anchor) sees nothing; the walls are seen only after 5 m of odometry
+    poses = [(1.5 + 0.5 * k, 3.5, 0.0) for k in range(11)]
+    scans = scans_of_moved_building((0.05, 0.0, 0.0), poses, beams=180, fov=math.radians(57))
+    blind = scans[0]
+    scans[0] = Scan(ranges=np.full(blind.ranges.size, np.inf), angle_min=blind.angle_min,
+                    angle_increment=blind.angle_increment, range_min=blind.range_min,
+                    range_max=blind.range_max)
+    cfg = RegistrationConfig(scans=11, odometry_alphas=(0.02, 0.005, 0.02, 0.005))
+    with pytest.raises(RegistrationError, match=r'standard deviation 0\.[0-9]+ m'):
+        register_prior(drawing_prior(), scans, poses, cfg)
+    # held at their odometry poses (exact here) the same scans register
+    held = register_prior(drawing_prior(), scans, poses,
+                          RegistrationConfig(scans=11, refine_poses=False))
+    assert abs(held.dx - 0.05) < 0.01

@@ -16,7 +16,7 @@ robust scale wide (a basin of tens of centimetres), then sharper; several starts
 translation offsets) run, and the one with the lowest fine cost wins, so a drawing 0.3 m and
 5 deg off is found. Odometry drifts within a few scans by as much as a drawing is off, so the
 scans' poses are then refined jointly with the correction (``refine_poses``): each pose may
-leave its odometry within the odometry's uncertainty (the motion model's alphas, per increment
+leave its odometry within the odometry's uncertainty (``odometry_alphas``, per increment
 between scans), the first scan's pose being the anchor that ties the map frame to the start
 pose. The result is refused (RegistrationError, naming the value) when there are too few end
 points, too few of them end on a wall after registration, the walls seen do not fix every
@@ -70,7 +70,10 @@ class RegistrationConfig:
     # The scans' own poses are refined with the correction (each scan's pose may move from
     # its odometry within the odometry's uncertainty; the first scan's pose is the anchor).
     refine_poses: bool = True
-    odometry_alphas: tuple[float, float, float, float] = (0.02, 0.0025, 0.01, 0.0025)
+    # odometry noise per increment between scans, in the variance form of core/motion.py:
+    # typical wheel odometry, sd 4.5% of a turn (+1.3 deg per metre) and 4.5% of a distance
+    # (+2.2 cm per radian)
+    odometry_alphas: tuple[float, float, float, float] = (0.002, 0.0005, 0.002, 0.0005)
     point_sigma: float = 0.05         # m: a scan end point's distance noise
     effective_points: int = 60        # a scan's end points weigh as this many independent ones
     max_sd_shift: float = 0.1         # m: a less certain correction is refused

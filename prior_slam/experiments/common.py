@@ -223,8 +223,8 @@ def registered(exact: Any, run: Any, seed: int, box: tuple[int, int, int, int] |
     wall cells (all of them, and those in ``box``, the explored region (r0, r1, c0, c1)) and
     the rotation left. A registration that is refused leaves the prior as placed by hand
     (what a user would keep), and says why."""
-    from prior_slam.core.registration import (apply_correction, correction_matrix,
-                                              grid_centre, register_prior)
+    from prior_slam.core.registration import (RegistrationConfig, apply_correction,
+                                              correction_matrix, grid_centre, register_prior)
     from prior_slam.errors import PriorSlamError
 
     mis = misregistered(exact, seed)
@@ -253,6 +253,13 @@ def registered(exact: Any, run: Any, seed: int, box: tuple[int, int, int, int] |
         return mis, info
     info['correction'] = reg.as_dict()
     info['residual'] = off(reg.matrix() @ m_mis)
+    # the same fit from the true poses, held: what it leaves when the poses are exact
+    try:
+        exact_poses = [tuple(p) for p in run.sensor_poses()]
+        held = register_prior(mis, run.scans, exact_poses, RegistrationConfig(refine_poses=False))
+        info['residual_true_poses'] = off(held.matrix() @ m_mis)
+    except PriorSlamError as err:
+        info['refused_true_poses'] = str(err)
     return apply_correction(mis, reg), info
 
 

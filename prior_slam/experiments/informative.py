@@ -11,8 +11,9 @@ The thesis's prior came from a drawing of a real building, placed by hand. So ea
 mapped from the ``misregistered`` prior (common.misregistered: the drawing 0.1 m and 1.5 deg
 off), and from the ``registered`` prior: the misregistered one registered to the run's first
 scans at their odometry poses (common.registered, core/registration.py), what a user gets who
-places the drawing by eye and lets the robot's first scans correct it: the honest comparison. F2 is scored on the cells the tour explored (common.observed_box),
-which is the whole building on a full tour. Each job also counts how many scans observe each
+places the drawing by eye and lets the robot's first scans correct it: the honest comparison.
+F2 is scored on the cells the tour explored (common.observed_box), which is the whole
+building on a full tour. Each job also counts how many scans observe each
 true wall cell (the thesis's 1 reading per pose: each cell seen once or twice).
 """
 from __future__ import annotations

@@ -228,7 +228,7 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
         # per row: the update it follows (index into the filter's lineage) and its odometry
         anchors: list[tuple[int, tuple[float, float, float]]] = []
         skipped: dict[str, int] = {}
-        snap_dir = out / 'snapshots'
+        snapshots = _Snapshots(out / 'snapshots')
         bar = None
         if progress:
             from tqdm import tqdm
@@ -272,14 +272,15 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
             rows.append((stamp * 1e-9, *slam.pose))
             anchors.append(slam.anchor(pose))
             if updated and snapshot_every > 0 and slam.stats['updates'] % snapshot_every == 0:
-                _write_snapshot(snap_dir, slam, stamp)
+                snapshots.write(slam, stamp)
         if bar is not None:
             bar.close()
     if slam is None or not rows:
+        snapshots.close()
         msg = f'bag {str(bag)!r}: no scan could be processed (skipped: {skipped or "none"})'
         raise BagError(msg)
     out.mkdir(parents=True, exist_ok=True)
-    _write_snapshot(snap_dir, slam, int(round(rows[-1][0] * 1e9)))
+    snapshots.write(slam, int(round(rows[-1][0] * 1e9)))
     traj = np.asarray(rows, dtype=np.float64)
     if config.map_mode == 'per_particle':
         traj = slam.lineage_trajectory(traj, anchors)
@@ -312,30 +313,59 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
             metrics['ate'] = ate.as_dict()
         except PriorSlamError as err:
             metrics['ate_error'] = str(err)
+    snapshots.close()
     metrics['run_seconds'] = round(time.perf_counter() - t_start, 3)
     write_text_atomic(out / 'metrics.json', json.dumps(metrics, indent=2) + '\n')
     return SlamResult(out, metrics, traj)
 
 
-def _write_snapshot(snap_dir: Path, slam: FastSlam, stamp_ns: int) -> None:
-    m = slam.map
-    update = int(slam.stats['updates'])
-    path = snap_dir / f'map_{update:05d}.npz'
-    snap_dir.mkdir(parents=True, exist_ok=True)
-    # crop to the cells that carry information (observed or with a prior): snapshots stay
-    # small when long no-return beams have grown the grid far beyond the building
-    known = (m.counts > 0) | (m.l0 != 0.0)
-    rows, cols = np.flatnonzero(known.any(axis=1)), np.flatnonzero(known.any(axis=0))
-    r0, r1 = (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, 1)
-    c0, c1 = (int(cols[0]), int(cols[-1]) + 1) if cols.size else (0, 1)
-    res = m.spec.resolution
+class _Snapshots:
+    """Writes map snapshots on a worker thread, so compressing and syncing them (most of a
+    snapshot's cost, and both release the GIL) overlaps the filter instead of delaying it.
+
+    The map block is copied on the caller's thread; :meth:`close` waits for every write and
+    raises the first error, so a failed snapshot still fails the run.
+    """
+
+    def __init__(self, snap_dir: Path) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.snap_dir = snap_dir
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='snapshots')
+        self._pending: list[Any] = []
+
+    def write(self, slam: FastSlam, stamp_ns: int) -> None:
+        m = slam.map
+        update = int(slam.stats['updates'])
+        # crop to the cells that carry information (observed or with a prior): snapshots
+        # stay small when long no-return beams have grown the grid far beyond the building
+        known = (m.counts > 0) | (m.l0 != 0.0)
+        rows, cols = np.flatnonzero(known.any(axis=1)), np.flatnonzero(known.any(axis=0))
+        r0, r1 = (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, 1)
+        c0, c1 = (int(cols[0]), int(cols[-1]) + 1) if cols.size else (0, 1)
+        res = m.spec.resolution
+        block = np.array(m.logodds[r0:r1, c0:c1], dtype=np.float32)
+        fields = {'resolution': res, 'origin_x': m.spec.origin_x + c0 * res,
+                  'origin_y': m.spec.origin_y + r0 * res, 'stamp_ns': np.int64(stamp_ns),
+                  'update': np.int64(update)}
+        self._pending = [f for f in self._pending if not f.done() or f.exception()]
+        self._pending.append(self._pool.submit(_save_snapshot,
+                                               self.snap_dir / f'map_{update:05d}.npz',
+                                               block, fields))
+
+    def close(self) -> None:
+        """Wait for every write; re-raise the first that failed."""
+        self._pool.shutdown(wait=True)
+        for f in self._pending:
+            f.result()
+
+
+def _save_snapshot(path: Path, logodds: np.ndarray, fields: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
     # float16 holds P(occupied) to 5e-4 (0.5 exactly): a quarter of float64's bytes to compress
-    p = expit_block(m.logodds[r0:r1, c0:c1]).astype(np.float16)
+    p = expit_block(logodds).astype(np.float16)
     with atomic_path(path) as tmp, open(tmp, 'wb') as handle:
-        np.savez_compressed(handle, p_occ=p, resolution=res,
-                            origin_x=m.spec.origin_x + c0 * res,
-                            origin_y=m.spec.origin_y + r0 * res, stamp_ns=np.int64(stamp_ns),
-                            update=np.int64(update))
+        np.savez_compressed(handle, p_occ=p, **fields)
 
 
 def expit_block(logodds: np.ndarray) -> np.ndarray:

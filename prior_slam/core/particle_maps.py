@@ -53,9 +53,13 @@ class _Pool:
         self.refs[ids] = 1
         return ids
 
-    def recount(self, tables: np.ndarray) -> None:
-        """Reference counts from the tables; ids no table holds any more are freed."""
-        refs = np.bincount(tables[tables >= 0].ravel(), minlength=len(self.refs))
+    def recount(self, tables: np.ndarray, held: np.ndarray | None = None) -> None:
+        """Reference counts from the tables (and one for each of ``held``); ids nothing
+        holds any more are freed."""
+        ids = tables[tables >= 0].ravel()
+        if held is not None and held.size:
+            ids = np.concatenate([ids, held.ravel()])
+        refs = np.bincount(ids, minlength=len(self.refs))
         freed = np.flatnonzero((refs == 0) & (self.refs > 0))
         self._free.extend(int(i) for i in freed)
         self.refs = refs.astype(np.int64)
@@ -324,13 +328,16 @@ class PatchedField:
         grids.threshold = self.threshold     # the occupancy its patches keep
         self.patch = grids.patch
         self.spec = grids.spec
-        self.margin = int(math.ceil(self.max_dist / grids.spec.resolution)) + 1
+        # a centre cell's capped distance only depends on cells within the cap, so a block
+        # needs a margin of the cap in cells (the tolerance keeps 0.5 / 0.05 at 10)
+        self.margin = max(1, int(math.ceil(self.max_dist / grids.spec.resolution - 1e-9)))
         if self.margin > self.patch:
             msg = (f'likelihood_max_dist {max_dist} m spans {self.margin} cells, more than the '
                    f'patch size {self.patch}: raise patch_size')
             raise ConfigError(msg)
         self.tables = np.full(grids.tables.shape, -1, dtype=np.int64)
         self._pool = _Pool(self.patch)
+        self._base_ids = np.zeros((0, 0), dtype=np.int64)
         self._base_from_prior()
         self.recomputed = 0                  # field patches refreshed so far
         self.distinct = 0                    # of them, distinct blocks transformed
@@ -338,6 +345,15 @@ class PatchedField:
     def _base_from_prior(self) -> None:
         self.base = distance_transform(self.grids.l0 > 0.0, self.spec.resolution,
                                        self.max_dist)
+        # The base is also kept as patches in the pool (held for good, not counted as
+        # stored), so a lookup reads every particle's field, written or not, from one array.
+        if self._base_ids.size:
+            self._pool.release(self._base_ids.ravel())
+        p = self.patch
+        ph, pw = self.base.shape[0] // p, self.base.shape[1] // p
+        ids = self._pool.alloc(ph * pw)
+        self._pool.data[ids] = _blocks(self.base, p).reshape(-1, p, p)
+        self._base_ids = ids.reshape(ph, pw)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -357,10 +373,10 @@ class PatchedField:
 
     def resample(self, indexes: np.ndarray) -> None:
         self.tables = self.tables[np.asarray(indexes)]
-        self._pool.recount(self.tables)
+        self._pool.recount(self.tables, self._base_ids)
 
     def stored_patches(self) -> int:
-        return self._pool.live()
+        return self._pool.live() - self._base_ids.size
 
     def patch_bytes(self) -> int:
         """Bytes held by stored field patches and the tables."""
@@ -422,10 +438,34 @@ class PatchedField:
         if layers is None:
             raise ConfigError('a per-particle field is read with one layer per point row')
         lay = np.asarray(layers, dtype=np.int64)[:, None]
-        r1, c1 = r0 + 1, c0 + 1
-        g = self.tables, self._pool, self.base
-        return (_gather(*g, lay, r0, c0), _gather(*g, lay, r0, c1),
-                _gather(*g, lay, r1, c0), _gather(*g, lay, r1, c1))
+        p = self.patch
+        pp = p * p
+        data = self._pool.data.reshape(-1)
+        pr, rr = np.divmod(r0, p)
+        pc, cc = np.divmod(c0, p)
+        pid = self.tables[lay, pr, pc]
+        pid = np.where(pid >= 0, pid, self._base_ids[pr, pc])
+        at = pid * pp + rr * p + cc
+        # a 2 x 2 block inside one patch (all but its last row and column) is read there;
+        # only blocks straddling patches look up their other corners' patches
+        edge = (rr == p - 1) | (cc == p - 1)
+        a01, a10, a11 = at + 1, at + p, at + (p + 1)
+        if edge.any():
+            lay_e = np.broadcast_to(lay, r0.shape)[edge]
+            r, c = r0[edge], c0[edge]
+            a01[edge] = self._flat_index(lay_e, r, c + 1)
+            a10[edge] = self._flat_index(lay_e, r + 1, c)
+            a11[edge] = self._flat_index(lay_e, r + 1, c + 1)
+        return data[at], data[a01], data[a10], data[a11]
+
+    def _flat_index(self, lay: np.ndarray, r: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """Index into the flat pool of cell (r, c) of particles ``lay`` (base if unwritten)."""
+        p = self.patch
+        pr, rr = np.divmod(r, p)
+        pc, cc = np.divmod(c, p)
+        pid = self.tables[lay, pr, pc]
+        pid = np.where(pid >= 0, pid, self._base_ids[pr, pc])
+        return pid * (p * p) + rr * p + cc
 
     def dense(self, j: int) -> np.ndarray:
         """Particle ``j``'s whole field (float32)."""

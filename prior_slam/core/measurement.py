@@ -25,7 +25,8 @@ def distance_transform(occupied: np.ndarray, resolution: float, max_dist: float)
 
 def cell_distances(occupied: np.ndarray) -> np.ndarray:
     """OpenCV's float32 distance, in cells, to the nearest True cell (see distance_transform)."""
-    src = np.where(occupied, 0, 255).astype(np.uint8)
+    # OpenCV measures to the zero pixels: the free cells as 1s, a byte view of the negation
+    src = np.logical_not(occupied).view(np.uint8)
     return cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
 

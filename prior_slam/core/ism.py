@@ -143,6 +143,13 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
         y = (y0 - oy) + s * px + c * py
         return (np.floor(y * inv).astype(np.int64), np.floor(x * inv).astype(np.int64))
 
+    # per-cell log-odds for a cell only free samples reach (n_hit 0) and, by counts, for the
+    # cells that hold a hit; the same expression as the mixed case so the two agree exactly
+    def logodds(frac: np.ndarray) -> np.ndarray:
+        p_occ = 1.0 - (p_hit + (p_free - p_hit) * frac)
+        return np.log(p_occ / (1.0 - p_occ))
+
+    free_only = float(logodds(np.ones(1))[0])
     out = []
     for lo in range(0, len(poses), _POSES_PER_PASS):
         chunk = poses[lo:lo + _POSES_PER_PASS]
@@ -161,20 +168,21 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
         keep = ~in_end
         flay = np.broadcast_to(np.arange(n)[:, None], frow.shape)[keep]
         frow, fcol = frow[keep], fcol[keep]
-        hrow = np.repeat(erow[:, hb], SAMPLES_PER_CELL, axis=1)
-        hcol = np.repeat(ecol[:, hb], SAMPLES_PER_CELL, axis=1)
+        hrow, hcol = erow[:, hb], ecol[:, hb]       # each end cell holds SAMPLES_PER_CELL
+        hlay = np.repeat(np.arange(n), hrow.shape[1])
+        hrow, hcol = hrow.ravel(), hcol.ravel()
+        hweight = None
         if exact:
             bx0 = (ca[bb] * db).astype(np.float32)
             by0 = (sa[bb] * db).astype(np.float32)
             brow, bcol = cells_of(x0, y0, c, s, bx0[None, :], by0[None, :])
             beyond = (brow != erow[:, bb]) | (bcol != ecol[:, bb])
             blay = np.broadcast_to(np.arange(n)[:, None], brow.shape)[beyond]
-            hlay = np.concatenate([np.repeat(np.arange(n), hrow.shape[1]), blay])
-            hrow = np.concatenate([hrow.ravel(), brow[beyond]])
-            hcol = np.concatenate([hcol.ravel(), bcol[beyond]])
-        else:
-            hlay = np.repeat(np.arange(n), hrow.shape[1])
-            hrow, hcol = hrow.ravel(), hcol.ravel()
+            hweight = np.concatenate([np.full(hrow.size, SAMPLES_PER_CELL, dtype=np.int64),
+                                      np.ones(int(beyond.sum()), dtype=np.int64)])
+            hlay = np.concatenate([hlay, blay])
+            hrow = np.concatenate([hrow, brow[beyond]])
+            hcol = np.concatenate([hcol, bcol[beyond]])
         if frow.size + hrow.size == 0:
             continue
         rr = [v for v in (frow, hrow) if v.size]
@@ -185,16 +193,26 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
         size = int((r1 - r0 + 1) * w)
         flat_f = flay * size + (frow - r0) * w + (fcol - c0)
         flat_h = hlay * size + (hrow - r0) * w + (hcol - c0)
-        nf = np.bincount(flat_f, minlength=n * size)
-        nh = np.bincount(flat_h, minlength=n * size)
-        obs = np.flatnonzero(nf + nh)
-        f, h_ = nf[obs].astype(np.float64), nh[obs].astype(np.float64)
-        frac = f / (f + h_)
-        p_empty = p_hit + (p_free - p_hit) * frac
-        p_occ = 1.0 - p_empty
+        # Mark the cells (1 = reached by free samples only, 2 = holds a hit): one byte per
+        # cell of the box, then only the few hit cells need their samples counted.
+        mark = np.zeros(n * size, dtype=np.uint8)
+        mark[flat_f] = 1
+        mark[flat_h] = 2
+        obs = np.flatnonzero(mark)
+        delta = np.full(obs.size, free_only)
+        if flat_h.size:
+            hits = np.flatnonzero(mark[obs] == 2)
+            hcells = obs[hits]
+            nh = np.bincount(np.searchsorted(hcells, flat_h), weights=hweight,
+                             minlength=hcells.size)
+            if hweight is None:
+                nh = nh * SAMPLES_PER_CELL
+            shared = flat_f[mark[flat_f] == 2]
+            nf = np.bincount(np.searchsorted(hcells, shared), minlength=hcells.size)
+            f, h_ = nf.astype(np.float64), nh.astype(np.float64)
+            delta[hits] = logodds(f / (f + h_))
         cell = obs % size
-        out.append((obs // size + lo, cell // w + r0, cell % w + c0,
-                    np.log(p_occ / (1.0 - p_occ))))
+        out.append((obs // size + lo, cell // w + r0, cell % w + c0, delta))
     if not out:
         return empty
     return tuple(np.concatenate(parts) for parts in zip(*out))  # type: ignore[return-value]

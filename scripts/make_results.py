@@ -2,6 +2,7 @@
 """Generate docs/RESULTS.md and its figures (docs/images/results_*.png) from the cached runs.
 
     .venv/bin/python scripts/make_results.py [--out out/experiments] [--real out/real_logs.txt]
+        [--jobs N]
 
 Reads OUT/<experiment>/results.json (written by `prior-slam experiments`) and, when present,
 the printed output of benchmarks/real_logs.py (out/real_logs.txt). Nothing is run here:
@@ -29,6 +30,14 @@ REAL_COMMAND = ('.venv/bin/python benchmarks/real_logs.py --images docs/images '
                 '| tee out/real_logs.txt')
 
 
+JOBS = 2    # --jobs of the runs the page reports (make_results --jobs)
+
+
+def set_jobs(n: int) -> None:
+    global JOBS  # noqa: PLW0603
+    JOBS = int(n)
+
+
 def commands(out: Path) -> list[str]:
     """The commands that made the results found in ``out`` (seeds and buildings as run)."""
     lines = []
@@ -39,7 +48,7 @@ def commands(out: Path) -> list[str]:
         blds = sorted({r['building'] for r in doc.get('rows', [])}) or sorted(
             {s.split()[0] for m in doc.get('models', {}).values() for s in m['scenarios']})
         seeds = ' '.join(str(x) for x in doc['seeds'])
-        lines.append(f'.venv/bin/prior-slam experiments {name} --seeds {seeds} --jobs 2 '
+        lines.append(f'.venv/bin/prior-slam experiments {name} --seeds {seeds} --jobs {JOBS} '
                      f'--buildings {" ".join(blds)}')
     return lines + [REAL_COMMAND, '.venv/bin/python scripts/make_results.py']
 
@@ -133,7 +142,8 @@ def wall_times(out: Path) -> str:
                         f"{len(doc.get('failed') or [])} |")
         elif name == 'simulate' and n:
             rows.append(f'| simulate (the bags, `prior-slam simulate`) | | | {n} | {t:.0f} | |')
-    return ('Wall time of each experiment, `--jobs 2` (a run\'s wall time was measured when it '
+    return (f'Wall time of each experiment, `--jobs {JOBS}` (a run\'s wall time was measured '
+            'when it '
             'ran; cached runs are not re-timed, so the last invocation\'s wall time can be '
             'short):\n\n' + '\n'.join(rows))
 
@@ -175,25 +185,82 @@ def failures(doc: dict[str, Any]) -> str:
 
 # -------------------------------------------------------------------------------- sections
 
+def registration_table(rows: list[dict[str, Any]]) -> str:
+    """How far the registered drawing is from the exact placement, per building (0.05 m)."""
+    fine = [r for r in rows if r['resolution'] == 0.05 and 'registration' in r]
+    if not fine:
+        return ''
+    from prior_slam.core.registration import RegistrationConfig
+
+    text = ['How far the drawing is off (0.05 m grid): the misplacement by eye and what the '
+            f'registration to the first {RegistrationConfig().scans} scans (odometry poses) '
+            'leaves, as the mean '
+            '(largest) displacement of the drawing\'s wall cells in the explored region and '
+            'over the whole drawing, and the rotation. A refused registration keeps the '
+            'drawing as placed (its row then repeats the misplacement). Inliers: the end '
+            'points within 0.1 m of a prior wall before / after. The last column is the same '
+            'fit from the true poses, held (what the fit leaves when the poses are exact). '
+            'Mean over seeds.', '',
+            '| building | readings/pose | misplaced: explored walls (m) | misplaced: yaw (deg) '
+            '| registered: explored walls mean (max) (m) | registered: whole drawing (m) | '
+            'registered: yaw left (deg) | refused | inliers before / after | sd (m / deg) | '
+            'fit from the true poses: explored walls (m) / yaw (deg) |',
+            '|---|---|---|---|---|---|---|---|---|---|---|']
+    for (b, n), rs in group(fine, 'building', 'readings').items():
+        regs = [r['registration'] for r in rs]
+        mis = [x['misregistration'] for x in regs]
+        res = [x['residual'] for x in regs]
+        ok = [x['correction']['diagnostics'] for x in regs if 'correction' in x]
+        refused = [x['refused'] for x in regs if 'refused' in x]
+        inl = (f"{np.mean([d['inlier_fraction_before'] for d in ok]):.2f} / "
+               f"{np.mean([d['inlier_fraction_after'] for d in ok]):.2f}" if ok else 'n/a')
+        sd = (f"{np.mean([d['sd_shift'] for d in ok]):.3f} / "
+              f"{np.mean([d['sd_yaw_deg'] for d in ok]):.2f}" if ok else 'n/a')
+        tp = [x['residual_true_poses'] for x in regs if 'residual_true_poses' in x]
+        tps = (f"{np.mean([x['explored_wall_shift_mean'] for x in tp]):.3f} / "
+               f"{np.mean([abs(x['yaw_deg']) for x in tp]):.2f}" if tp else 'refused')
+        text.append(
+            f"| {b} | {n} | {np.mean([x['explored_wall_shift_mean'] for x in mis]):.3f} | "
+            f"{np.mean([abs(x['yaw_deg']) for x in mis]):.2f} | "
+            f"{np.mean([x['explored_wall_shift_mean'] for x in res]):.3f} "
+            f"({np.max([x['explored_wall_shift_max'] for x in res]):.3f}) | "
+            f"{np.mean([x['wall_shift_mean'] for x in res]):.3f} | "
+            f"{np.mean([abs(x['yaw_deg']) for x in res]):.2f} | {len(refused)} of {len(regs)} | "
+            f'{inl} | {sd} | {tps} |')
+    reasons = sorted({r['registration']['refused'] for r in fine
+                      if 'refused' in r['registration']})
+    if reasons:
+        text += ['', 'Refusals: ' + '; '.join(f'"{x}"' for x in reasons) + '.']
+    return '\n'.join(text)
+
+
 def section_informative(doc: dict[str, Any]) -> str:
     import matplotlib.pyplot as plt
 
+    from prior_slam.core.registration import RegistrationConfig
+
     rows = doc['rows']
+    first = RegistrationConfig().scans
     text = ['## 1. Informative vs uninformative prior (thesis Figs 5.14, 5.18, 5.21)', '',
             f"Known-pose mapping, accurate ISM (0.9/0.1), prior p_wall 0.2 / p_space 0.9; "
             f"seeds {doc['seeds']}; wall time {doc['wall_s']:.0f} s (last invocation; see the "
             "wall-time table). "
-            'Three priors per run: the drawing placed exactly (**exact**; in simulation the '
+            'Four priors per run: the drawing placed exactly (**exact**; in simulation the '
             'building is built from its drawing, so this prior IS the truth), the drawing '
-            'registered by eye, 0.1 m and 1.5 deg off (**misregistered**, the situation of a '
-            'real drawing and the honest comparison), and 0.5 everywhere (**uninformative**). '
+            'placed by eye, 0.1 m and 1.5 deg off (**misregistered**, the situation of a '
+            f'real drawing), that drawing registered to the run\'s first {first} scans at their '
+            'odometry poses from the true start (**registered**, `prior-slam register`\'s '
+            'core with its defaults: what a user who places the drawing by eye gets, the '
+            'honest comparison), and 0.5 everywhere (**uninformative**). '
             'F2 on the cells the tour explored (the whole building on a full tour). '
             'Cells: mean ± sd over seeds.', '',
             '| building | readings/pose | grid (m) | scans | final F2 exact | '
-            'final F2 misregistered | final F2 uninformative | gain misregistered (final) | '
-            'time-avg F2 exact | time-avg F2 misregistered | time-avg F2 uninformative | '
-            'gain misregistered (time-avg) | gain exact (final) |',
-            '|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+            'final F2 misregistered | final F2 registered | final F2 uninformative | '
+            'gain misregistered (final) | gain registered (final) | '
+            'time-avg F2 exact | time-avg F2 misregistered | time-avg F2 registered | '
+            'time-avg F2 uninformative | gain misregistered (time-avg) | '
+            'gain registered (time-avg) | gain exact (final) |',
+            '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
 
     def pct(rs: list[dict[str, Any]], key: str) -> str:
         rel = np.mean([r[key]['relative'] for r in rs]) * 100
@@ -204,12 +271,17 @@ def section_informative(doc: dict[str, Any]) -> str:
         text.append(f"| {b} | {n} | {res} | {int(np.mean([r['scans'] for r in rs]))} | "
                     f"{mean_sd([r['final_informative'] for r in rs])} | "
                     f"{mean_sd([r['final_misregistered'] for r in rs])} | "
+                    f"{mean_sd([r['final_registered'] for r in rs])} | "
                     f"{mean_sd([r['final_uninformative'] for r in rs])} | "
                     f"{pct(rs, 'gain_final_misregistered')} | "
+                    f"{pct(rs, 'gain_final_registered')} | "
                     f"{mean_sd([r['mean_informative'] for r in rs])} | "
                     f"{mean_sd([r['mean_misregistered'] for r in rs])} | "
+                    f"{mean_sd([r['mean_registered'] for r in rs])} | "
                     f"{mean_sd([r['mean_uninformative'] for r in rs])} | "
-                    f"{pct(rs, 'gain_mean_misregistered')} | {pct(rs, 'gain_final')} |")
+                    f"{pct(rs, 'gain_mean_misregistered')} | "
+                    f"{pct(rs, 'gain_mean_registered')} | {pct(rs, 'gain_final')} |")
+    text += ['', registration_table(rows)]
     # how often each true wall cell is observed (0.05 m grid)
     text += ['', 'How many scans observe each true wall cell (0.05 m grid, seed '
              f"{doc['seeds'][0]}): the thesis's \"1 reading per pose\" sees each cell once or "
@@ -236,6 +308,8 @@ def section_informative(doc: dict[str, Any]) -> str:
                         label=f'exact {n}/pose')
                 ax.plot(r['series_misregistered'], ls, color='tab:blue',
                         label=f'misregistered {n}/pose')
+                ax.plot(r['series_registered'], ls, color='tab:purple',
+                        label=f'registered {n}/pose')
                 ax.plot(r['series_uninformative'], ls, color='tab:red',
                         label=f'uninformative {n}/pose')
             ax.set_title(b)
@@ -251,17 +325,48 @@ def section_informative(doc: dict[str, Any]) -> str:
         g = np.mean([r['gain_final_misregistered']['relative'] for r in arena]) * 100
         gm = np.mean([r['gain_mean_misregistered']['relative'] for r in arena]) * 100
         ge = np.mean([r['gain_final']['relative'] for r in arena]) * 100
-        verdict = 'met' if g > 20 else 'missed'
+        gr = np.mean([r['gain_final_registered']['relative'] for r in arena]) * 100
+        grm = np.mean([r['gain_mean_registered']['relative'] for r in arena]) * 100
+        res_a = [r['registration']['residual'] for r in arena]
+        per_seed = [r['gain_final_registered']['relative'] * 100 for r in arena]
         text[-1] += (f'Target (>20% F2 gain on the arena with 1 reading per pose, 0.05 m): '
-                     f'{verdict} with the misregistered drawing, {g:+.0f}% on the final F2 and '
-                     f'{gm:+.0f}% on the time-averaged F2 (the exact drawing: {ge:+.0f}%, '
-                     'but that prior is the truth itself). ')
+                     f"{'met' if gr > 20 else 'missed'} with the registered drawing, "
+                     f'{gr:+.0f}% on the final F2 and {grm:+.0f}% on the time-averaged F2 '
+                     f"({', '.join(f'{x:+.0f}%' for x in per_seed)} "
+                     f'per seed; the registration leaves the explored walls '
+                     f"{np.mean([x['explored_wall_shift_mean'] for x in res_a]):.3f} m and "
+                     f"{np.mean([abs(x['yaw_deg']) for x in res_a]):.2f} deg off on average, "
+                     f'against 0.1 m and 1.5 deg placed by eye). '
+                     f"The drawing placed by eye: {'met' if g > 20 else 'missed'}, {g:+.0f}% "
+                     f'final and {gm:+.0f}% time-averaged; the exact drawing {ge:+.0f}%, but '
+                     'that prior is the truth itself. ')
+        true_a = [r['registration']['residual_true_poses'] for r in arena
+                  if 'residual_true_poses' in r['registration']]
+        if true_a:
+            text[-1] += ('The same fit from the true poses, held, leaves '
+                         f"{np.mean([x['explored_wall_shift_mean'] for x in true_a]):.3f} m and "
+                         f"{np.mean([abs(x['yaw_deg']) for x in true_a]):.2f} deg: the rest is "
+                         'what the first scans\' odometry (it drifts by degrees while the '
+                         'robot turns on the spot) and the anchoring on the first scan cost. ')
+        if gr <= 20:
+            text[-1] += ('Why the registered drawing falls short of 20%: a prior wall that '
+                         'is off by part of a 0.05 m cell along some walls still costs F2, '
+                         'as for the misregistered drawing (the prior says space on true wall '
+                         'cells it missed, which one accurate hit only brings back to 0.5, and '
+                         'its own wall cells behind a seen face are never observed and stay '
+                         'false positives), while the exact drawing gains '
+                         f'{ge:+.0f}% because it is the truth. ')
     fine = [r for r in rows if r['resolution'] == 0.05]
     wins = sum(r['final_misregistered'] > r['final_uninformative'] for r in fine)
     wins_m = sum(r['mean_misregistered'] > r['mean_uninformative'] for r in fine)
+    wins_r = sum(r['final_registered'] > r['final_uninformative'] for r in fine)
+    better = sum(r['final_registered'] > r['final_misregistered'] for r in fine)
+    worse = sum(r['final_registered'] < r['final_misregistered'] for r in fine)
     text[-1] += (f'On the 0.05 m grid the misregistered prior ends above the uninformative one '
                  f'in {wins} of {len(fine)} runs and is above it on the time-averaged F2 in '
-                 f'{wins_m} of {len(fine)}. ')
+                 f'{wins_m} of {len(fine)}; the registered prior ends above the uninformative '
+                 f'one in {wins_r} of {len(fine)}, and above the misregistered one in {better} '
+                 f'(below it in {worse}). ')
     by_n = {n: np.mean([r['gain_final_misregistered']['points'] for r in fine
                         if r['readings'] == n]) for n in sorted({r['readings'] for r in fine})}
     if len(by_n) > 1:
@@ -298,6 +403,27 @@ def section_informative(doc: dict[str, Any]) -> str:
                      'the uninformative map recovers nearly every wall, '
                      'while a prior wall placed one cell off behind a seen face is never '
                      'observed and stays a false positive. ')
+        cr = np.mean([r['gain_final_registered']['points'] for r in coarse])
+        done_c = [r['registration']['residual']['explored_wall_shift_mean'] for r in coarse
+                  if 'correction' in r['registration']]
+        done_f = [r['registration']['residual']['explored_wall_shift_mean'] for r in fine
+                  if 'correction' in r['registration']]
+        true_c = [r['registration']['residual_true_poses']['explored_wall_shift_mean']
+                  for r in coarse if 'residual_true_poses' in r['registration']]
+        true_f = [r['registration']['residual_true_poses']['explored_wall_shift_mean']
+                  for r in fine if 'residual_true_poses' in r['registration']]
+        if done_c and done_f and true_c and true_f:
+            text[-1] += (f'The registered prior gains {cr:+.3f} points there, '
+                         f"{'less' if cr < cm else 'more'} than the misregistered one: "
+                         'registered on the 0.1 m grid, the drawing is left '
+                         f'{np.mean(done_c):.3f} m off on the explored walls (mean over the '
+                         f'registered runs; {np.mean(done_f):.3f} m on the 0.05 m grid; '
+                         'the same fit from the true poses, held, leaves '
+                         f'{np.mean(true_c):.3f} m against {np.mean(true_f):.3f} m), '
+                         'because a 0.1 m cell is a wall wherever any wall pixel falls in it, '
+                         'so the prior\'s wall faces lie up to a cell from the drawn ones, '
+                         'differently for each wall, and the fit aligns the scans to those '
+                         'faces: register a prior made on a fine grid. ')
     unseen = [r['wall_observations']['histogram']['0'] / max(1, r['wall_observations']['cells'])
               for r in arena]
     uni = [r['final_uninformative'] for r in fine if r['building'] == 'arena'] or [
@@ -472,8 +598,9 @@ def section_optimise(doc: dict[str, Any]) -> str:
              'likely occupied than not, free space more likely empty), and per placement of '
              'the drawing:', '',
              '| ISM | optimum, admissible pairs | distance to paper | tied region | '
-             'Pareto size | optimum, exact drawing only | optimum, misregistered only |',
-             '|---|---|---|---|---|---|---|']
+             'Pareto size | optimum, exact drawing only | optimum, misregistered only | '
+             'optimum, registered only |',
+             '|---|---|---|---|---|---|---|---|']
     for model, m in doc['models'].items():
         a = m.get('admissible')
         if not a:
@@ -485,15 +612,17 @@ def section_optimise(doc: dict[str, Any]) -> str:
             if k not in bp:
                 return 'n/a'
             r = bp[k]['tied_region']
+            d = float(np.hypot(bp[k]['best'][0] - m['paper'][0],
+                               bp[k]['best'][1] - m['paper'][1]))
             return (f"{bp[k]['best'][0]:.2f} / {bp[k]['best'][1]:.2f} (p_wall "
                     f"{r['p_wall'][0]:.2f}-{r['p_wall'][1]:.2f}, p_space "
-                    f"{r['p_space'][0]:.2f}-{r['p_space'][1]:.2f})")
+                    f"{r['p_space'][0]:.2f}-{r['p_space'][1]:.2f}; {d:.2f} from the paper)")
 
         text.append(f"| {model} | {a['best'][0]:.2f} / {a['best'][1]:.2f} | "
                     f"{a['distance_to_paper']:.2f} | p_wall {reg['p_wall'][0]:.2f}-"
                     f"{reg['p_wall'][1]:.2f}, p_space {reg['p_space'][0]:.2f}-"
                     f"{reg['p_space'][1]:.2f} | {len(a['front'])} | {opt('exact')} | "
-                    f"{opt('misregistered')} |")
+                    f"{opt('misregistered')} | {opt('registered')} |")
     for model, m in doc['models'].items():
         a = m.get('admissible')
         if a:
@@ -516,6 +645,19 @@ def section_optimise(doc: dict[str, Any]) -> str:
                 f"{k} drawing {v['best'][0]:.2f} / {v['best'][1]:.2f} (p_wall "
                 f"{v['tied_region']['p_wall'][0]:.2f}-{v['tied_region']['p_wall'][1]:.2f})"
                 for k, v in places.items()) + '.')
+    verdicts = []
+    for model, m in doc['models'].items():
+        r = m.get('by_placement', {}).get('registered')
+        if r is None:
+            continue
+        d = float(np.hypot(r['best'][0] - m['paper'][0], r['best'][1] - m['paper'][1]))
+        verdicts.append(f"{model} ISM {r['best'][0]:.2f} / {r['best'][1]:.2f} against the "
+                        f"paper's {m['paper'][0]} / {m['paper'][1]}, {d:.2f} away "
+                        f"({'met' if d <= 0.1 + 1e-9 else 'missed'})")
+    if verdicts:
+        text[-1] += (' Target (the optimum within 0.1 of the paper\'s), for the registered '
+                     'drawing (placed by eye, then registered to the first scans: the honest '
+                     'realistic case): ' + '; '.join(verdicts) + '.')
     text[-1] += (' With the drawing placed exactly the optimum is the most confident prior '
                  '(a prior that is right should be trusted): p_space 1, and p_wall low, which '
                  'matters only for the few prior wall cells a grazing beam sees free. With the '
@@ -603,7 +745,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--real-only', action='store_true',
                     help='regenerate only the real-data section of an existing --doc (the '
                          'experiments\' cached runs are not needed)')
+    ap.add_argument('--jobs', type=int, default=JOBS,
+                    help='the --jobs the experiments were run with (for the text)')
     args = ap.parse_args(argv)
+    set_jobs(args.jobs)
     real_path = Path(args.real)
     real = real_path.read_text(encoding='utf-8') if real_path.is_file() else None
     if args.real_only:
@@ -646,7 +791,22 @@ def main(argv: list[str] | None = None) -> int:
             parts.append(f'## {name}\n\nNot run yet: `prior-slam experiments {name}`.\n')
         else:
             parts.append(fn(doc))
-    parts.append(section_real(real, real_path))
+    previous = Path(args.doc).read_text(encoding='utf-8') if Path(args.doc).is_file() else ''
+    kept = previous.split('\n## 5. Real data', 1)
+    if real is None and not real_path.with_suffix('.json').is_file() and len(kept) == 2:
+        # no benchmark output here: keep the section the last generation wrote from it
+        body = '## 5. Real data' + kept[1]
+        body = '\n\n'.join(x for x in body.split('\n\n')
+                           if not (x.startswith('No output of benchmarks/real_logs.py')
+                                   and 'this section is kept' in x))
+        note = (f'No output of benchmarks/real_logs.py was found at `{real_path}` when this '
+                'page was generated: this section is kept as the last generation with it '
+                'wrote it.')
+        parts.append(body.replace('\n\n', f'\n\n{note}\n\n', 1).rstrip('\n') + '\n')
+        print(f'make_results: no {real_path}; kept the real-data section of {args.doc}',
+              file=sys.stderr)
+    else:
+        parts.append(section_real(real, real_path))
     write_text_atomic(args.doc, '\n'.join(parts))
     print(f'wrote {args.doc}')
     return 0

@@ -246,6 +246,36 @@ def test_per_particle_fields_equal_a_fresh_transform_of_each_particles_map() -> 
     assert field.base[80, 100] == pytest.approx(cfg.likelihood_max_dist)
 
 
+@pytest.mark.parametrize('mode', ['per_particle', 'shared'])
+def test_fields_stay_exact_when_the_map_grows(mode: str) -> None:
+    """A map started small grows as the robot sees beyond it; the new cells next to the old
+    edge are within the cap of obstacles mapped before the growth, and must know them."""
+    from prior_slam.core.measurement import distance_transform
+
+    occ = world()
+    truth = path(14)
+    cfg = FastSlamConfig(particles=5, map_mode=mode, seed=3, patch_size=16,
+                         minimum_travel_distance=0.0, minimum_travel_heading=0.0,
+                         initial_map_size=3.0)
+    slam = FastSlam(cfg, initial_pose=tuple(truth[0]))
+    sizes = []
+    for k, pose in enumerate(truth):
+        slam.process(tuple(pose), scan_at(occ, pose, k + 1))
+        sizes.append(slam._map.spec.shape)
+        if mode == 'shared':
+            m, field = slam._map, slam._field
+            want = distance_transform(m.match_occupied(), m.spec.resolution,
+                                      cfg.likelihood_max_dist)
+            np.testing.assert_array_equal(field.dist, want)
+            continue
+        grids, field = slam._grids, slam._pfield
+        for j in range(grids.count):
+            want = distance_transform(grids.occupancy(j), grids.spec.resolution,
+                                      cfg.likelihood_max_dist)
+            np.testing.assert_array_equal(field.dense(j), want)
+    assert len(set(sizes)) > 1            # the map grew
+
+
 def test_best_path_follows_the_resampling_parents_back() -> None:
     slam = FastSlam(FastSlamConfig(particles=3), initial_pose=(0.0, 0.0, 0.0))
     p = [np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]]),

@@ -67,10 +67,18 @@ class LikelihoodField:
             dr = int(round((self.spec.origin_y - spec.origin_y) / spec.resolution))
             dc = int(round((self.spec.origin_x - spec.origin_x) / spec.resolution))
             dist = np.full(spec.shape, self.max_dist, dtype=np.float32)
-            dist[dr:dr + self.spec.height, dc:dc + self.spec.width] = self.dist
+            oh, ow = self.spec.height, self.spec.width
+            dist[dr:dr + oh, dc:dc + ow] = self.dist
             self.dist, self.spec = dist, spec
+            # the new cells next to the old edge are within the cap of the old obstacles:
+            # recompute the old extent with its margin (once per growth, which is rare)
+            self._recompute(spec, logodds, (dr, dr + oh, dc, dc + ow), occupied_fn)
         if window is None:
             return
+        self._recompute(spec, logodds, window, occupied_fn)
+
+    def _recompute(self, spec: GridSpec, logodds: np.ndarray,
+                   window: tuple[int, int, int, int], occupied_fn=None) -> None:  # noqa: ANN001
         m = int(math.ceil(self.max_dist / spec.resolution)) + 2
         r0, r1, c0, c1 = window
         # the block the result is written to, and the bigger block it is computed from

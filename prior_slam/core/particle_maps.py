@@ -239,15 +239,15 @@ class PatchedGrids:
 
     def update_many(self, layers: np.ndarray, rows: np.ndarray, cols: np.ndarray,
                     delta: np.ndarray, threshold: float | None = None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
         """Apply ``delta`` at (layers, rows, cols); no cell may repeat within one particle.
 
         Shared patches are copied first (unwritten ones start from l0). With ``threshold``,
         returns the (layers, rows, cols) whose matching occupancy (see
-        :meth:`occupied_blocks`) flipped.
+        :meth:`occupied_blocks`) flipped, and for each whether the cell holds a scan now.
         """
         if len(rows) == 0:
-            return None if threshold is None else (rows, rows, rows)
+            return None if threshold is None else (rows, rows, rows, rows.astype(bool))
         p = self.patch
         layers = np.asarray(layers, dtype=np.int64)
         rows = np.asarray(rows, dtype=np.int64)
@@ -303,7 +303,7 @@ class PatchedGrids:
         if threshold is None:
             return None
         flip = was != now
-        return layers[flip], rows[flip], cols[flip]
+        return layers[flip], rows[flip], cols[flip], now[flip]
 
 
 def _grow_tables(tables: np.ndarray, new: GridSpec, dr: int, dc: int, p: int) -> np.ndarray:
@@ -367,9 +367,23 @@ class PatchedField:
         res = g.resolution
         dr = int(round((self.spec.origin_y - g.origin_y) / res))
         dc = int(round((self.spec.origin_x - g.origin_x) / res))
+        oh, ow = self.tables.shape[1], self.tables.shape[2]    # old extent, in patches
         self.tables = _grow_tables(self.tables, g, dr, dc, self.patch)
         self.spec = g
         self._base_from_prior()
+        # The new patches around the old extent read the prior's field, but they lie within
+        # the cap of obstacles the particles mapped near the old edge: transform that ring
+        # (one patch wide, as the cap is at most a patch) for every particle.
+        p = self.patch
+        ph, pw = self.tables.shape[1:]
+        pr0, pc0 = dr // p, dc // p
+        rr, cc = np.mgrid[max(pr0 - 1, 0):min(pr0 + oh + 1, ph),
+                          max(pc0 - 1, 0):min(pc0 + ow + 1, pw)]
+        ring = ~((rr >= pr0) & (rr < pr0 + oh) & (cc >= pc0) & (cc < pc0 + ow))
+        pos = (rr * pw + cc)[ring]
+        if pos.size:
+            lay = np.arange(self.tables.shape[0], dtype=np.int64)[:, None] * (ph * pw)
+            self._transform(np.sort((lay + pos[None, :]).ravel()))
 
     def resample(self, indexes: np.ndarray) -> None:
         self.tables = self.tables[np.asarray(indexes)]
@@ -382,8 +396,17 @@ class PatchedField:
         """Bytes held by stored field patches and the tables."""
         return self.stored_patches() * self.patch * self.patch * 4 + self.tables.nbytes
 
-    def refresh(self, layers: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> None:
-        """Recompute every field patch within the cap of the flipped cells (layers, rows, cols)."""
+    def refresh(self, layers: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                now: np.ndarray | None = None) -> None:
+        """Bring the fields up to date after the cells (layers, rows, cols) flipped.
+
+        ``now`` says, per flip, whether the cell now holds a scan. A patch within the cap of a
+        cell that stopped holding one (or of any flip, without ``now``) is transformed again
+        from its particle's occupancy. A patch only cells that started holding one can reach
+        keeps its distances and takes, cell by cell, the distance to each new obstacle when
+        that is smaller: obstacles only added can only bring distances down, and the nearest
+        one decides, so both ways give the same exact field.
+        """
         self.follow_growth()
         if len(rows) == 0:
             return
@@ -391,13 +414,27 @@ class PatchedField:
         ph, pw = self.tables.shape[1:]
         # the patches each flip's cap square touches (m <= p: at most 3 x 3 of them, and
         # steps of m reach each one)
-        keys = []
-        for dr in (-m, 0, m):
-            for dc in (-m, 0, m):
-                pr = np.clip((rows + dr) // p, 0, ph - 1)
-                pc = np.clip((cols + dc) // p, 0, pw - 1)
-                keys.append(layers * (ph * pw) + pr * pw + pc)
-        ukey = _unique_keys(np.concatenate(keys), self.tables.size)
+        keys = np.empty((9, len(rows)), dtype=np.int64)
+        for i, (dr, dc) in enumerate((a, b) for a in (-m, 0, m) for b in (-m, 0, m)):
+            pr = np.clip((rows + dr) // p, 0, ph - 1)
+            pc = np.clip((cols + dc) // p, 0, pw - 1)
+            keys[i] = layers * (ph * pw) + pr * pw + pc
+        if now is None:
+            self._transform(_unique_keys(keys.ravel(), self.tables.size))
+            return
+        now = np.asarray(now, dtype=bool)
+        full = _unique_keys(keys[:, ~now].ravel(), self.tables.size)
+        self._transform(full)
+        added = _unique_keys(keys[:, now].ravel(), self.tables.size)
+        added = added[~np.isin(added, full, assume_unique=True)]
+        self._lower(added, layers[now], rows[now], cols[now])
+
+    def _transform(self, ukey: np.ndarray) -> None:
+        """Recompute the field patches ``ukey`` (layer * patches + patch) from occupancy."""
+        if ukey.size == 0:
+            return
+        p, m = self.patch, self.margin
+        ph, pw = self.tables.shape[1:]
         lay = ukey // (ph * pw)
         pos = ukey % (ph * pw)
         prs, pcs = pos // pw, pos % pw
@@ -431,6 +468,52 @@ class PatchedField:
         flat[ukey] = ids[inverse.ravel()]
         self.distinct += u
         self.recomputed += k
+
+    def _disc(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(dr, dc, distance) of the cells closer than the cap to a cell, distances exactly
+        as the transform makes them (so a lowered cell equals a transformed one bit for bit)."""
+        m = self.margin
+        dr, dc = np.mgrid[-m:m + 1, -m:m + 1]
+        d = exact_metres(np.sqrt((dr * dr + dc * dc).astype(np.float32)).ravel(),
+                         self.spec.resolution, self.max_dist)
+        near = d < np.float32(self.max_dist)
+        return dr.ravel()[near], dc.ravel()[near], d[near]
+
+    def _lower(self, ukey: np.ndarray, layers: np.ndarray, rows: np.ndarray,
+               cols: np.ndarray) -> None:
+        """Lower the field patches ``ukey`` to the distance to the new obstacles (layers,
+        rows, cols) wherever that is smaller; each patch is copied first (copy on write)."""
+        if ukey.size == 0:
+            return
+        p = self.patch
+        ph, pw = self.tables.shape[1:]
+        h, w = self.spec.shape
+        flat = self.tables.reshape(-1)
+        old = flat[ukey]
+        src = np.where(old >= 0, old, self._base_ids.reshape(-1)[ukey % (ph * pw)])
+        ids = self._pool.alloc(len(ukey))
+        data = self._pool.data
+        data[ids] = data[src]
+        slot = np.full(self.tables.size, -1, dtype=np.int64)
+        slot[ukey] = ids
+        dr, dc, dist = self._disc()
+        r = (rows[:, None] + dr[None, :]).ravel()
+        c = (cols[:, None] + dc[None, :]).ravel()
+        val = np.broadcast_to(dist[None, :], (len(rows), len(dist))).ravel()
+        lay = np.repeat(layers, len(dist))
+        inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
+        if not inside.all():
+            r, c, val, lay = r[inside], c[inside], val[inside], lay[inside]
+        tgt = slot[lay * (ph * pw) + (r // p) * pw + c // p]
+        ok = tgt >= 0                       # cells in transformed patches are already exact
+        np.minimum.at(data.reshape(-1), tgt[ok] * (p * p) + (r[ok] % p) * p + c[ok] % p,
+                      val[ok])
+        held = old >= 0
+        if held.any():
+            self._pool.release(old[held])
+        flat[ukey] = ids
+        self.distinct += len(ukey)
+        self.recomputed += len(ukey)
 
     def corners(self, layers: np.ndarray | None, r0: np.ndarray, c0: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

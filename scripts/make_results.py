@@ -251,7 +251,9 @@ def section_informative(doc: dict[str, Any]) -> str:
             f'real drawing), that drawing registered to the run\'s first {first} scans at their '
             'odometry poses from the true start (**registered**, `prior-slam register`\'s '
             'core with its defaults: what a user who places the drawing by eye gets, the '
-            'honest comparison), and 0.5 everywhere (**uninformative**). '
+            'honest comparison; its series start from the registered prior, which a user has '
+            'only after those scans, so over the first scans the time-averaged F2 flatters '
+            'it), and 0.5 everywhere (**uninformative**). '
             'F2 on the cells the tour explored (the whole building on a full tour). '
             'Cells: mean ± sd over seeds.', '',
             '| building | readings/pose | grid (m) | scans | final F2 exact | '
@@ -658,6 +660,60 @@ def section_optimise(doc: dict[str, Any]) -> str:
         text[-1] += (' Target (the optimum within 0.1 of the paper\'s), for the registered '
                      'drawing (placed by eye, then registered to the first scans: the honest '
                      'realistic case): ' + '; '.join(verdicts) + '.')
+        flat = []
+        for model, m in doc['models'].items():
+            whole = placement_scores(m, 'registered')
+            if whole is None:
+                continue
+            parts = [f"{model} ISM: over all registered scenarios {whole[1]:.3f} at the "
+                     f"paper's pair against {whole[0]:.3f} at the optimum"]
+            for b in sorted({x.split()[0] for x in m['scenarios']}):
+                one = placement_scores(m, 'registered', b)
+                if one is not None:
+                    parts.append(f'{b} {one[2][0]:.2f} / {one[2][1]:.2f} ({one[1]:.3f} at the '
+                                 f"paper's pair against {one[0]:.3f})")
+            flat.append(', '.join(parts))
+        if flat:
+            text[-1] += (' Why the registered optimum is where it is: the mean F2 objective '
+                         '(final and time-averaged, admissible pairs), and the optimum of each '
+                         'building\'s registered scenarios alone: ' + '; '.join(flat) + '.')
+        left: dict[str, list[float]] = {}
+        refused: set[str] = set()
+        for r in doc.get('registrations', []):
+            if 'refused' in r:
+                refused.add(r['building'])
+            else:
+                left.setdefault(r['building'], []).append(
+                    r['residual']['explored_wall_shift_mean'])
+        far = sorted(b for b, v in left.items() if np.mean(v) >= 0.05 and b not in refused)
+        near = sorted(b for b, v in left.items() if np.mean(v) < 0.05 and b not in refused)
+        if left or refused:
+            text[-1] += (' The registration (sweep runs, 0.05 m) leaves the explored walls '
+                         + ', '.join(f'{b} {np.mean(v):.3f} m' for b, v in sorted(left.items()))
+                         + ' off on average' + (f", and is refused on {', '.join(sorted(refused))}"
+                                                ' (the drawing stays as placed)'
+                                                if refused else '') + '. ')
+            if far:
+                text[-1] += (f"Where it leaves a cell or more ({', '.join(far)}), a weak "
+                             'p_space pays, as for the misregistered drawing. ')
+            if near:
+                text[-1] += (f"Where it leaves a few centimetres ({', '.join(near)}), the "
+                             'surface is nearly flat and the paper\'s pair is within a few '
+                             'hundredths of the optimum, which the flat surface does not pin '
+                             'down. ')
+            text[-1] += ('So the optimum over all registered scenarios is pulled to a weak '
+                         'p_space by the buildings the registration leaves off. ')
+            ex = []
+            for model, m in doc['models'].items():
+                e = m.get('by_placement', {}).get('exact')
+                if e is not None:
+                    d = float(np.hypot(e['best'][0] - m['paper'][0],
+                                       e['best'][1] - m['paper'][1]))
+                    ex.append(f"{model} {e['best'][0]:.2f} / {e['best'][1]:.2f}, {d:.2f} "
+                              'away')
+            if ex:
+                text[-1] += ('Even with the drawing exact the optimum is ' + '; '.join(ex)
+                             + ' from the paper\'s.')
     text[-1] += (' With the drawing placed exactly the optimum is the most confident prior '
                  '(a prior that is right should be trusted): p_space 1, and p_wall low, which '
                  'matters only for the few prior wall cells a grazing beam sees free. With the '
@@ -674,6 +730,25 @@ def section_optimise(doc: dict[str, Any]) -> str:
                  'F2 (recall weighted four times) can reward calling unseen cells occupied, '
                  'so the admissible pairs are reported beside it.')
     return '\n'.join(text) + '\n' + failures(doc)
+
+
+def placement_scores(m: dict[str, Any], placement: str, building: str | None = None
+                     ) -> tuple[float, float, tuple[float, float]] | None:
+    """(best, at the paper's pair, best pair) of the mean F2 objective over the admissible
+    pairs of one placement's scenarios (of one building when given)."""
+    sel = [i for i, x in enumerate(m['scenarios'])
+           if x.split()[2] == placement and (building is None or x.split()[0] == building)]
+    if not sel:
+        return None
+    grid = np.round(np.arange(0.0, 1.0 + 1e-9, 0.05), 2)
+    score = np.concatenate([np.asarray(m['final_by_scenario'])[sel],
+                            np.asarray(m['mean_by_scenario'])[sel]]).mean(axis=0)
+    allowed = (grid[:, None] < 0.5) & (grid[None, :] > 0.5)
+    masked = np.where(allowed, score, -np.inf)
+    best = float(masked.max())
+    ti, tj = np.nonzero(masked >= best - 1e-9)   # ties: their centroid, as the shortlist
+    pi, pj = (int(round(v / 0.05)) for v in m['paper'])
+    return best, float(score[pi, pj]), (float(grid[ti].mean()), float(grid[tj].mean()))
 
 
 def section_real(real: str | None, path: Path) -> str:

@@ -193,21 +193,24 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
         size = int((r1 - r0 + 1) * w)
         flat_f = flay * size + (frow - r0) * w + (fcol - c0)
         flat_h = hlay * size + (hrow - r0) * w + (hcol - c0)
-        # Mark the cells (1 = reached by free samples only, 2 = holds a hit): one byte per
-        # cell of the box, then only the few hit cells need their samples counted.
-        mark = np.zeros(n * size, dtype=np.uint8)
-        mark[flat_f] = 1
-        mark[flat_h] = 2
-        obs = np.flatnonzero(mark)
+        # Mark the cells reached and the cells holding a hit (a byte per cell of the box;
+        # numpy finds the set ones of a bool array fastest), then count samples only in the
+        # few hit cells: every other observed cell is all free.
+        seen = np.zeros(n * size, dtype=bool)
+        seen[flat_f] = True
+        seen[flat_h] = True
+        obs = np.flatnonzero(seen)
         delta = np.full(obs.size, free_only)
         if flat_h.size:
-            hits = np.flatnonzero(mark[obs] == 2)
+            held = np.zeros(n * size, dtype=bool)
+            held[flat_h] = True
+            hits = np.flatnonzero(held[obs])
             hcells = obs[hits]
             nh = np.bincount(np.searchsorted(hcells, flat_h), weights=hweight,
                              minlength=hcells.size)
             if hweight is None:
                 nh = nh * SAMPLES_PER_CELL
-            shared = flat_f[mark[flat_f] == 2]
+            shared = flat_f[held[flat_f]]
             nf = np.bincount(np.searchsorted(hcells, shared), minlength=hcells.size)
             f, h_ = nf.astype(np.float64), nh.astype(np.float64)
             delta[hits] = logodds(f / (f + h_))

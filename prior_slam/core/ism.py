@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from prior_slam.core.grid import LOG_ODDS_CLAMP, GridSpec, expit
@@ -76,9 +77,6 @@ def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: 
     return rows, cols, delta
 
 
-# poses counted per pass (the samples are laid out once for all; one pose per pass keeps the
-# counting arrays small enough to stay in cache, measured fastest)
-_POSES_PER_PASS = 1
 
 
 def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray,
@@ -123,25 +121,34 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
         st = np.cumsum(n_b) - n_b
         kk = np.arange(bb.size) - np.repeat(st, n_b) + 1
         db = lengths[bb] + kk * step
-    # the samples in the sensor frame, once; each pose then only rotates and shifts them
-    # (float32 keeps the per-pose arrays small: cell indexes stay exact to well below a cell
-    # within kilometres of the origin)
+    # the samples in the sensor frame, once, as point lists; each pose then maps them to
+    # cell coordinates with one affine transform (OpenCV, float32: cell indexes stay exact to
+    # well below a cell within kilometres of the origin)
     ca, sa = np.cos(angles), np.sin(angles)
-    fx0 = (ca[beam] * d).astype(np.float32)
-    fy0 = (sa[beam] * d).astype(np.float32)
-    ex0 = (ca * lengths).astype(np.float32)
-    ey0 = (sa * lengths).astype(np.float32)
+    free_pts = np.empty((beam.size, 1, 2), dtype=np.float32)
+    free_pts[:, 0, 0] = ca[beam] * d
+    free_pts[:, 0, 1] = sa[beam] * d
+    end_pts = np.empty((len(angles), 1, 2), dtype=np.float32)
+    end_pts[:, 0, 0] = ca * lengths
+    end_pts[:, 0, 1] = sa * lengths
+    if exact:
+        beyond_pts = np.empty((bb.size, 1, 2), dtype=np.float32)
+        beyond_pts[:, 0, 0] = ca[bb] * db
+        beyond_pts[:, 0, 1] = sa[bb] * db
     # only a free sample within a cell diagonal of its beam's hit can share the hit's cell
     check = np.flatnonzero(in_hit_beam & (d >= lengths[beam] - 1.5 * res))
-    drop = near_hit if near_hit is not None else np.zeros(beam.size, dtype=bool)
-    inv = np.float32(1.0 / res)
-    ox, oy = np.float32(spec.origin_x), np.float32(spec.origin_y)
+    check_beam = beam[check]
+    keep_all = None if near_hit is None else ~near_hit
+    inv = 1.0 / res
 
-    def cells_of(x0: np.ndarray, y0: np.ndarray, c: np.ndarray, s: np.ndarray,
-                 px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        x = (x0 - ox) + c * px - s * py
-        y = (y0 - oy) + s * px + c * py
-        return (np.floor(y * inv).astype(np.int64), np.floor(x * inv).astype(np.int64))
+    def cells_of(pts: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(col, row) cells of sensor-frame points under cell transform ``m`` (intp: numpy
+        indexes with it directly)."""
+        if pts.shape[0] == 0:
+            z = np.zeros(0, dtype=np.intp)
+            return z, z
+        cr = np.floor(cv2.transform(pts, m)).astype(np.intp).reshape(-1, 2)
+        return cr[:, 0], cr[:, 1]
 
     # per-cell log-odds for a cell only free samples reach (n_hit 0) and, by counts, for the
     # cells that hold a hit; the same expression as the mixed case so the two agree exactly
@@ -151,58 +158,52 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
 
     free_only = float(logodds(np.ones(1))[0])
     out = []
-    for lo in range(0, len(poses), _POSES_PER_PASS):
-        chunk = poses[lo:lo + _POSES_PER_PASS]
-        n = len(chunk)
-        x0 = chunk[:, 0:1].astype(np.float32)
-        y0 = chunk[:, 1:2].astype(np.float32)
-        c = np.cos(chunk[:, 2:3]).astype(np.float32)
-        s = np.sin(chunk[:, 2:3]).astype(np.float32)
-        frow, fcol = cells_of(x0, y0, c, s, fx0[None, :], fy0[None, :])
-        erow, ecol = cells_of(x0, y0, c, s, ex0[None, :], ey0[None, :])
+    for j, (px, py, pyaw) in enumerate(poses):
+        c, s = math.cos(pyaw) * inv, math.sin(pyaw) * inv
+        m = np.array([[c, -s, (px - spec.origin_x) * inv], [s, c, (py - spec.origin_y) * inv]])
+        ecol, erow = cells_of(end_pts, m)
+        # every free sample lies between the sensor and its beam's end point, so their cells
+        # (one cell of margin for rounding) bound the box the cells are counted in
+        scol, srow = int(math.floor(m[0, 2])), int(math.floor(m[1, 2]))
+        lo_c, hi_c = min(int(ecol.min()), scol), max(int(ecol.max()), scol)
+        lo_r, hi_r = min(int(erow.min()), srow), max(int(erow.max()), srow)
+        if exact:
+            bcol, brow = cells_of(beyond_pts, m)
+            if bcol.size:
+                lo_c, hi_c = min(lo_c, int(bcol.min())), max(hi_c, int(bcol.max()))
+                lo_r, hi_r = min(lo_r, int(brow.min())), max(hi_r, int(brow.max()))
+        r0, c0 = lo_r - 1, lo_c - 1
+        w = hi_c + 2 - c0
+        size = (hi_r + 2 - r0) * w
+        base = r0 * w + c0
+        flat_e = erow * w + ecol - base
+        fcol, frow = cells_of(free_pts, m)
+        flat_f = frow * w + fcol - base
         # free samples in their own beam's end cell belong to the hit
-        in_end = np.broadcast_to(drop, frow.shape).copy()
+        keep = np.ones(flat_f.size, dtype=bool) if keep_all is None else keep_all.copy()
         if check.size:
-            cb = beam[check]
-            in_end[:, check] |= (frow[:, check] == erow[:, cb]) & (fcol[:, check] == ecol[:, cb])
-        keep = ~in_end
-        flay = np.broadcast_to(np.arange(n)[:, None], frow.shape)[keep]
-        frow, fcol = frow[keep], fcol[keep]
-        hrow, hcol = erow[:, hb], ecol[:, hb]       # each end cell holds SAMPLES_PER_CELL
-        hlay = np.repeat(np.arange(n), hrow.shape[1])
-        hrow, hcol = hrow.ravel(), hcol.ravel()
+            keep[check] &= flat_f[check] != flat_e[check_beam]
+        flat_f = flat_f[keep]
+        flat_h = flat_e[hb]                   # each end cell holds SAMPLES_PER_CELL samples
         hweight = None
         if exact:
-            bx0 = (ca[bb] * db).astype(np.float32)
-            by0 = (sa[bb] * db).astype(np.float32)
-            brow, bcol = cells_of(x0, y0, c, s, bx0[None, :], by0[None, :])
-            beyond = (brow != erow[:, bb]) | (bcol != ecol[:, bb])
-            blay = np.broadcast_to(np.arange(n)[:, None], brow.shape)[beyond]
-            hweight = np.concatenate([np.full(hrow.size, SAMPLES_PER_CELL, dtype=np.int64),
-                                      np.ones(int(beyond.sum()), dtype=np.int64)])
-            hlay = np.concatenate([hlay, blay])
-            hrow = np.concatenate([hrow, brow[beyond]])
-            hcol = np.concatenate([hcol, bcol[beyond]])
-        if frow.size + hrow.size == 0:
+            flat_b = brow * w + bcol - base
+            flat_b = flat_b[flat_b != flat_e[bb]]
+            hweight = np.concatenate([np.full(flat_h.size, SAMPLES_PER_CELL, dtype=np.int64),
+                                      np.ones(flat_b.size, dtype=np.int64)])
+            flat_h = np.concatenate([flat_h, flat_b])
+        if flat_f.size + flat_h.size == 0:
             continue
-        rr = [v for v in (frow, hrow) if v.size]
-        cc = [v for v in (fcol, hcol) if v.size]
-        r0, r1 = min(int(v.min()) for v in rr), max(int(v.max()) for v in rr)
-        c0, c1 = min(int(v.min()) for v in cc), max(int(v.max()) for v in cc)
-        w = int(c1 - c0 + 1)
-        size = int((r1 - r0 + 1) * w)
-        flat_f = flay * size + (frow - r0) * w + (fcol - c0)
-        flat_h = hlay * size + (hrow - r0) * w + (hcol - c0)
         # Mark the cells reached and the cells holding a hit (a byte per cell of the box;
         # numpy finds the set ones of a bool array fastest), then count samples only in the
         # few hit cells: every other observed cell is all free.
-        seen = np.zeros(n * size, dtype=bool)
+        seen = np.zeros(size, dtype=bool)
         seen[flat_f] = True
         seen[flat_h] = True
         obs = np.flatnonzero(seen)
         delta = np.full(obs.size, free_only)
         if flat_h.size:
-            held = np.zeros(n * size, dtype=bool)
+            held = np.zeros(size, dtype=bool)
             held[flat_h] = True
             hits = np.flatnonzero(held[obs])
             hcells = obs[hits]
@@ -214,11 +215,25 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
             nf = np.bincount(np.searchsorted(hcells, shared), minlength=hcells.size)
             f, h_ = nf.astype(np.float64), nh.astype(np.float64)
             delta[hits] = logodds(f / (f + h_))
-        cell = obs % size
-        out.append((obs // size + lo, cell // w + r0, cell % w + c0, delta))
+        out.append((j, obs, delta, w, r0, c0))
     if not out:
         return empty
-    return tuple(np.concatenate(parts) for parts in zip(*out))  # type: ignore[return-value]
+    # the box indexes become grid cells written straight into the joined outputs
+    total = sum(part[1].size for part in out)
+    layers = np.empty(total, dtype=np.int64)
+    rows = np.empty(total, dtype=np.int64)
+    cols = np.empty(total, dtype=np.int64)
+    deltas = np.empty(total)
+    a = 0
+    for j, obs, delta, w, r0, c0 in out:
+        b = a + obs.size
+        layers[a:b] = j
+        np.divmod(obs, w, out=(rows[a:b], cols[a:b]))
+        rows[a:b] += r0
+        cols[a:b] += c0
+        deltas[a:b] = delta
+        a = b
+    return layers, rows, cols, deltas
 
 
 def _check_samples(total: int, lengths: np.ndarray, max_range: float) -> None:

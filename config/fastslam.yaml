@@ -29,7 +29,7 @@ fastslam_node:
     likelihood_max_dist: 0.5
     match_threshold: -1.0             # known cells above this log-odds hold a scan (hit once, missed once: yes)
     # Scan matching (improved proposal)
-    scanmatch_beams: 180
+    scanmatch_beams: 360
     scanmatch_method: 'gauss_newton'   # gauss_newton (sub-cell, default) | hill_climb (GMapping)
     scanmatch_sigma: 0.05
     scanmatch_sigma_start: 0.3

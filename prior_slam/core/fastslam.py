@@ -61,7 +61,7 @@ class FastSlamConfig:
     proposal: str = 'scanmatch'
     measurement_model: str = 'likelihood_field'
     beams: int = 60                       # beams used to weight particles
-    scanmatch_beams: int = 180            # beams used to scan-match (0 = every usable beam)
+    scanmatch_beams: int = 360            # beams used to scan-match (0 = every usable beam)
     resolution: float = 0.05              # m per cell (a prior's own resolution wins)
     # Odometry noise (variances per squared motion): sd 0.14 rad per rad turned and 0.05 rad
     # per m driven, 0.1 m per m driven and 0.05 m per rad turned (GMapping's srr..stt are

@@ -18,6 +18,7 @@ from prior_slam.errors import BagError, ConfigError, PriorSlamError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from prior_slam.cli.slam import add_bag_arguments
     from prior_slam.core.registration import RegistrationConfig
 
     d = RegistrationConfig()
@@ -30,12 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--initial-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
                         default=(0.0, 0.0, 0.0),
                         help='start pose in the map frame (m, m, rad), as for `prior-slam slam`')
-    parser.add_argument('--scan-topic', default='/scan')
-    parser.add_argument('--odom-topic', default='/odom')
-    parser.add_argument('--depth-topic', default='/camera/depth/image_raw')
-    parser.add_argument('--camera-info-topic', default='/camera/depth/camera_info')
-    parser.add_argument('--sensor-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
-                        help='sensor pose on the robot (default: from /tf_static, else 0 0 0)')
+    add_bag_arguments(parser)
     parser.add_argument('--min-inlier-fraction', type=float, default=d.min_inlier_fraction,
                         help='refuse the result when fewer end points end on a prior wall '
                              f'(default {d.min_inlier_fraction})')

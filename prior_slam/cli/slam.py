@@ -8,6 +8,17 @@ import sys
 from prior_slam.errors import ConfigError
 
 
+def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
+    """The topics a bag's scans and odometry are read from, and the sensor's pose on the
+    robot (shared by every command that reads them as `prior-slam slam` does)."""
+    parser.add_argument('--scan-topic', default='/scan')
+    parser.add_argument('--odom-topic', default='/odom')
+    parser.add_argument('--depth-topic', default='/camera/depth/image_raw')
+    parser.add_argument('--camera-info-topic', default='/camera/depth/camera_info')
+    parser.add_argument('--sensor-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
+                        help='sensor pose on the robot (default: from /tf_static, else 0 0 0)')
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bag', help='rosbag2 directory (or ROS 1 .bag) with scans and odometry')
     parser.add_argument('-o', '--output', required=True, metavar='DIR',
@@ -20,13 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--particles', type=int, help='number of particles')
     parser.add_argument('--seed', type=int, help='random seed (runs are deterministic per seed)')
     parser.add_argument('--map-mode', choices=('shared', 'per_particle'))
-    parser.add_argument('--scan-topic', default='/scan')
-    parser.add_argument('--odom-topic', default='/odom')
-    parser.add_argument('--depth-topic', default='/camera/depth/image_raw')
-    parser.add_argument('--camera-info-topic', default='/camera/depth/camera_info')
+    add_bag_arguments(parser)
     parser.add_argument('--ground-truth-topic', default='/ground_truth')
-    parser.add_argument('--sensor-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
-                        help='sensor pose on the robot (default: from /tf_static, else 0 0 0)')
     parser.add_argument('--snapshot-every', type=int, default=10, metavar='N',
                         help='write a map snapshot every N updates (0: only the last)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')

@@ -290,6 +290,26 @@ def _cost(field_m: np.ndarray, spec: GridSpec, pts: np.ndarray, ctr: np.ndarray,
     return _evaluate(field_m, spec, pts, ctr, p, c)[0]
 
 
+def _damped_step(hess: np.ndarray, grad: np.ndarray, lam: float, cost: float, v: np.ndarray,
+                 evaluate: Any) -> tuple[tuple[Any, ...] | None, float]:
+    """One Levenberg-Marquardt step from ``v``: the damping grows tenfold until a step does
+    not raise the cost (at most 8 tries). Returns ((v + step, its cost, its parts, step) or
+    None, the damping for the next step); ``evaluate(v) -> (cost, parts)``."""
+    for _ in range(8):
+        a = hess + lam * np.diag(np.diag(hess) + 1e-12)
+        try:
+            step = -np.linalg.solve(a, grad)
+        except np.linalg.LinAlgError:
+            lam *= 10.0
+            continue
+        cand = v + step
+        new, parts = evaluate(cand)
+        if new <= cost:
+            return (cand, new, parts, step), max(lam / 3.0, 1e-7)
+        lam *= 10.0
+    return None, lam
+
+
 def _lm(field_m: np.ndarray, spec: GridSpec, pts: np.ndarray, ctr: np.ndarray,
         p: np.ndarray, c: float, iterations: int) -> tuple[np.ndarray, int]:
     """Levenberg-Marquardt with Tukey IRLS weights; returns the parameters and iterations.
@@ -304,23 +324,8 @@ def _lm(field_m: np.ndarray, spec: GridSpec, pts: np.ndarray, ctr: np.ndarray,
         if not np.any(w > 0):
             break
         jw = jac * w[:, None]
-        hess = jw.T @ jac
-        grad = jw.T @ val
-        accepted = None
-        for _ in range(8):
-            a = hess + lam * np.diag(np.diag(hess) + 1e-12)
-            try:
-                step = -np.linalg.solve(a, grad)
-            except np.linalg.LinAlgError:
-                lam *= 10.0
-                continue
-            cand = p + step
-            new, parts = _evaluate(field_m, spec, pts, ctr, cand, c)
-            if new <= cost:
-                accepted = (cand, new, parts, step)
-                lam = max(lam / 3.0, 1e-7)
-                break
-            lam *= 10.0
+        accepted, lam = _damped_step(jw.T @ jac, jw.T @ val, lam, cost, p,
+                                     lambda q: _evaluate(field_m, spec, pts, ctr, q, c))
         if accepted is None:
             break
         p, new, (val, w, jac), step = accepted
@@ -476,20 +481,7 @@ def _refine_poses(fld: np.ndarray, spec: GridSpec, local: np.ndarray, idx: np.nd
     it = 0
     for it in range(1, cfg.max_iterations + 1):  # noqa: B007
         hess, grad = normal_equations(v, parts)
-        accepted = None
-        for _ in range(8):
-            a = hess + lam * np.diag(np.diag(hess) + 1e-12)
-            try:
-                step = -np.linalg.solve(a, grad)
-            except np.linalg.LinAlgError:
-                lam *= 10.0
-                continue
-            new, new_parts = total(v + step)
-            if new <= cost:
-                accepted = (v + step, new, new_parts, step)
-                lam = max(lam / 3.0, 1e-7)
-                break
-            lam *= 10.0
+        accepted, lam = _damped_step(hess, grad, lam, cost, v, total)
         if accepted is None:
             break
         v, new, parts, step = accepted

@@ -228,8 +228,10 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
     for j, obs, delta, w, r0, c0 in out:
         b = a + obs.size
         layers[a:b] = j
-        np.divmod(obs, w, out=(rows[a:b], cols[a:b]))
-        rows[a:b] += r0
+        r = rows[a:b]
+        np.floor_divide(obs, w, out=r)          # (np.divmod is many times slower)
+        np.subtract(obs, r * w, out=cols[a:b])
+        r += r0
         cols[a:b] += c0
         deltas[a:b] = delta
         a = b

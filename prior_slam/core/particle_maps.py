@@ -74,6 +74,20 @@ class _Pool:
         return int(np.count_nonzero(self.refs))
 
 
+def _divmod(v: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """(v // p, v % p) elementwise; a shift and a mask when ``p`` is a power of two (numpy's
+    integer division and remainder are several times slower, and np.divmod far slower)."""
+    if p & (p - 1) == 0:
+        return v >> (p.bit_length() - 1), v & (p - 1)
+    q = v // p
+    return q, v - q * p
+
+
+def _div(v: np.ndarray, p: int) -> np.ndarray:
+    """v // p elementwise (a shift when ``p`` is a power of two)."""
+    return v >> (p.bit_length() - 1) if p & (p - 1) == 0 else v // p
+
+
 def _unique_keys(keys: np.ndarray, size: int) -> np.ndarray:
     """Sorted distinct values of non-negative ``keys`` below ``size`` (a counting pass)."""
     return np.flatnonzero(np.bincount(keys, minlength=size))
@@ -96,8 +110,10 @@ def _gather(tables: np.ndarray, pool: _Pool, base: np.ndarray, layers: np.ndarra
             r: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Values at cells (r, c) of particles ``layers`` (broadcast); ``base`` where unwritten."""
     p = pool.patch
-    pid = tables[layers, r // p, c // p]
-    vals = pool.data[np.maximum(pid, 0), r % p, c % p]
+    pr, rr = _divmod(r, p)
+    pc, cc = _divmod(c, p)
+    pid = tables[layers, pr, pc]
+    vals = pool.data[np.maximum(pid, 0), rr, cc]
     own = pid >= 0
     if not own.all():
         vals = np.where(own, vals, base[r, c])
@@ -253,7 +269,9 @@ class PatchedGrids:
         rows = np.asarray(rows, dtype=np.int64)
         cols = np.asarray(cols, dtype=np.int64)
         ph, pw = self.tables.shape[1:]
-        key = layers * (ph * pw) + (rows // p) * pw + cols // p
+        prow, rrow = _divmod(rows, p)
+        pcol, rcol = _divmod(cols, p)
+        key = layers * (ph * pw) + prow * pw + pcol
         ukey = _unique_keys(key, self.tables.size)
         flat = self.tables.reshape(-1)
         pid = flat[ukey]
@@ -282,7 +300,7 @@ class PatchedGrids:
                 self.copies += int(old.size)
             flat[ukey[need]] = new
         # one flat index per cell into the pools and one into the dense prior
-        at = flat[key] * (p * p) + (rows % p) * p + cols % p
+        at = flat[key] * (p * p) + rrow * p + rcol
         grid_at = rows * self.spec.width + cols
         data = pool.data.reshape(-1)
         before = data[at]
@@ -416,8 +434,8 @@ class PatchedField:
         # steps of m reach each one)
         keys = np.empty((9, len(rows)), dtype=np.int64)
         for i, (dr, dc) in enumerate((a, b) for a in (-m, 0, m) for b in (-m, 0, m)):
-            pr = np.clip((rows + dr) // p, 0, ph - 1)
-            pc = np.clip((cols + dc) // p, 0, pw - 1)
+            pr = np.clip(_div(rows + dr, p), 0, ph - 1)
+            pc = np.clip(_div(cols + dc, p), 0, pw - 1)
             keys[i] = layers * (ph * pw) + pr * pw + pc
         if now is None:
             self._transform(_unique_keys(keys.ravel(), self.tables.size))
@@ -504,10 +522,11 @@ class PatchedField:
         inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
         if not inside.all():
             r, c, val, lay = r[inside], c[inside], val[inside], lay[inside]
-        tgt = slot[lay * (ph * pw) + (r // p) * pw + c // p]
+        pr, rr = _divmod(r, p)
+        pc, cc = _divmod(c, p)
+        tgt = slot[lay * (ph * pw) + pr * pw + pc]
         ok = tgt >= 0                       # cells in transformed patches are already exact
-        np.minimum.at(data.reshape(-1), tgt[ok] * (p * p) + (r[ok] % p) * p + c[ok] % p,
-                      val[ok])
+        np.minimum.at(data.reshape(-1), tgt[ok] * (p * p) + rr[ok] * p + cc[ok], val[ok])
         held = old >= 0
         if held.any():
             self._pool.release(old[held])
@@ -524,8 +543,8 @@ class PatchedField:
         p = self.patch
         pp = p * p
         data = self._pool.data.reshape(-1)
-        pr, rr = np.divmod(r0, p)
-        pc, cc = np.divmod(c0, p)
+        pr, rr = _divmod(r0, p)
+        pc, cc = _divmod(c0, p)
         pid = self.tables[lay, pr, pc]
         pid = np.where(pid >= 0, pid, self._base_ids[pr, pc])
         at = pid * pp + rr * p + cc
@@ -544,8 +563,8 @@ class PatchedField:
     def _flat_index(self, lay: np.ndarray, r: np.ndarray, c: np.ndarray) -> np.ndarray:
         """Index into the flat pool of cell (r, c) of particles ``lay`` (base if unwritten)."""
         p = self.patch
-        pr, rr = np.divmod(r, p)
-        pc, cc = np.divmod(c, p)
+        pr, rr = _divmod(r, p)
+        pc, cc = _divmod(c, p)
         pid = self.tables[lay, pr, pc]
         pid = np.where(pid >= 0, pid, self._base_ids[pr, pc])
         return pid * (p * p) + rr * p + cc

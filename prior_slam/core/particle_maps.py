@@ -299,14 +299,14 @@ class PatchedGrids:
                 pool.release(old)
                 self.copies += int(old.size)
             flat[ukey[need]] = new
-        # one flat index per cell into the pools and one into the dense prior
+        # one flat index per cell into the pools (and, for the literal rule, into the prior)
         at = flat[key] * (p * p) + rrow * p + rcol
-        grid_at = rows * self.spec.width + cols
         data = pool.data.reshape(-1)
         before = data[at]
         if self.update_rule == 'bayes':      # l0 enters only the literal rule
             after = np.clip(before + delta.astype(np.float32), -self.clamp, self.clamp)
         else:
+            grid_at = rows * self.spec.width + cols
             after = apply_update(before.astype(np.float64), self._l0.reshape(-1)[grid_at],
                                  delta, self.update_rule, self.clamp).astype(np.float32)
         data[at] = after

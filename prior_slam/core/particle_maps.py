@@ -88,6 +88,15 @@ def _div(v: np.ndarray, p: int) -> np.ndarray:
     return v >> (p.bit_length() - 1) if p & (p - 1) == 0 else v // p
 
 
+def _mix64(v: np.ndarray) -> np.ndarray:
+    """A 64-bit hash of each uint64 (splitmix64's finaliser)."""
+    with np.errstate(over='ignore'):
+        v = (v + np.uint64(0x9E3779B97F4A7C15)) & np.uint64(0xFFFFFFFFFFFFFFFF)
+        v = (v ^ (v >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        v = (v ^ (v >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return v ^ (v >> np.uint64(31))
+
+
 def _unique_keys(keys: np.ndarray, size: int) -> np.ndarray:
     """Sorted distinct values of non-negative ``keys`` below ``size`` (a counting pass)."""
     return np.flatnonzero(np.bincount(keys, minlength=size))
@@ -500,38 +509,74 @@ class PatchedField:
     def _lower(self, ukey: np.ndarray, layers: np.ndarray, rows: np.ndarray,
                cols: np.ndarray) -> None:
         """Lower the field patches ``ukey`` to the distance to the new obstacles (layers,
-        rows, cols) wherever that is smaller; each patch is copied first (copy on write)."""
+        rows, cols) wherever that is smaller; each patch is copied first (copy on write).
+
+        Particles' maps mostly agree: patches that start from the same stored patch at the
+        same place and gain obstacles in the same cells end the same, so each such group is
+        lowered once and shared (as the transform shares equal occupancy blocks)."""
         if ukey.size == 0:
             return
-        p = self.patch
+        p, m = self.patch, self.margin
         ph, pw = self.tables.shape[1:]
+        npp = ph * pw
         h, w = self.spec.shape
         flat = self.tables.reshape(-1)
         old = flat[ukey]
-        src = np.where(old >= 0, old, self._base_ids.reshape(-1)[ukey % (ph * pw)])
-        ids = self._pool.alloc(len(ukey))
-        data = self._pool.data
-        data[ids] = data[src]
+        pos = ukey % npp
+        src = np.where(old >= 0, old, self._base_ids.reshape(-1)[pos])
         slot = np.full(self.tables.size, -1, dtype=np.int64)
-        slot[ukey] = ids
+        slot[ukey] = np.arange(len(ukey))
+        # the patches each new obstacle reaches (its cap square spans at most 3 x 3)
+        pair_k, pair_f = [], []
+        for dr in (-m, 0, m):
+            for dc in (-m, 0, m):
+                pr, pc = _div(rows + dr, p), _div(cols + dc, p)
+                inside = (pr >= 0) & (pr < ph) & (pc >= 0) & (pc < pw)
+                k = np.where(inside, slot[layers * npp + np.clip(pr, 0, ph - 1) * pw
+                                          + np.clip(pc, 0, pw - 1)], -1)
+                sel = np.flatnonzero(k >= 0)
+                pair_k.append(k[sel])
+                pair_f.append(sel)
+        pk, pf = np.concatenate(pair_k), np.concatenate(pair_f)
+        pair = np.unique(pk * len(rows) + pf)
+        pk, pf = pair // len(rows), pair % len(rows)
+        # a patch's signature: its source patch and place, and the cells of the obstacles
+        # that reach it (summed 64-bit hashes of the cell indexes: a collision is ~2^-64)
+        cell_hash = _mix64((rows * w + cols).astype(np.uint64))
+        sums = np.zeros(len(ukey), dtype=np.uint64)
+        np.add.at(sums, pk, cell_hash[pf])
+        counts = np.bincount(pk, minlength=len(ukey))
+        sig = np.column_stack([src, pos, sums.view(np.int64), counts])
+        _, first, group = np.unique(sig, axis=0, return_index=True, return_inverse=True)
+        group = group.ravel()
+        ids = self._pool.alloc(len(first))
+        data = self._pool.data
+        data[ids] = data[src[first]]
+        lead = np.zeros(len(ukey), dtype=bool)
+        lead[first] = True
+        # stamp only the obstacles that reach a group's first patch, only into such patches
+        need = np.unique(pf[lead[pk]])
         dr, dc, dist = self._disc()
-        r = (rows[:, None] + dr[None, :]).ravel()
-        c = (cols[:, None] + dc[None, :]).ravel()
-        val = np.broadcast_to(dist[None, :], (len(rows), len(dist))).ravel()
-        lay = np.repeat(layers, len(dist))
+        r = (rows[need][:, None] + dr[None, :]).ravel()
+        c = (cols[need][:, None] + dc[None, :]).ravel()
+        val = np.broadcast_to(dist[None, :], (len(need), len(dist))).ravel()
+        lay = np.repeat(layers[need], len(dist))
         inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
         if not inside.all():
             r, c, val, lay = r[inside], c[inside], val[inside], lay[inside]
         pr, rr = _divmod(r, p)
         pc, cc = _divmod(c, p)
-        tgt = slot[lay * (ph * pw) + pr * pw + pc]
-        ok = tgt >= 0                       # cells in transformed patches are already exact
-        np.minimum.at(data.reshape(-1), tgt[ok] * (p * p) + rr[ok] * p + cc[ok], val[ok])
+        k = slot[lay * npp + pr * pw + pc]
+        ok = k >= 0                         # cells in transformed patches are already exact
+        ok[ok] = lead[k[ok]]
+        tgt = ids[group[k[ok]]]
+        np.minimum.at(data.reshape(-1), tgt * (p * p) + rr[ok] * p + cc[ok], val[ok])
         held = old >= 0
         if held.any():
             self._pool.release(old[held])
-        flat[ukey] = ids
-        self.distinct += len(ukey)
+        self._pool.refs[ids] = np.bincount(group, minlength=len(first))
+        flat[ukey] = ids[group]
+        self.distinct += len(first)
         self.recomputed += len(ukey)
 
     def corners(self, layers: np.ndarray | None, r0: np.ndarray, c0: np.ndarray

@@ -251,10 +251,14 @@ class PatchedGrids:
                 sel = np.flatnonzero(ok)
                 r, c = nr[sel], nc[sel]
                 pid = self.tables[layers[sel], r, c]
-                piece = np.where((pid >= 0)[:, None, None],
-                                 self._occ[np.maximum(pid, 0), src_r, src_c],
-                                 base[r, c, src_r, src_c])
-                out[sel, dst_r, dst_c] = piece
+                own = pid >= 0                   # written patches, the rest read the prior
+                if own.all():
+                    out[sel, dst_r, dst_c] = self._occ[pid, src_r, src_c]
+                    continue
+                o = np.flatnonzero(own)
+                u = np.flatnonzero(~own)
+                out[sel[o], dst_r, dst_c] = self._occ[pid[o], src_r, src_c]
+                out[sel[u], dst_r, dst_c] = base[r[u], c[u], src_r, src_c]
         return out
 
     # -- writing -------------------------------------------------------------------------------

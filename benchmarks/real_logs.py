@@ -15,7 +15,8 @@ per run the accuracy, the wall time of the whole `prior-slam slam` process, its 
 core time and the machine's load average. numpy runs on one thread (OMP_NUM_THREADS=1).
 
 Usage: .venv/bin/python benchmarks/real_logs.py [--only intel,csail,turtlebot] [--images DIR]
-       [--particles N] [--seeds 0,1,2] [--map-mode M] [--config FILE] [--json PATH]
+       [--particles N] [--seeds 0,1,2] [--csail-seeds 0,1,2,3,4,5] [--map-mode M]
+       [--config FILE] [--json PATH]
 """
 from __future__ import annotations
 
@@ -219,6 +220,7 @@ def main() -> int:
     parser.add_argument('--images', type=Path, help='write map pictures here (docs/images)')
     parser.add_argument('--particles', type=int)
     parser.add_argument('--seeds', default='0', help='comma-separated seeds, one run each')
+    parser.add_argument('--csail-seeds', help='seeds for MIT CSAIL only (default: --seeds)')
     parser.add_argument('--map-mode')
     parser.add_argument('--config', type=Path, help='a fastslam parameter file for every run')
     parser.add_argument('--json', type=Path, default=REPO / 'out' / 'real_logs.json')
@@ -238,7 +240,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix='prior_slam_real_') as d:
         tmp = Path(d)
         for name in args.only.split(','):
-            for i, seed in enumerate(int(v) for v in args.seeds.split(',')):
+            seeds = args.csail_seeds if name == 'csail' and args.csail_seeds else args.seeds
+            for i, seed in enumerate(int(v) for v in seeds.split(',')):
                 # pictures from the first seed only
                 {'intel': intel, 'csail': csail, 'turtlebot': turtlebot}[name](
                     tmp, extra + ['--seed', str(seed)], args.images if i == 0 else None)

@@ -26,8 +26,8 @@ sys.path.insert(0, str(REPO))
 from prior_slam.io.atomic import atomic_path, write_text_atomic  # noqa: E402
 
 IMAGES = REPO / 'docs' / 'images'
-REAL_COMMAND = ('.venv/bin/python benchmarks/real_logs.py --images docs/images '
-                '| tee out/real_logs.txt')
+REAL_COMMAND = ('.venv/bin/python benchmarks/real_logs.py --seeds 0,1,2 --csail-seeds '
+                '0,1,2,3,4,5 --images docs/images | tee out/real_logs.txt')
 
 
 JOBS = 2    # --jobs of the runs the page reports (make_results --jobs)

@@ -77,8 +77,6 @@ def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: 
     return rows, cols, delta
 
 
-
-
 def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray,
                     lengths: np.ndarray, hit: np.ndarray, max_range: float, sensor_model: str
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

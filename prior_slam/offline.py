@@ -12,6 +12,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -174,6 +175,45 @@ def _depth_scans(reader: BagReader, depth_topic: str, info_topic: str) -> Any:
         yield t, converter.convert(depth, stamp_ns=stamp, frame_id=str(msg.header.frame_id))
 
 
+@dataclass
+class BagScans:
+    """What a bag offers a scan consumer: its odometry rows (ns, x, y, yaw) sorted by stamp,
+    its static transforms, and the (bag ns, LaserScan message or Scan) items in order."""
+    odom: np.ndarray
+    static: dict[str, tuple[str, tuple[float, float, float]]]
+    source: Iterator[tuple[int, Any]]
+    use_depth: bool
+
+
+def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str = SCAN_TOPIC,
+               odom_topic: str = ODOM_TOPIC, depth_topic: str = DEPTH_TOPIC,
+               camera_info_topic: str = CAMERA_INFO_TOPIC) -> BagScans:
+    """The odometry and scans of an open bag. With no ``scan_topic`` but a depth topic and
+    its camera info, the depth core makes the scans. Missing topics or no usable odometry
+    raise a BagError naming them."""
+    topics = reader.topics
+    use_depth = scan_topic not in topics and depth_topic in topics \
+        and camera_info_topic in topics
+    reader.require_topics([odom_topic] + ([] if use_depth else [scan_topic]))
+    rows = []
+    for _, t, msg in reader.messages([odom_topic]):
+        try:
+            x, y, yaw = _pose_of(msg)
+        except PriorSlamError:
+            continue
+        rows.append((stamp_to_ns(msg.header.stamp) or t, x, y, yaw))
+    if not rows:
+        msg = f'bag {str(bag)!r}: topic {odom_topic!r} holds no usable odometry'
+        raise BagError(msg)
+    odom = np.asarray(sorted(rows), dtype=np.float64)
+    static = _static_transforms(reader)
+    if use_depth:
+        source: Iterator[tuple[int, Any]] = _depth_scans(reader, depth_topic, camera_info_topic)
+    else:
+        source = ((t, msg) for _, t, msg in reader.messages([scan_topic]))
+    return BagScans(odom, static, source, use_depth)
+
+
 def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
              config: FastSlamConfig | None = None, prior: Any = None,
              initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
@@ -194,21 +234,10 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
     config = config or FastSlamConfig()
     with BagReader(bag) as reader:
         topics = reader.topics
-        use_depth = scan_topic not in topics and depth_topic in topics \
-            and camera_info_topic in topics
-        reader.require_topics([odom_topic] + ([] if use_depth else [scan_topic]))
-        odom_rows = []
-        for _, t, msg in reader.messages([odom_topic]):
-            try:
-                x, y, yaw = _pose_of(msg)
-            except PriorSlamError:
-                continue
-            stamp = stamp_to_ns(msg.header.stamp) or t
-            odom_rows.append((stamp, x, y, yaw))
-        if not odom_rows:
-            msg = f'bag {str(bag)!r}: topic {odom_topic!r} holds no usable odometry'
-            raise BagError(msg)
-        odom = np.asarray(sorted(odom_rows), dtype=np.float64)
+        scans_in = open_scans(reader, bag, scan_topic, odom_topic, depth_topic,
+                              camera_info_topic)
+        odom, static, source, use_depth = (scans_in.odom, scans_in.static, scans_in.source,
+                                           scans_in.use_depth)
         truth_rows = []
         if ground_truth_topic in topics:
             for _, t, msg in reader.messages([ground_truth_topic]):
@@ -217,12 +246,7 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                 except (PriorSlamError, AttributeError):
                     continue
                 truth_rows.append(((stamp_to_ns(msg.header.stamp) or t) * 1e-9, x, y, yaw))
-        static = _static_transforms(reader)
         total = reader.counts.get(depth_topic if use_depth else scan_topic, 0)
-        if use_depth:
-            source = _depth_scans(reader, depth_topic, camera_info_topic)
-        else:
-            source = ((t, msg) for _, t, msg in reader.messages([scan_topic]))
         slam: FastSlam | None = None
         rows: list[tuple[float, float, float, float]] = []
         # per row: the update it follows (index into the filter's lineage) and its odometry

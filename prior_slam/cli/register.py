@@ -12,8 +12,6 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from prior_slam.errors import BagError, ConfigError, PriorSlamError
 
 
@@ -50,37 +48,18 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
     as `prior-slam slam` does) and the sensor's map-frame pose at each: the odometry moved
     so that the first scan's robot pose is ``initial_pose``."""
     from prior_slam.conversions.scan import scan_from_msg
-    from prior_slam.conversions.time import stamp_to_ns
     from prior_slam.core.fastslam import compose, inverse
     from prior_slam.core.scan import Scan
     from prior_slam.io.bag import BagReader
-    from prior_slam.offline import (_depth_scans, _pose_of, _static_transforms,
-                                    interpolate_odometry, sensor_pose_from_tf)
+    from prior_slam.offline import interpolate_odometry, open_scans, sensor_pose_from_tf
 
     if not Path(bag).exists():
         msg = f'bag {bag!r} does not exist'
         raise BagError(msg)
     with BagReader(bag) as reader:
-        topics = reader.topics
-        use_depth = scan_topic not in topics and depth_topic in topics \
-            and camera_info_topic in topics
-        reader.require_topics([odom_topic] + ([] if use_depth else [scan_topic]))
-        rows = []
-        for _, t, msg in reader.messages([odom_topic]):
-            try:
-                x, y, yaw = _pose_of(msg)
-            except PriorSlamError:
-                continue
-            rows.append((stamp_to_ns(msg.header.stamp) or t, x, y, yaw))
-        if not rows:
-            msg = f'bag {bag!r}: topic {odom_topic!r} holds no usable odometry'
-            raise BagError(msg)
-        odom = np.asarray(sorted(rows), dtype=np.float64)
-        static = _static_transforms(reader)
-        if use_depth:
-            source = _depth_scans(reader, depth_topic, camera_info_topic)
-        else:
-            source = ((t, m) for _, t, m in reader.messages([scan_topic]))
+        bag_scans = open_scans(reader, bag, scan_topic, odom_topic, depth_topic,
+                               camera_info_topic)
+        odom, static, source = bag_scans.odom, bag_scans.static, bag_scans.source
         scans: list[Scan] = []
         poses: list[tuple[float, float, float]] = []
         first_odom = None

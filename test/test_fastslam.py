@@ -132,6 +132,51 @@ def test_bad_scans_and_odometry_are_refused_with_named_errors() -> None:
     assert np.isfinite(slam.pose).all()
 
 
+def test_odometry_is_followed_through_scans_that_hold_nothing() -> None:
+    # A depth camera crossing open space beyond its range sees nothing for metres; the filter
+    # refuses those scans but follows their odometry, so the next usable scan is neither taken
+    # for an odometry jump nor mapped where the robot was before the stretch.
+    occ = world()
+    slam = FastSlam(FastSlamConfig(particles=4, max_odometry_jump=0.5),
+                    np.random.default_rng(0))
+    slam.process((0.0, 0.0, 0.0), scan_at(occ, np.zeros(3), 1))
+    empty = np.full(90, np.nan)
+    for k in range(1, 11):           # 0.2 m per scan, 2 m in all
+        with pytest.raises(ScanError, match='ranges'):
+            slam.process((0.2 * k, 0.0, 0.0), Scan(empty, -1.5, 0.03, 0.05, 8.0,
+                                                   stamp_ns=1 + k))
+        assert slam.pose[0] == pytest.approx(0.2 * k, abs=1e-9)
+    slam.process((2.1, 0.0, 0.0), scan_at(occ, np.array([2.1, 0.0, 0.0]), 20))
+    assert slam.stats['odometry_jumps'] == 0
+    assert slam.pose[0] == pytest.approx(2.1, abs=0.2)
+    # The same when the robot starts facing nothing: its first usable scan is mapped where
+    # the odometry has taken it, not at the start.
+    late = FastSlam(FastSlamConfig(particles=4, max_odometry_jump=0.5),
+                    np.random.default_rng(0), initial_pose=(0.5, 0.0, 0.0))
+    for k in range(6):
+        with pytest.raises(ScanError):
+            late.process((0.2 * k, 0.1 * k, 0.05 * k), Scan(empty, -1.5, 0.03, 0.05, 8.0,
+                                                           stamp_ns=1 + k))
+    assert late.stats['updates'] == 0
+    truth = np.array([0.5 + 1.2, 0.6, 0.3])
+    assert late.process((1.2, 0.6, 0.3), scan_at(occ, truth, 10)) is True
+    assert np.allclose(late.pose, truth, atol=1e-9)
+    assert np.allclose(late.particle_poses, truth, atol=1e-9)
+    assert late.process((1.2, 0.6, 0.3), scan_at(occ, truth, 11)) is False   # gated
+    assert np.allclose(late.pose, truth, atol=1e-9)
+    # ... and its map is the one a filter started there would make
+    there = FastSlam(FastSlamConfig(particles=4), np.random.default_rng(0),
+                     initial_pose=tuple(truth))
+    there.process((1.2, 0.6, 0.3), scan_at(occ, truth, 10))
+    def walls(m) -> set[tuple[int, int]]:   # occupied cells, in cells of the map frame
+        r, c = np.nonzero(m.logodds > 0)
+        return set(zip((r + round(m.spec.origin_y / m.spec.resolution)).tolist(),
+                       (c + round(m.spec.origin_x / m.spec.resolution)).tolist(), strict=True))
+
+    assert len(walls(late.map)) > 50
+    assert walls(late.map) == walls(there.map)
+
+
 def test_config_refuses_unknown_keys_and_out_of_range_values() -> None:
     with pytest.raises(ConfigError, match='partikles'):
         FastSlamConfig.from_mapping({'partikles': 10})

@@ -365,7 +365,6 @@ class FastSlam:
             msg = (f'scan stamp_ns {scan.stamp_ns} is older than the previous scan '
                    f'({self._last_stamp}): time went backwards')
             raise ScanError(msg)
-        beams = self._prepare(scan)
         if self._last_odom is not None:
             jump = math.hypot(odom[0] - self._last_odom[0], odom[1] - self._last_odom[1])
             if self.config.max_odometry_jump > 0 and jump > self.config.max_odometry_jump:
@@ -378,11 +377,27 @@ class FastSlam:
                 msg = (f'odometry pose jumped {jump:.3f} m since the previous scan (more than '
                        f'max_odometry_jump {self.config.max_odometry_jump} m); scan dropped')
                 raise PoseError(msg)
+        try:
+            beams = self._prepare(scan)
+        except ScanError:
+            # The scan holds nothing (a depth camera facing open space beyond its range), but
+            # its odometry is good: keep following it, so the estimate moves on and the next
+            # usable scan is not taken for an odometry jump.
+            self._last_odom = odom
+            if self._update_odom is None:   # nothing mapped yet: the start is anchored here
+                self._update_odom = odom
+                self._update_pose = self.pose
+            self.pose = self.propagate(odom)
+            raise
         if scan.stamp_ns:
             self._last_stamp = scan.stamp_ns
         self.stats['scans'] += 1
         self._last_odom = odom
-        if self._update_odom is None:       # first scan: map it where the robot starts
+        if self.stats['updates'] == 0:      # first usable scan: map it where the robot is
+            if self._update_odom is not None and self._update_odom != odom:
+                # Scans before it held nothing (or the pose was reset): the robot has moved
+                # by their odometry since the start.
+                self._shift_particles(compose(inverse(self._update_odom), odom))
             self._update_odom = odom
             if self._field.has_obstacles:
                 # A prior holds walls already: match the first scan against them before it
@@ -392,6 +407,7 @@ class FastSlam:
                 self.stats['updates'] += 1
                 return True
             self._integrate(beams, weights=None)
+            self._update_pose = self.pose
             self.stats['updates'] += 1
             return True
         delta = compose(inverse(self._update_odom), odom)
@@ -407,6 +423,15 @@ class FastSlam:
         self._update_pose = self.pose
         self.stats['updates'] += 1
         return True
+
+    def _shift_particles(self, delta: tuple[float, float, float]) -> None:
+        """Move every particle (and the estimate) by ``delta`` in its own frame, noise-free."""
+        p = self.particle_poses
+        c, s = np.cos(p[:, 2]), np.sin(p[:, 2])
+        self.particle_poses = np.column_stack([p[:, 0] + c * delta[0] - s * delta[1],
+                                               p[:, 1] + s * delta[0] + c * delta[1],
+                                               wrap(p[:, 2] + delta[2])])
+        self.pose = compose(self._update_pose, delta)
 
     # -- one filter step -----------------------------------------------------------------------
     def usable_range(self, scan: Scan) -> float:

@@ -22,7 +22,7 @@ import numpy as np
 
 from prior_slam.core.discrepancy import KIND_COLOURS, DiscrepancyConfig, analyse_map
 from prior_slam.core.grid import GridSpec, occupancy_values, trinary_values
-from prior_slam.errors import ConfigError, PoseError, PriorSlamError, ScanError
+from prior_slam.errors import ConfigError, PoseError, PriorSlamError
 from prior_slam.nodes.common import FaultLog, add_choice_validator, declare, run_node
 
 try:  # a real ROS 2 install; absent from the PyPI rclpy
@@ -421,10 +421,9 @@ def _make_node_class() -> type:
             from prior_slam.conversions.scan import scan_from_msg
 
             try:
+                # A scan with no usable range goes on to the filter all the same: it refuses
+                # the scan but follows its odometry (see FastSlam.process).
                 scan = scan_from_msg(msg)
-                if not (scan.valid_mask() | scan.no_return_mask()).any():
-                    raise ScanError('scan has no usable range (all NaN, -inf or below '
-                                    'range_min)')
             except PriorSlamError as err:
                 self.faults.report('scan', f'scan dropped: {err}', 'warn')
                 return

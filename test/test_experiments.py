@@ -159,7 +159,7 @@ def direct_f2(spec, walls, prior_cls, scans, p_wall, p_space, clamp, sensor_mode
     return out
 
 
-@pytest.mark.parametrize('sensor_model', ['accurate', 'weak'])
+@pytest.mark.parametrize('sensor_model', ['accurate', 'weak', 'thesis_exact_weak'])
 def test_precomputed_sweep_equals_direct_mapping_for_every_checked_pair(sensor_model) -> None:
     spec, walls = arena()
     plan_walls = walls.copy()

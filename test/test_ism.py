@@ -50,6 +50,18 @@ def test_cells_outside_the_field_of_view_and_beyond_the_hit_are_untouched() -> N
     assert m.counts[20, 35] == 0
 
 
+@pytest.mark.parametrize(('sensor_model', 'p_free', 'p_hit'),
+                         [('thesis_exact', 0.9, 0.1), ('thesis_exact_weak', 0.8, 0.2)])
+def test_the_literal_thesis_models_mark_beyond_the_hit_with_their_own_strength(
+        sensor_model: str, p_free: float, p_hit: float) -> None:
+    m = OccupancyGridMap(SPEC, sensor_model=sensor_model)
+    m.integrate(one_beam(1.0, range_max=1.6), (0.0, 0.0, 0.0))
+    assert m.logodds[20, 25] == pytest.approx(logit(1 - p_free))   # before the hit: free
+    assert m.logodds[20, 30] == pytest.approx(logit(1 - p_hit))    # the hit
+    assert m.logodds[20, 34] == pytest.approx(logit(1 - p_hit))    # beyond it: hit too
+    assert m.logodds[20, 37] == 0.0                                 # beyond the usable range
+
+
 def test_inf_marks_free_to_range_max_and_nan_marks_nothing() -> None:
     m = OccupancyGridMap(SPEC)
     scan = Scan(np.array([np.inf, np.nan, -1.0]), 0.0, math.pi / 2, 0.05, 1.5)

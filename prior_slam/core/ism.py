@@ -9,8 +9,8 @@ holds, so a lone end cell is all hit). Per cell and scan:
 (thesis Eq. 5.6, P(empty) convention), converted to P(occupied) = 1 - p_empty and to log-odds.
 A +inf reading, or one beyond the usable range, marks free space up to that range and no hit;
 NaN, -inf, negative and below-range_min readings mark nothing. Cells no beam reaches are not
-touched. ``thesis_exact`` also marks the samples BEYOND the end point (up to the usable range)
-as hit, as the literal thesis text does.
+touched. ``thesis_exact`` (0.9/0.1) and ``thesis_exact_weak`` (0.8/0.2) also mark the samples
+BEYOND the end point (up to the usable range) as hit, as the literal thesis text does.
 
 Update rules (section 3): ``bayes`` l_k = l_k-1 + logit(ISM) for observed cells, with
 l_0 = logit(prior); ``literal`` l_k = logit(ISM) + l_k-1 - l_0 (thesis Eq. 4.11 as printed).
@@ -28,7 +28,10 @@ from prior_slam.errors import ConfigError, ScanError
 
 # sensor model -> (p_free, p_hit) in the thesis's P(empty) convention
 SENSOR_MODELS: dict[str, tuple[float, float]] = {
-    'accurate': (0.9, 0.1), 'weak': (0.8, 0.2), 'thesis_exact': (0.9, 0.1)}
+    'accurate': (0.9, 0.1), 'weak': (0.8, 0.2), 'thesis_exact': (0.9, 0.1),
+    'thesis_exact_weak': (0.8, 0.2)}
+# the models that also mark the samples beyond the end point as hit (the literal thesis text)
+BEYOND_MODELS = ('thesis_exact', 'thesis_exact_weak')
 UPDATE_RULES = ('bayes', 'literal')
 SAMPLES_PER_CELL = 2
 HIT_MARGIN_CELLS = 0.0   # free samples this many cells before a hit are left unobserved
@@ -111,7 +114,7 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
         near_hit = in_hit_beam & (d > lengths[beam] - HIT_MARGIN_CELLS * res)
     else:
         near_hit = None
-    exact = sensor_model == 'thesis_exact' and hb.size
+    exact = sensor_model in BEYOND_MODELS and hb.size
     if exact:
         n_b = np.maximum(np.floor((max_range - lengths[hb]) / step).astype(np.int64), 0)
         _check_samples(int(n_b.sum()), lengths, max_range)

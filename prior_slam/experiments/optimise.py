@@ -8,6 +8,11 @@ seeds) by final and time-averaged F2, on the cells the tour explored; the non-do
 are the Pareto shortlist, and the reported optimum is the shortlisted pair with the highest
 mean of all objectives (when several pairs tie for it, the centroid of the tied region, reported with
 the region's extent). The 441 pairs cost little more than one run each: see experiments/sweep.py.
+
+The same sweep also runs with the thesis's literal inverse sensor model (``thesis_exact`` and
+``thesis_exact_weak``: the cells beyond each hit marked occupied too, METHOD section 4), reported
+apart (``thesis_ism``): the sound model is the one prior_slam maps with, the literal one shows
+how much of the paper's optimum comes from its sensor model.
 """
 from __future__ import annotations
 
@@ -21,13 +26,15 @@ from prior_slam.experiments import common
 from prior_slam.experiments.runner import Job, print_progress, run_jobs
 from prior_slam.experiments.sweep import pareto_front, precompute, sweep
 
-VERSION = '3'
+VERSION = '4'
 CODE = {'sweep_job': common.REGISTRATION_CODE + ('experiments/sweep.py',
                                                  'experiments/optimise.py')}
 PLACEMENTS = ('exact', 'misregistered', 'registered')
 NAME = 'optimise'
 SENSOR_MODELS = ('accurate', 'weak')
-PAPER_OPTIMUM = {'accurate': (0.2, 1.0), 'weak': (0.4, 0.75)}
+THESIS_MODELS = ('thesis_exact', 'thesis_exact_weak')   # the same strengths, beyond hits marked
+PAPER_OPTIMUM = {'accurate': (0.2, 1.0), 'weak': (0.4, 0.75),
+                 'thesis_exact': (0.2, 1.0), 'thesis_exact_weak': (0.4, 0.75)}
 GRID = np.round(np.arange(0.0, 1.0 + 1e-9, 0.05), 2)
 
 
@@ -37,28 +44,32 @@ def sweep_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     run = read_run(config['bag'])
     exact = common.prior_grid(config['plan'], config['resolution'])
     truth = common.truth_on(exact.spec, config['truth'])
-    t0 = time.perf_counter()
-    contrib = precompute(exact.spec, zip(run.scans, run.sensor_poses(), strict=True),
-                         config['sensor_model'])
-    t1 = time.perf_counter()
     b0, b1, a0, a1 = common.observed_box(run, exact.spec)
     scored = np.zeros(exact.spec.shape, dtype=bool)
     scored[b0:b1, a0:a1] = True
-    out: dict[str, Any] = {'scans': len(run.scans), 'precompute_s': t1 - t0, 'sweep_s': 0.0}
+    out: dict[str, Any] = {'scans': len(run.scans), 'models': {}}
     registered, out['registration'] = common.registered(exact, run, int(config['seed']),
                                                         (b0, b1, a0, a1))
     placed = {'exact': exact, 'misregistered': common.misregistered(exact, int(config['seed'])),
               'registered': registered}
+    classes = {}
     for placement in PLACEMENTS:
         prior = placed[placement]
         cls = np.zeros(prior.spec.shape, dtype=np.int8)
         cls[prior.inside] = 2
         cls[prior.walls] = 1
-        t2 = time.perf_counter()
-        res = sweep(contrib, cls, truth, GRID, GRID, scored=scored)
-        out['sweep_s'] += time.perf_counter() - t2
-        out[placement] = {'final': res.final.tolist(), 'mean': res.mean.tolist()}
-    out['sweep_s'] /= len(PLACEMENTS)
+        classes[placement] = cls
+    for model in config['sensor_models']:
+        t0 = time.perf_counter()
+        contrib = precompute(exact.spec, zip(run.scans, run.sensor_poses(), strict=True), model)
+        one: dict[str, Any] = {'precompute_s': time.perf_counter() - t0, 'sweep_s': 0.0}
+        for placement in PLACEMENTS:
+            t2 = time.perf_counter()
+            res = sweep(contrib, classes[placement], truth, GRID, GRID, scored=scored)
+            one['sweep_s'] += time.perf_counter() - t2
+            one[placement] = {'final': res.final.tolist(), 'mean': res.mean.tolist()}
+        one['sweep_s'] /= len(PLACEMENTS)
+        out['models'][model] = one
     return out
 
 
@@ -99,60 +110,66 @@ def run(opts: common.Options) -> dict[str, Any]:
     sims, sim_report = common.simulate_all(opts, plans, [3, 1], opts.seeds)
     jobs = [Job(f'{__name__}:sweep_job',
                 {'bag': sim['bag'], 'truth': sim['truth'], 'plan': str(plans[b]),
-                 'resolution': 0.05, 'sensor_model': model, 'building': b, 'readings': n,
-                 'seed': seed}, f'{NAME} {model} {b} {n}pp seed {seed}')
-            for (b, n, seed), sim in sims.items() for model in SENSOR_MODELS]
+                 'resolution': 0.05, 'sensor_models': list(SENSOR_MODELS + THESIS_MODELS),
+                 'building': b, 'readings': n, 'seed': seed}, f'{NAME} {b} {n}pp seed {seed}')
+            for (b, n, seed), sim in sims.items()]
     report = run_jobs(jobs, opts.cache, opts.work, opts.jobs, opts.rerun,
                       progress=print_progress)
-    models: dict[str, Any] = {}
-    for model in SENSOR_MODELS:
-        scen: dict[tuple[str, int], list[dict[str, Any]]] = {}
-        for r in report.results:
-            c = r.job.config
-            if r.ok and c['sensor_model'] == model:
-                for placement in PLACEMENTS:
-                    scen.setdefault((c['building'], c['readings'], placement), []).append(
-                        {**r.result[placement], 'sweep_s': r.result['sweep_s'],
-                         'precompute_s': r.result['precompute_s']})
-        if not scen:
-            continue
-        keys = sorted(scen)
-        final = np.array([np.mean([np.array(x['final']) for x in scen[k]], axis=0)
-                          for k in keys])
-        mean = np.array([np.mean([np.array(x['mean']) for x in scen[k]], axis=0)
-                         for k in keys])
-        sl = shortlist(final, mean)
-        pw, ps = PAPER_OPTIMUM[model]
-        sl['paper'] = [pw, ps]
-        sl['distance_to_paper'] = float(np.hypot(sl['best'][0] - pw, sl['best'][1] - ps))
-        adm = shortlist(final, mean, admissible_pairs())
-        adm['distance_to_paper'] = float(np.hypot(adm['best'][0] - pw, adm['best'][1] - ps))
-        sl['admissible'] = {k: adm[k] for k in ('best', 'best_score', 'tied_region', 'front',
-                                                 'distance_to_paper')}
-        # the same per placement (exact / misregistered / registered), to show what decides
-        # p_wall
-        sl['by_placement'] = {}
-        for placement in PLACEMENTS:
-            sel = [i for i, k in enumerate(keys) if k[2] == placement]
-            if sel:
-                one = shortlist(final[sel], mean[sel], admissible_pairs())
-                sl['by_placement'][placement] = {k: one[k] for k in
-                                                 ('best', 'best_score', 'tied_region')}
-        sl['scenarios'] = [f'{b} {n}pp {p}' for b, n, p in keys]
-        sl['final_by_scenario'] = final.tolist()
-        sl['mean_by_scenario'] = mean.tolist()
-        sl['mean_final'] = final.mean(axis=0).tolist()
-        sl['sweep_s'] = float(np.mean([x['sweep_s'] for v in scen.values() for x in v]))
-        sl['precompute_s'] = float(np.mean([x['precompute_s'] for v in scen.values()
-                                            for x in v]))
-        models[model] = sl
+    models = {model: m for model in SENSOR_MODELS + THESIS_MODELS
+              if (m := summarise(report, model)) is not None}
     registrations = [{'building': r.job.config['building'], 'readings': r.job.config['readings'],
                       'seed': r.job.config['seed'], **r.result['registration']}
-                     for r in report.results
-                     if r.ok and r.job.config['sensor_model'] == SENSOR_MODELS[0]]
-    doc = {'experiment': NAME, 'seeds': opts.seeds, 'grid': GRID.tolist(), 'models': models,
+                     for r in report.results if r.ok]
+    doc = {'experiment': NAME, 'seeds': opts.seeds, 'grid': GRID.tolist(),
+           'models': {k: v for k, v in models.items() if k in SENSOR_MODELS},
+           'thesis_ism': {k: v for k, v in models.items() if k in THESIS_MODELS},
            'registrations': registrations,
            'failed': [f.summary() for f in sim_report.failed + report.failed],
            'wall_s': time.perf_counter() - t0}
     common.save_results(opts, NAME, doc)
     return doc
+
+
+def summarise(report: Any, model: str) -> dict[str, Any] | None:
+    """The shortlists of one inverse sensor model over every scenario of the sweep runs."""
+    scen: dict[tuple[str, int, str], list[dict[str, Any]]] = {}
+    for r in report.results:
+        c = r.job.config
+        one = r.result['models'].get(model) if r.ok else None
+        if one is not None:
+            for placement in PLACEMENTS:
+                scen.setdefault((c['building'], c['readings'], placement), []).append(
+                    {**one[placement], 'sweep_s': one['sweep_s'],
+                     'precompute_s': one['precompute_s']})
+    if not scen:
+        return None
+    keys = sorted(scen)
+    final = np.array([np.mean([np.array(x['final']) for x in scen[k]], axis=0)
+                      for k in keys])
+    mean = np.array([np.mean([np.array(x['mean']) for x in scen[k]], axis=0)
+                     for k in keys])
+    sl = shortlist(final, mean)
+    pw, ps = PAPER_OPTIMUM[model]
+    sl['paper'] = [pw, ps]
+    sl['distance_to_paper'] = float(np.hypot(sl['best'][0] - pw, sl['best'][1] - ps))
+    adm = shortlist(final, mean, admissible_pairs())
+    adm['distance_to_paper'] = float(np.hypot(adm['best'][0] - pw, adm['best'][1] - ps))
+    sl['admissible'] = {k: adm[k] for k in ('best', 'best_score', 'tied_region', 'front',
+                                             'distance_to_paper')}
+    # the same per placement (exact / misregistered / registered), to show what decides
+    # p_wall
+    sl['by_placement'] = {}
+    for placement in PLACEMENTS:
+        sel = [i for i, k in enumerate(keys) if k[2] == placement]
+        if sel:
+            one = shortlist(final[sel], mean[sel], admissible_pairs())
+            sl['by_placement'][placement] = {k: one[k] for k in
+                                             ('best', 'best_score', 'tied_region')}
+    sl['scenarios'] = [f'{b} {n}pp {p}' for b, n, p in keys]
+    sl['final_by_scenario'] = final.tolist()
+    sl['mean_by_scenario'] = mean.tolist()
+    sl['mean_final'] = final.mean(axis=0).tolist()
+    sl['sweep_s'] = float(np.mean([x['sweep_s'] for v in scen.values() for x in v]))
+    sl['precompute_s'] = float(np.mean([x['precompute_s'] for v in scen.values()
+                                        for x in v]))
+    return sl

@@ -48,7 +48,8 @@ CORE_DESCRIPTIONS: dict[str, str] = {
     'alpha4': 'odometry noise: translation from rotation',
     'minimum_travel_distance': 'm travelled before the next filter update',
     'minimum_travel_heading': 'rad turned before the next filter update',
-    'sensor_model': 'inverse sensor model: accurate 0.9/0.1 | weak 0.8/0.2 | thesis_exact',
+    'sensor_model': ('inverse sensor model: accurate 0.9/0.1 | weak 0.8/0.2 | thesis_exact | '
+                     'thesis_exact_weak'),
     'update_rule': 'bayes (default) | literal (thesis Eq. 4.11 as printed)',
     'max_laser_range': ('usable range, m (0 = automatic: no-return beams clear free space to '
                         'the 99th percentile of the hit ranges seen so far)'),

@@ -229,17 +229,83 @@ def test_cli_missing_bag_is_one_line_and_exit_2(misplaced_prior: Path, tmp_path:
 
 
 def test_walls_seen_only_far_along_drifting_odometry_are_refused() -> None:
-    # the first scan (the anchor) sees nothing; the walls are seen only after 5 m of odometry
+    # the first scan (the anchor) sees three points; the walls are seen only along 5 m of
+    # odometry after it
     poses = [(1.5 + 0.5 * k, 3.5, 0.0) for k in range(11)]
     scans = scans_of_moved_building((0.05, 0.0, 0.0), poses, beams=180, fov=math.radians(57))
-    blind = scans[0]
-    scans[0] = Scan(ranges=np.full(blind.ranges.size, np.inf), angle_min=blind.angle_min,
-                    angle_increment=blind.angle_increment, range_min=blind.range_min,
-                    range_max=blind.range_max)
-    cfg = RegistrationConfig(scans=11, odometry_alphas=(0.02, 0.005, 0.02, 0.005))
+    first = scans[0]
+    few = np.full(first.ranges.size, np.inf)
+    few[:3] = first.ranges[:3]
+    assert np.isfinite(few).sum() == 3
+    scans[0] = Scan(ranges=few, angle_min=first.angle_min,
+                    angle_increment=first.angle_increment, range_min=first.range_min,
+                    range_max=first.range_max)
+    # (the walls seen here fix the position only at about min_constraint, 0.049: that check
+    # is set aside, this test is about the uncertainty the drifting odometry leaves)
+    cfg = RegistrationConfig(scans=11, odometry_alphas=(0.02, 0.005, 0.02, 0.005),
+                             min_constraint=0.0)
     with pytest.raises(RegistrationError, match=r'standard deviation 0\.[0-9]+ m'):
         register_prior(drawing_prior(), scans, poses, cfg)
     # held at their odometry poses (exact here) the same scans register
     held = register_prior(drawing_prior(), scans, poses,
-                          RegistrationConfig(scans=11, refine_poses=False))
+                          RegistrationConfig(scans=11, refine_poses=False, min_constraint=0.0))
     assert abs(held.dx - 0.05) < 0.01
+
+
+def test_scans_that_see_nothing_are_passed_over() -> None:
+    # A robot starting in open space: its first scans hold no hit. Registration uses the
+    # first scans that do, anchored at the first of them.
+    corr = (0.1, 0.05, math.radians(-1.5))
+    blind = [(4.0 + 0.1 * k, 3.5, 0.0) for k in range(4)]
+    scans = scans_of_moved_building(corr, blind + POSES)
+    for k in range(len(blind)):
+        scans[k] = Scan(ranges=np.full(scans[k].ranges.size, np.nan),
+                        angle_min=scans[k].angle_min, angle_increment=scans[k].angle_increment,
+                        range_min=scans[k].range_min, range_max=scans[k].range_max)
+    reg = register_prior(drawing_prior(), scans, blind + POSES, RegistrationConfig(scans=5))
+    assert reg.diagnostics['scans'] == len(POSES)
+    assert math.hypot(reg.dx - corr[0], reg.dy - corr[1]) < 0.01
+    assert abs(math.degrees(reg.dyaw - corr[2])) < 0.2
+
+
+def test_end_points_are_not_fitted_to_the_far_face_of_a_wall() -> None:
+    # The robot sees a 0.2 m thick wall from one side; the building is the drawing moved by
+    # exactly that thickness, so at the hand placement every end point on that wall already
+    # lies on the drawing's far face. From that start alone (no other starts to rescue it) the
+    # fit must still move the drawing by the wall's thickness.
+    room = [(0.5, 0.5, 8.5, 0.7), (0.5, 6.3, 8.5, 6.5), (0.5, 0.5, 0.7, 6.5),
+            (8.3, 0.5, 8.5, 6.5)]
+    poses = [(7.2, 3.5, 0.0), (7.4, 2.5, 0.5), (7.3, 4.5, -0.5)]
+    one_start = {'refine_poses': False, 'start_yaws': (0.0,), 'start_shift': 0.0}
+    for corr in [(0.2, 0.0, 0.0), (0.2, 0.05, 0.0), (0.19, 0.0, math.radians(0.5))]:
+        scans = scans_of_moved_building(corr, poses, boxes=room)
+        reg = register_prior(drawing_prior(room), scans, poses, RegistrationConfig(**one_start))
+        assert math.hypot(reg.dx - corr[0], reg.dy - corr[1]) < 0.01
+        # without the facing test the far face is a perfect-looking fit, a wall's width off
+        blind = register_prior(drawing_prior(room), scans, poses,
+                               RegistrationConfig(**one_start, facing_faces=False))
+        assert abs(blind.dx - corr[0]) > 0.15
+        assert blind.diagnostics['inlier_fraction_after'] > 0.99
+
+
+def test_a_rotation_too_loose_for_a_large_building_is_refused() -> None:
+    # The same two noisy Kinect scans fix the yaw to about 0.7 deg (sd): enough for a 9 m
+    # building, not for one whose far wall is 30 m away (0.3 m there).
+    def prior_of_width(width_m: float) -> PriorGrid:
+        spec = GridSpec(RES, round(width_m / RES), 140, 0.0, 0.0)
+        walls = np.zeros(spec.shape, bool)
+        for x0, y0, x1, y1 in [*BOXES, (width_m - 1.0, 0.5, width_m - 0.8, 6.5)]:
+            walls[round(y0 / RES):round(y1 / RES), round(x0 / RES):round(x1 / RES)] = True
+        inside = np.zeros(spec.shape, bool)
+        inside[10:130, 10:spec.width - 10] = True
+        p = np.where(walls, 0.8, 0.1)
+        p[~inside] = 0.5
+        return PriorGrid(p_occ=p, spec=spec, walls=walls, inside=inside, unknown=~inside)
+
+    poses = POSES[:2]
+    scans = scans_of_moved_building((0.0, 0.0, 0.0), poses, noise=0.02, beams=180,
+                                    fov=math.radians(57))
+    small = register_prior(prior_of_width(9.0), scans, poses)
+    assert small.diagnostics['sd_walls'] < 0.2
+    with pytest.raises(RegistrationError, match=r'farthest walls .* 0\.[0-9]+ m .*max_sd_walls'):
+        register_prior(prior_of_width(30.0), scans, poses)

@@ -44,6 +44,12 @@ from prior_slam.core.scan import Scan
 from prior_slam.errors import ConfigError, PriorSlamError
 
 
+# A point counts as on a face turned towards its sensor while the field's slope along its beam
+# is below this fraction of the slope's size (0: exactly perpendicular; a little above keeps
+# beams that graze a wall, whose slope along the beam is about zero).
+FACING_TOLERANCE = 0.25
+
+
 class RegistrationError(PriorSlamError):
     """The prior cannot be registered to the scans, or the result is not trustworthy."""
 
@@ -52,7 +58,7 @@ class RegistrationError(PriorSlamError):
 class RegistrationConfig:
     """How a prior is registered to scans (distances in metres, angles in degrees)."""
 
-    scans: int = 15                   # first scans whose end points are used
+    scans: int = 15                   # first scans with end points (hits) that are used
     max_points: int = 5000            # end points kept (evenly spread over the scans)
     coarse_points: int = 800          # of them, used on the first (coarsest) level
     min_points: int = 100             # fewer usable end points than this: refused
@@ -70,6 +76,9 @@ class RegistrationConfig:
     # The scans' own poses are refined with the correction (each scan's pose may move from
     # its odometry within the odometry's uncertainty; the first scan's pose is the anchor).
     refine_poses: bool = True
+    # End points must sit on wall faces turned towards their sensor (see ``facing``): without
+    # it a drawing can be fitted a wall's thickness off, every end point on the far face.
+    facing_faces: bool = True
     # odometry noise per increment between scans, in the variance form of core/motion.py:
     # typical wheel odometry, sd 4.5% of a turn (+1.3 deg per metre) and 4.5% of a distance
     # (+2.2 cm per radian)
@@ -78,6 +87,10 @@ class RegistrationConfig:
     effective_points: int = 60        # a scan's end points weigh as this many independent ones
     max_sd_shift: float = 0.1         # m: a less certain correction is refused
     max_sd_yaw: float = 2.0           # deg
+    # m: the correction's standard deviation at the prior's farthest walls (a corner of their
+    # bounding box): a yaw fixed by a few walls near the start swings walls 30 m away by
+    # decimetres; such a registration is refused (use scans spread over more of the building)
+    max_sd_walls: float = 0.2
 
     def validate(self) -> None:
         for name in ('scans', 'max_points', 'coarse_points', 'min_points', 'max_iterations'):
@@ -87,7 +100,7 @@ class RegistrationConfig:
                 raise ConfigError(msg)
         for name in ('start_shift', 'inlier_distance', 'min_inlier_fraction', 'min_constraint',
                      'max_shift', 'max_yaw', 'point_sigma', 'effective_points', 'max_sd_shift',
-                     'max_sd_yaw',
+                     'max_sd_yaw', 'max_sd_walls',
                      *(f'odometry_alphas[{i}]' for i in range(4))):
             if name.startswith('odometry_alphas'):
                 if len(self.odometry_alphas) != 4:
@@ -272,13 +285,33 @@ def _moved(pts: np.ndarray, ctr: np.ndarray, p: np.ndarray) -> tuple[np.ndarray,
     return q, dq
 
 
+def facing(gx: np.ndarray, gy: np.ndarray, rays: np.ndarray | None, yaw: float
+           ) -> np.ndarray | bool:
+    """Whether each point sits on a wall face that faces its sensor.
+
+    A beam ends on the face it meets first: going on along the beam the field falls (into the
+    wall). A point whose field rises along its beam sits on the far face of a wall, a
+    wall's thickness from where the sensor saw it; it is not a match (the fit would otherwise
+    happily slide a drawing by one wall thickness). ``rays``: unit beam directions (N, 2) in
+    the frame before the correction, turned here by its ``yaw``; None: no test.
+    """
+    if rays is None:
+        return True
+    c, s = math.cos(yaw), math.sin(yaw)
+    along = gx * (c * rays[:, 0] - s * rays[:, 1]) + gy * (s * rays[:, 0] + c * rays[:, 1])
+    return along <= FACING_TOLERANCE * np.hypot(gx, gy)
+
+
 def _evaluate(field_m: np.ndarray, spec: GridSpec, pts: np.ndarray, ctr: np.ndarray,
-              p: np.ndarray, c: float) -> tuple[float, tuple[np.ndarray, ...]]:
-    """Mean Tukey cost of the moved points (a point off the grid costs the maximum) and what
-    a Gauss-Newton step needs there (residuals, weights, Jacobian)."""
+              p: np.ndarray, c: float, rays: np.ndarray | None = None
+              ) -> tuple[float, tuple[np.ndarray, ...]]:
+    """Mean Tukey cost of the moved points (a point off the grid, or on a wall face turned
+    away from its sensor, costs the maximum) and what a Gauss-Newton step needs there
+    (residuals, weights, Jacobian)."""
     q, dq = _moved(pts, ctr, p)
     val, gx, gy, inside = sample(field_m, spec, q[:, 0], q[:, 1])
     w, rho = _tukey(val, c)
+    inside = inside & facing(gx, gy, rays, float(p[2]))
     rho = np.where(inside, rho, c * c / 6.0)
     w = np.where(inside, w, 0.0)
     jac = np.column_stack([gx, gy, gx * dq[:, 0] + gy * dq[:, 1]])
@@ -286,8 +319,8 @@ def _evaluate(field_m: np.ndarray, spec: GridSpec, pts: np.ndarray, ctr: np.ndar
 
 
 def _cost(field_m: np.ndarray, spec: GridSpec, pts: np.ndarray, ctr: np.ndarray,
-          p: np.ndarray, c: float) -> float:
-    return _evaluate(field_m, spec, pts, ctr, p, c)[0]
+          p: np.ndarray, c: float, rays: np.ndarray | None = None) -> float:
+    return _evaluate(field_m, spec, pts, ctr, p, c, rays)[0]
 
 
 def _damped_step(hess: np.ndarray, grad: np.ndarray, lam: float, cost: float, v: np.ndarray,
@@ -311,13 +344,14 @@ def _damped_step(hess: np.ndarray, grad: np.ndarray, lam: float, cost: float, v:
 
 
 def _lm(field_m: np.ndarray, spec: GridSpec, pts: np.ndarray, ctr: np.ndarray,
-        p: np.ndarray, c: float, iterations: int) -> tuple[np.ndarray, int]:
+        p: np.ndarray, c: float, iterations: int, rays: np.ndarray | None = None
+        ) -> tuple[np.ndarray, int]:
     """Levenberg-Marquardt with Tukey IRLS weights; returns the parameters and iterations.
 
     Stops when a step moves the points less than 1e-5 m (translation, and rotation times
     the points' spread) or the cost stops falling."""
     lam = 1e-3
-    cost, (val, w, jac) = _evaluate(field_m, spec, pts, ctr, p, c)
+    cost, (val, w, jac) = _evaluate(field_m, spec, pts, ctr, p, c, rays)
     spread = max(float(np.sqrt(np.mean(np.sum((pts - ctr) ** 2, axis=1)))), 1e-3)
     it = 0
     for it in range(1, iterations + 1):  # noqa: B007
@@ -325,7 +359,7 @@ def _lm(field_m: np.ndarray, spec: GridSpec, pts: np.ndarray, ctr: np.ndarray,
             break
         jw = jac * w[:, None]
         accepted, lam = _damped_step(jw.T @ jac, jw.T @ val, lam, cost, p,
-                                     lambda q: _evaluate(field_m, spec, pts, ctr, q, c))
+                                     lambda q: _evaluate(field_m, spec, pts, ctr, q, c, rays))
         if accepted is None:
             break
         p, new, (val, w, jac), step = accepted
@@ -338,17 +372,19 @@ def _lm(field_m: np.ndarray, spec: GridSpec, pts: np.ndarray, ctr: np.ndarray,
 
 
 def _fit(levels: list[np.ndarray], scales: list[float], spec: GridSpec, pts: np.ndarray,
-         ctr: np.ndarray, starts: list[np.ndarray], iterations: int, coarse_points: int
-         ) -> tuple[np.ndarray, int, int, int]:
+         ctr: np.ndarray, starts: list[np.ndarray], iterations: int, coarse_points: int,
+         rays: np.ndarray | None = None) -> tuple[np.ndarray, int, int, int]:
     """Coarse to fine from every start: all starts on the first level (on at most
     ``coarse_points`` points), then the distinct results on the finer levels. Returns the
     parameters with the lowest fine cost, the iterations of that start, of all starts, and
     the index of the winning start."""
-    sub = pts[_even(len(pts), coarse_points)]
+    pick = _even(len(pts), coarse_points)
+    sub = pts[pick]
+    sub_rays = None if rays is None else rays[pick]
     total = 0
     found: list[tuple[np.ndarray, int, int]] = []    # (parameters, iterations, start index)
     for k, s in enumerate(starts):
-        p, it = _lm(levels[0], spec, sub, ctr, s.copy(), scales[0], iterations)
+        p, it = _lm(levels[0], spec, sub, ctr, s.copy(), scales[0], iterations, sub_rays)
         total += it
         if any(math.hypot(*(p[:2] - q[:2])) < 0.01 and abs(p[2] - q[2]) < 2e-3
                for q, _i, _k in found):
@@ -357,10 +393,10 @@ def _fit(levels: list[np.ndarray], scales: list[float], spec: GridSpec, pts: np.
     best: tuple[float, np.ndarray, int, int] | None = None
     for p, it, k in found:
         for fld, c in zip(levels[1:], scales[1:], strict=True):
-            p, more = _lm(fld, spec, pts, ctr, p, c, iterations)
+            p, more = _lm(fld, spec, pts, ctr, p, c, iterations, rays)
             it += more
             total += more
-        cost = _cost(levels[-1], spec, pts, ctr, p, scales[-1])
+        cost = _cost(levels[-1], spec, pts, ctr, p, scales[-1], rays)
         # a later start must be clearly better to replace an earlier (smaller) one
         if best is None or cost < best[0] - 1e-9:
             best = (cost, p, it, k)
@@ -379,6 +415,12 @@ def _pose_points(poses: np.ndarray, local: np.ndarray, idx: np.ndarray) -> np.nd
     c, s = np.cos(poses[idx, 2]), np.sin(poses[idx, 2])
     return np.column_stack([poses[idx, 0] + c * local[:, 0] - s * local[:, 1],
                             poses[idx, 1] + s * local[:, 0] + c * local[:, 1]])
+
+
+def _rays(pts: np.ndarray, poses: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Unit directions from each point's sensor (``poses[idx]``) to the point."""
+    d = pts - poses[idx, :2]
+    return d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)[:, None]
 
 
 def _relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -401,7 +443,8 @@ def _odometry_terms(poses: np.ndarray, incs: np.ndarray, sd: np.ndarray) -> np.n
 
 def _refine_poses(fld: np.ndarray, spec: GridSpec, local: np.ndarray, idx: np.ndarray,
                   poses0: np.ndarray, ctr: np.ndarray, p0: np.ndarray, c: float,
-                  cfg: RegistrationConfig) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+                  cfg: RegistrationConfig, use_rays: bool = True
+                  ) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
     """Joint refinement of the correction and the scans' poses (the first pose fixed): Tukey
     point terms plus the odometry between consecutive scans, by Levenberg-Marquardt. Returns
     the correction's parameters, the poses, the iterations and the correction's covariance."""
@@ -427,6 +470,8 @@ def _refine_poses(fld: np.ndarray, spec: GridSpec, local: np.ndarray, idx: np.nd
         q, dq = _moved(e, ctr, p)
         val, gx, gy, inside = sample(fld, spec, q[:, 0], q[:, 1])
         w, rho = _tukey(val, c)
+        if use_rays:
+            inside = inside & facing(gx, gy, _rays(e, poses, idx), float(p[2]))
         rho = np.where(inside, rho, c * c / 6.0)
         w = np.where(inside, w, 0.0)
         odo = _odometry_terms(poses, incs, sd)
@@ -494,6 +539,25 @@ def _refine_poses(fld: np.ndarray, spec: GridSpec, local: np.ndarray, idx: np.nd
     return p, poses, it, _marginal(hess)
 
 
+def _sd_at_walls(cov: np.ndarray, walls: np.ndarray, spec: GridSpec, ctr: np.ndarray
+                 ) -> float:
+    """Largest standard deviation (m) of where the fit (parameters' covariance ``cov``, its
+    rotation about ``ctr``) puts a wall of the prior. The variance of a point's displacement
+    is a convex quadratic of its position, so over the walls' bounding box it is largest at a
+    corner; the corners stand for the farthest walls."""
+    rows, cols = np.nonzero(walls)
+    if rows.size == 0 or not np.isfinite(cov).all():
+        return float('inf')
+    xs = spec.origin_x + (np.array([cols.min(), cols.max() + 1])) * spec.resolution
+    ys = spec.origin_y + (np.array([rows.min(), rows.max() + 1])) * spec.resolution
+    worst = 0.0
+    for x in xs:
+        for y in ys:
+            jac = np.array([[1.0, 0.0, -(y - ctr[1])], [0.0, 1.0, x - ctr[0]]])
+            worst = max(worst, float(np.trace(jac @ cov @ jac.T)))
+    return math.sqrt(max(worst, 0.0))
+
+
 def _marginal(hess: np.ndarray) -> np.ndarray:
     """3x3 covariance of the first three parameters (the correction) from a Hessian."""
     try:
@@ -511,17 +575,18 @@ def _point_weights(idx: np.ndarray, k: int, cfg: RegistrationConfig) -> np.ndarr
 
 
 def _rigid_covariance(fld: np.ndarray, spec: GridSpec, pts: np.ndarray, idx: np.ndarray,
-                      ctr: np.ndarray, p: np.ndarray, c: float, cfg: RegistrationConfig
-                      ) -> np.ndarray:
+                      ctr: np.ndarray, p: np.ndarray, c: float, cfg: RegistrationConfig,
+                      rays: np.ndarray | None = None) -> np.ndarray:
     """Covariance of a rigid fit's parameters (Gauss-Newton Hessian of the point terms)."""
-    _cost_, (_val, w, jac) = _evaluate(fld, spec, pts, ctr, p, c)
+    _cost_, (_val, w, jac) = _evaluate(fld, spec, pts, ctr, p, c, rays)
     ww = w * _point_weights(idx, int(idx.max()) + 1 if idx.size else 1, cfg)
     return _marginal((jac * ww[:, None]).T @ jac)
 
 
 def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.ndarray,
-              cfg: RegistrationConfig, refine: bool) -> Registration:
-    """Correction from sensor-frame end points ``local`` of scans ``idx`` at ``poses0``."""
+              cfg: RegistrationConfig, refine: bool, beams: bool = True) -> Registration:
+    """Correction from sensor-frame end points ``local`` of scans ``idx`` at ``poses0``
+    (``beams``: the points were seen from those poses, so the facing test applies)."""
     n_all = len(local)
     if n_all < cfg.min_points:
         msg = (f'too few scan end points to register the prior: {n_all} (need at least '
@@ -543,33 +608,42 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
         for ox, oy in offsets:
             starts.append(np.array([ox, oy, math.radians(yaw)]))
     starts.sort(key=lambda s: (abs(s[2]), math.hypot(s[0], s[1])))
+    use_rays = beams and cfg.facing_faces
     p, it_best, iterations, k_best = _fit(levels, scales, spec, pts0, ctr, starts,
-                                          cfg.max_iterations, cfg.coarse_points)
+                                          cfg.max_iterations, cfg.coarse_points,
+                                          _rays(pts0, poses0, idx) if use_rays else None)
     rigid = p.copy()
     poses = poses0
     it_joint = 0
     if refine and len(poses0) > 1:
         p, poses, it_joint, cov = _refine_poses(fine, spec, local, idx, poses0, ctr, p, c_fine,
-                                                cfg)
+                                                cfg, use_rays)
     else:
-        cov = _rigid_covariance(fine, spec, _pose_points(poses, local, idx), idx, ctr, p,
-                                c_fine, cfg)
+        at = _pose_points(poses, local, idx)
+        cov = _rigid_covariance(fine, spec, at, idx, ctr, p, c_fine, cfg,
+                                _rays(at, poses, idx) if use_rays else None)
     sd_shift = float(math.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)))
     sd_yaw = float(math.degrees(math.sqrt(max(cov[2, 2], 0.0))))
+    sd_walls = _sd_at_walls(cov, wall_mask(prior), spec, ctr)
     pts = _pose_points(poses, local, idx)
-    cost = _cost(fine, spec, pts, ctr, p, c_fine)
+    rays = _rays(pts, poses, idx) if use_rays else None
+    cost = _cost(fine, spec, pts, ctr, p, c_fine, rays)
 
-    def stats(at: np.ndarray, par: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+    def stats(at_poses: np.ndarray, par: np.ndarray
+              ) -> tuple[float, float, np.ndarray, np.ndarray]:
+        at = _pose_points(at_poses, local, idx)
         q, _dq = _moved(at, ctr, par)
         val, gx, gy, inside = sample(fine, spec, q[:, 0], q[:, 1])
+        if use_rays:
+            inside = inside & facing(gx, gy, _rays(at, at_poses, idx), float(par[2]))
         inl = inside & (np.abs(val) <= cfg.inlier_distance)
         frac = float(np.count_nonzero(inl)) / len(at)
         rms = float(np.sqrt(np.mean(val[inl] ** 2))) if inl.any() else float('nan')
         return frac, rms, inl, np.column_stack([gx, gy])
 
-    frac0, rms0, _i0, _g0 = stats(pts0, np.zeros(3))
-    frac_r, rms_r, _ir, _gr = stats(pts0, rigid)
-    frac1, rms1, inl, grad = stats(pts, p)
+    frac0, rms0, _i0, _g0 = stats(poses0, np.zeros(3))
+    frac_r, rms_r, _ir, _gr = stats(poses0, rigid)
+    frac1, rms1, inl, grad = stats(poses, p)
     # how well the inliers' wall normals fix the translation in every direction
     if inl.any():
         g = grad[inl]
@@ -593,7 +667,7 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
             'inlier_fraction_before': frac0, 'inlier_fraction_rigid': frac_r,
             'inlier_fraction_after': frac1,
             'rms_before': rms0, 'rms_rigid': rms_r, 'rms_after': rms1, 'constraint': constraint,
-            'sd_shift': sd_shift, 'sd_yaw_deg': sd_yaw,
+            'sd_shift': sd_shift, 'sd_yaw_deg': sd_yaw, 'sd_walls': sd_walls,
             'pose_refinement_max_m': float(np.max(np.hypot(moves[:, 0], moves[:, 1]))),
             'pose_refinement_max_deg': float(np.degrees(np.max(np.abs(moves[:, 2]))))}
     reg = Registration(float(t[0]), float(t[1]), float(dyaw), centre, diag)
@@ -613,6 +687,12 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
                f'{cfg.max_sd_yaw} deg (too little of the prior seen, or seen only far from '
                f'the start through drifting odometry)')
         raise RegistrationError(msg)
+    if not sd_walls <= cfg.max_sd_walls:
+        msg = (f'registration not trustworthy: it leaves the farthest walls of the prior '
+               f'uncertain by {sd_walls:.3f} m (standard deviation; max_sd_walls '
+               f'{cfg.max_sd_walls} m): the walls seen fix the rotation too loosely for a '
+               f'building this large (use more scans, spread over more of it)')
+        raise RegistrationError(msg)
     # the largest displacement of a point the scans saw
     moved = float(np.linalg.norm(reg.transform(pts) - pts, axis=1).max())
     if moved > cfg.max_shift or abs(math.degrees(dyaw)) > cfg.max_yaw:
@@ -631,34 +711,39 @@ def register_points(prior: PriorGrid, points: np.ndarray,
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     pts = pts[np.isfinite(pts).all(axis=1)]
     return _register(prior, pts, np.zeros(len(pts), np.int64), np.zeros((1, 3)), cfg,
-                     refine=False)
+                     refine=False, beams=False)
 
 
 def register_prior(prior: PriorGrid, scans: Sequence[Scan],
                    sensor_poses: Sequence[Sequence[float]],
                    config: RegistrationConfig | None = None) -> Registration:
-    """Register ``prior`` to the first ``config.scans`` of ``scans`` taken at ``sensor_poses``
-    (the sensor's pose in the map frame the prior's placement defines: odometry from the
-    start pose). With ``refine_poses`` the scans' poses are refined too, within the odometry's
-    uncertainty from the first, which anchors the correction."""
+    """Register ``prior`` to the first ``config.scans`` of ``scans`` that hold a hit, taken at
+    ``sensor_poses`` (the sensor's pose in the map frame the prior's placement defines:
+    odometry from the start pose). Scans that see nothing (a depth camera facing open space
+    beyond its range) are passed over, so a robot that starts in a hall still registers on
+    the walls it meets first. With ``refine_poses`` the used scans' poses are refined too,
+    within the odometry's uncertainty from the first of them, which anchors the correction."""
     cfg = config or RegistrationConfig()
     cfg.validate()
     if len(scans) != len(sensor_poses):
         msg = (f'registration needs one sensor pose per scan, got {len(sensor_poses)} for '
                f'{len(scans)} scans')
         raise ConfigError(msg)
-    k = min(cfg.scans, len(scans))
-    poses = np.asarray([[float(v) for v in pose] for pose in sensor_poses[:k]],
-                       dtype=np.float64).reshape(-1, 3)
-    if not np.isfinite(poses).all():
-        raise ConfigError('registration sensor poses must be finite')
-    local, idx = [], []
-    for i, scan in enumerate(scans[:k]):
+    local, idx, used = [], [], []
+    for scan, pose in zip(scans, sensor_poses, strict=True):
+        if len(used) == cfg.scans:
+            break
         rmax = scan.range_max if cfg.max_range is None else min(cfg.max_range, scan.range_max)
         a, ln, hit = usable_beams(scan, rmax)
         a, ln = a[hit], ln[hit]
+        if a.size == 0:
+            continue
         local.append(np.column_stack([ln * np.cos(a), ln * np.sin(a)]))
-        idx.append(np.full(len(a), i, np.int64))
+        idx.append(np.full(len(a), len(used), np.int64))
+        used.append([float(v) for v in pose])
+    poses = np.asarray(used, dtype=np.float64).reshape(-1, 3)
+    if not np.isfinite(poses).all():
+        raise ConfigError('registration sensor poses must be finite')
     loc = np.concatenate(local) if local else np.zeros((0, 2))
     ix = np.concatenate(idx) if idx else np.zeros(0, np.int64)
     return _register(prior, loc, ix, poses, cfg, refine=cfg.refine_poses)

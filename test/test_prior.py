@@ -215,3 +215,16 @@ def test_rotated_plan_keeps_its_wall_area() -> None:
     turned = build_prior(dataclasses.replace(_plan(m), origin=(0.0, 0.0, math.pi)),
                          PriorConfig(extraction='as_is'))
     np.testing.assert_array_equal(np.rot90(flat.walls, 2), turned.walls)
+
+
+def test_a_slightly_turned_plan_keeps_its_walls_narrow() -> None:
+    # A drawing placed 1.5 deg off square covers a few more cells (its walls now cross cell
+    # rows), but it is not widened by the resampling itself: no faint fringe of ink counted as
+    # "any wall pixel".
+    from prior_slam.io.plan import load_plan
+
+    plan = load_plan(Path(__file__).resolve().parents[1] / 'config' / 'plans' / 'office.yaml')
+    cfg = PriorConfig(resolution=0.05)
+    flat = int(build_prior(plan, cfg).walls.sum())
+    turned = build_prior(dataclasses.replace(plan, origin=(0.0, 0.0, math.radians(1.5))), cfg)
+    assert flat < turned.walls.sum() < 1.1 * flat

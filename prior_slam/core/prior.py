@@ -252,8 +252,10 @@ def cell_fractions(mask_top_first: np.ndarray, plan: FloorPlan, spec: GridSpec) 
     mask = np.flipud(np.asarray(mask_top_first, dtype=bool))
     if abs(yaw) < 1e-12:
         return _area_fractions(mask, px_w, px_h, ox, oy, spec)
-    # Rotate the drawing into an axis-aligned raster at its own pixel size, then take exact
-    # area fractions of that raster (the rotation itself interpolates linearly).
+    # Rotate the drawing into an axis-aligned raster at its own pixel size (nearest pixel: a
+    # pixel is ink or not, so a wall keeps its width and a one-pixel line stays unbroken; a
+    # linear interpolation's faint fringe would count as "any wall pixel" and widen every
+    # rotated wall by up to a cell), then take exact area fractions of that raster.
     px = min(px_w, px_h)
     corners = _plan_corners(plan)
     lo = corners.min(axis=0)
@@ -270,7 +272,7 @@ def cell_fractions(mask_top_first: np.ndarray, plan: FloorPlan, spec: GridSpec) 
     half = np.array([0.5, 0.5])
     inv[:, 2] += inv[:, :2] @ half - half
     rot = cv2.warpAffine(mask.astype(np.float32), inv, (rw, rh),
-                         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                         flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                          borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
     return _area_fractions(rot, px, px, float(lo[0]), float(lo[1]), spec)
 

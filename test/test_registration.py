@@ -217,6 +217,39 @@ def test_cli_writes_the_registered_prior_and_refuses_to_overwrite(
     assert main([*argv, '--force']) == 0
 
 
+def test_cli_fits_a_finer_prior_of_the_same_drawing_and_moves_the_given_one(
+        misplaced_prior: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from prior_slam.io.prior_file import load_prior, save_prior
+
+    undo = np.linalg.inv(correction_matrix(0.1, -0.05, math.radians(2.0),
+                                           grid_centre(load_prior(misplaced_prior).spec)))
+    assert main(['prior', str(REPO / 'config' / 'plans' / 'arena.yaml'), '-o',
+                 str(tmp_path / 'fine'), '--resolution', '0.025']) == 0
+    save_prior(tmp_path / 'fine_off', apply_correction(load_prior(tmp_path / 'fine.yaml'),
+                                                       (0.1, -0.05, math.radians(2.0))))
+    common = ['register', str(misplaced_prior), str(REPO / 'bags' / 'arena_short'),
+              '--initial-pose', '1.025', '1.025', '0']
+    errors = []
+    for name, extra in (('coarse', []), ('fine', ['--fit-prior',
+                                                 str(tmp_path / 'fine_off.yaml')])):
+        capsys.readouterr()
+        assert main([*common, '-o', str(tmp_path / f'reg_{name}.yaml'), *extra]) == 0
+        out = load_prior(tmp_path / f'reg_{name}.yaml')
+        assert out.spec == load_prior(misplaced_prior).spec     # PRIOR's grid, moved
+        # the correction printed, as a transform, against the exact undo
+        words = capsys.readouterr().out.split()
+        dx, dy = float(words[words.index('dx') + 1]), float(words[words.index('dy') + 1])
+        dyaw = math.radians(float(words[words.index('dyaw') + 1]))
+        m = correction_matrix(dx, dy, dyaw, grid_centre(out.spec))
+        corners = np.array([[0.0, 0.0, 1.0], [3.0, 4.0, 1.0], [0.0, 4.0, 1.0], [3.0, 0.0, 1.0]])
+        errors.append(float(np.abs((m - undo) @ corners.T)[:2].max()))
+    # the fine fit lands nearer the exact undo than the coarse one, within a centimetre
+    assert errors[1] < errors[0] and errors[1] < 0.01
+    assert main([*common, '-o', str(tmp_path / 'x.yaml'), '--fit-prior',
+                 str(tmp_path / 'missing.yaml')]) == 2
+    assert 'fit-prior' in capsys.readouterr().err
+
+
 def test_cli_missing_bag_is_one_line_and_exit_2(misplaced_prior: Path, tmp_path: Path,
                                                 capsys: pytest.CaptureFixture[str]) -> None:
     capsys.readouterr()

@@ -4,6 +4,10 @@ The drawing behind a prior is placed in the map frame by hand; the robot's first
 their odometry poses from the start pose (``--initial-pose``, in that map frame), show where
 the walls really are. The prior is moved by the rigid correction that brings its walls onto
 the scans (core/registration.py) and written in the same format as `prior-slam prior`.
+
+A prior on a coarse grid has its walls up to a cell from where they are drawn (a cell is a wall
+wherever a wall pixel falls in it), and the fit inherits that; ``--fit-prior`` fits the same
+drawing made on a finer grid instead and moves PRIOR by what that fit finds.
 """
 from __future__ import annotations
 
@@ -25,7 +29,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('-o', '--output', type=Path, required=True,
                         help='output stem or YAML: writes NAME.yaml, .pgm, .npy and .png')
     parser.add_argument('--scans', type=int, default=d.scans, metavar='K',
-                        help=f'register to the first K scans (default {d.scans})')
+                        help=f'register to the first K scans that hold a hit (default '
+                             f'{d.scans})')
+    parser.add_argument('--fit-prior', type=Path, metavar='FINE.yaml',
+                        help='fit this prior instead (the same drawing, same placement, made '
+                             'on a finer grid, e.g. half the cell size) and move PRIOR by the '
+                             'correction it gives')
     parser.add_argument('--initial-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
                         default=(0.0, 0.0, 0.0),
                         help='start pose in the map frame (m, m, rad), as for `prior-slam slam`')
@@ -44,11 +53,12 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
                      camera_info_topic: str = '/camera/depth/camera_info',
                      sensor_pose: tuple[float, float, float] | None = None
                      ) -> tuple[list[Any], list[tuple[float, float, float]]]:
-    """The first ``count`` scans of a bag (made from depth images when it has no scan topic,
-    as `prior-slam slam` does) and the sensor's map-frame pose at each: the odometry moved
-    so that the first scan's robot pose is ``initial_pose``."""
+    """The first ``count`` scans of a bag that hold a hit (made from depth images when it has
+    no scan topic, as `prior-slam slam` does) and the sensor's map-frame pose at each: the
+    odometry moved so that the first scan's robot pose is ``initial_pose``."""
     from prior_slam.conversions.scan import scan_from_msg
     from prior_slam.core.fastslam import compose, inverse
+    from prior_slam.core.ism import usable_beams
     from prior_slam.core.scan import Scan
     from prior_slam.io.bag import BagReader
     from prior_slam.offline import interpolate_odometry, open_scans, sensor_pose_from_tf
@@ -78,6 +88,8 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
                     mount = (sensor_pose_from_tf(static, scan.frame_id) if scan.frame_id
                              else None) or (0.0, 0.0, 0.0)
             base = compose(initial_pose, compose(inverse(first_odom), pose))
+            if not usable_beams(scan, scan.range_max)[2].any():
+                continue        # sees nothing: registration passes it over
             scans.append(scan)
             poses.append(compose(base, mount))
             if len(scans) >= count:
@@ -111,15 +123,28 @@ def run(args: argparse.Namespace) -> int:
         msg = f'prior {str(args.prior)!r} does not exist'
         raise ConfigError(msg)
     prior = load_prior(args.prior)
+    fit = prior
+    if args.fit_prior is not None:
+        if not Path(args.fit_prior).is_file():
+            msg = f'--fit-prior {str(args.fit_prior)!r} does not exist'
+            raise ConfigError(msg)
+        fit = load_prior(args.fit_prior)
+        overlap = _overlap(prior.spec, fit.spec)
+        if overlap < 0.5:
+            msg = (f'--fit-prior {str(args.fit_prior)!r} covers {overlap:.0%} of the prior\'s '
+                   f'area: it is not the same drawing in the same place')
+            raise ConfigError(msg)
     scans, poses = read_first_scans(args.bag, args.scans, pose, args.scan_topic,
                                     args.odom_topic, args.depth_topic, args.camera_info_topic,
                                     tuple(args.sensor_pose) if args.sensor_pose else None)
-    reg = register_prior(prior, scans, poses, cfg)
+    reg = register_prior(fit, scans, poses, cfg)
     save_prior(args.output, apply_correction(prior, reg))
     d = reg.diagnostics
     print(f'{paths["yaml"]}: correction dx {reg.dx:+.3f} m, dy {reg.dy:+.3f} m, '
           f'dyaw {math.degrees(reg.dyaw):+.2f} deg about ({reg.centre[0]:.3f}, '
-          f'{reg.centre[1]:.3f}) (the grid centre)')
+          f'{reg.centre[1]:.3f}) (the grid centre'
+          + (f' of {args.fit_prior}, {fit.spec.resolution:g} m cells' if fit is not prior
+             else '') + ')')
     print(f'{d["scans"]} scans, {d["points"]} end points ({d["points_used"]} used); within '
           f'{d["inlier_distance"]} m of a wall: {d["inlier_fraction_before"]:.2f} before, '
           f'{d["inlier_fraction_after"]:.2f} after; their RMS distance '
@@ -127,3 +152,14 @@ def run(args: argparse.Namespace) -> int:
           f'{d["iterations"] + d["iterations_joint"]} iterations; standard deviation '
           f'{d["sd_shift"]:.3f} m, {d["sd_yaw_deg"]:.2f} deg; constraint {d["constraint"]:.2f}')
     return 0
+
+
+def _overlap(a: Any, b: Any) -> float:
+    """Share of grid ``a``'s area that grid ``b`` covers."""
+    ax0, ay0 = a.origin_x, a.origin_y
+    ax1, ay1 = ax0 + a.width * a.resolution, ay0 + a.height * a.resolution
+    bx0, by0 = b.origin_x, b.origin_y
+    bx1, by1 = bx0 + b.width * b.resolution, by0 + b.height * b.resolution
+    w = max(0.0, min(ax1, bx1) - max(ax0, bx0))
+    h = max(0.0, min(ay1, by1) - max(ay0, by0))
+    return w * h / ((ax1 - ax0) * (ay1 - ay0))

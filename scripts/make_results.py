@@ -106,10 +106,13 @@ def run_times(out: Path) -> dict[str, tuple[int, float]]:
     seeds the results show)."""
     blds: set[str] = set()
     seeds: set[str] = set()
+    labels: dict[str, set[str]] = {}     # experiment -> the labels of its jobs, when it says
     for name in ('informative', 'wrong_priors', 'localisation', 'optimise'):
         doc = load(out, name) or {}
         seeds |= {str(x) for x in doc.get('seeds', [])}
         blds |= {r['building'] for r in doc.get('rows', [])}
+        if 'labels' in doc:
+            labels[name] = set(doc['labels'])
     latest: dict[str, dict[str, Any]] = {}
     for f in (out / 'cache').glob('*.json'):
         try:
@@ -125,6 +128,8 @@ def run_times(out: Path) -> dict[str, tuple[int, float]]:
             continue
         kind = e['func'].split(':')[1] if e['func'].endswith(':simulate') else \
             e['func'].split(':')[0].rsplit('.', 1)[-1]
+        if kind in labels and label not in labels[kind]:
+            continue            # a run of an earlier form of the experiment
         n, t = sums.get(kind, (0, 0.0))
         sums[kind] = (n + 1, t + float(e.get('wall_s', 0.0)))
     return sums
@@ -248,9 +253,11 @@ def section_informative(doc: dict[str, Any]) -> str:
             'Four priors per run: the drawing placed exactly (**exact**; in simulation the '
             'building is built from its drawing, so this prior IS the truth), the drawing '
             'placed by eye, 0.1 m and 1.5 deg off (**misregistered**, the situation of a '
-            f'real drawing), that drawing registered to the run\'s first {first} scans at their '
-            'odometry poses from the true start (**registered**, `prior-slam register`\'s '
-            'core with its defaults: what a user who places the drawing by eye gets, the '
+            f'real drawing), that drawing registered to the run\'s first {first} scans with a '
+            'hit at their odometry poses from the true start (**registered**, `prior-slam '
+            'register --fit-prior` with its defaults: fitted on the same drawing at half the '
+            'cell size, the correction moving the prior; what a user who places the drawing by '
+            'eye gets, the '
             'honest comparison; its series start from the registered prior, which a user has '
             'only after those scans, so over the first scans the time-averaged F2 flatters '
             'it), and 0.5 everywhere (**uninformative**). '
@@ -417,15 +424,15 @@ def section_informative(doc: dict[str, Any]) -> str:
         if done_c and done_f and true_c and true_f:
             text[-1] += (f'The registered prior gains {cr:+.3f} points there, '
                          f"{'less' if cr < cm else 'more'} than the misregistered one: "
-                         'registered on the 0.1 m grid, the drawing is left '
-                         f'{np.mean(done_c):.3f} m off on the explored walls (mean over the '
-                         f'registered runs; {np.mean(done_f):.3f} m on the 0.05 m grid; '
-                         'the same fit from the true poses, held, leaves '
-                         f'{np.mean(true_c):.3f} m against {np.mean(true_f):.3f} m), '
-                         'because a 0.1 m cell is a wall wherever any wall pixel falls in it, '
-                         'so the prior\'s wall faces lie up to a cell from the drawn ones, '
-                         'differently for each wall, and the fit aligns the scans to those '
-                         'faces: register a prior made on a fine grid. ')
+                         'registered for the 0.1 m grid (the fit on the drawing at 0.05 m), '
+                         f'the drawing is left {np.mean(done_c):.3f} m off on the explored '
+                         f'walls (mean over the registered runs; {np.mean(done_f):.3f} m for '
+                         'the 0.05 m grid, fitted at 0.025 m; the same fits from the true '
+                         f'poses, held, leave {np.mean(true_c):.3f} m and '
+                         f'{np.mean(true_f):.3f} m): a cell is a wall wherever any wall pixel '
+                         'falls in it, so a grid\'s wall faces lie up to a cell from the drawn '
+                         'ones and a fit inherits half of that; hence `--fit-prior` at half '
+                         'the cell size. ')
     unseen = [r['wall_observations']['histogram']['0'] / max(1, r['wall_observations']['cells'])
               for r in arena]
     uni = [r['final_uninformative'] for r in fine if r['building'] == 'arena'] or [
@@ -542,9 +549,9 @@ def section_localisation(doc: dict[str, Any]) -> str:
                      f'updates from {int(np.mean([r["scans"] for r in rs]))} scans (refused, '
                      f'over its runs: ' + ', '.join(f'{k} {v}' for k, v in sorted(kinds.items()))
                      + '): the partial tour crosses open space where the Kinect sees nothing '
-                     'within range, so the scans hold no usable reading, and after such a '
-                     'stretch the odometry step exceeds the filter\'s max_odometry_jump; these '
-                     'rows measure that, not the prior.')
+                     'within range, so most scans hold no usable reading; the filter follows '
+                     'the odometry through them, and the few scans it can use see little of '
+                     'the prior, so these rows measure dead reckoning more than the prior.')
     return '\n'.join(text) + '\n' + failures(doc)
 
 
@@ -685,24 +692,52 @@ def section_optimise(doc: dict[str, Any]) -> str:
             else:
                 left.setdefault(r['building'], []).append(
                     r['residual']['explored_wall_shift_mean'])
-        far = sorted(b for b, v in left.items() if np.mean(v) >= 0.05 and b not in refused)
-        near = sorted(b for b, v in left.items() if np.mean(v) < 0.05 and b not in refused)
         if left or refused:
             text[-1] += (' The registration (sweep runs, 0.05 m) leaves the explored walls '
                          + ', '.join(f'{b} {np.mean(v):.3f} m' for b, v in sorted(left.items()))
                          + ' off on average' + (f", and is refused on {', '.join(sorted(refused))}"
                                                 ' (the drawing stays as placed)'
                                                 if refused else '') + '. ')
-            if far:
-                text[-1] += (f"Where it leaves a cell or more ({', '.join(far)}), a weak "
-                             'p_space pays, as for the misregistered drawing. ')
-            if near:
-                text[-1] += (f"Where it leaves a few centimetres ({', '.join(near)}), the "
-                             'surface is nearly flat and the paper\'s pair is within a few '
-                             'hundredths of the optimum, which the flat surface does not pin '
-                             'down. ')
-            text[-1] += ('So the optimum over all registered scenarios is pulled to a weak '
-                         'p_space by the buildings the registration leaves off. ')
+            weak_ps, strong_ps = [], []
+            acc = doc['models'].get('accurate')
+            for b, v in sorted(left.items()):
+                one = placement_scores(acc, 'registered', b) if acc else None
+                if one is not None:
+                    (weak_ps if one[2][1] <= 0.6 else strong_ps).append(
+                        f'{b} ({np.mean(v):.3f} m, p_space {one[2][1]:.2f})')
+            if weak_ps:
+                text[-1] += ('With the accurate ISM the buildings whose registered scenarios '
+                             'alone want a weak p_space are ' + ', '.join(weak_ps) + '; '
+                             + ('those that keep a strong one are ' + ', '.join(strong_ps)
+                                if strong_ps else 'none keeps a strong one')
+                             + '. ')
+            cells: dict[str, dict[str, list[tuple[float, float]]]] = {}
+            for r in doc.get('registrations', []):
+                for kind in ('registered', 'roundtrip'):
+                    wc = (r.get('wall_cells') or {}).get(kind)
+                    if wc and wc['exact'] and r['building'] in left:
+                        cells.setdefault(kind, {}).setdefault(r['building'], []).append(
+                            (wc['missing'] / wc['exact'], wc['extra'] / wc['exact']))
+
+            def shares(kind: str) -> str:
+                return ', '.join(f'{b} {100 * np.mean([c[0] for c in v]):.0f}% / '
+                                 f'{100 * np.mean([c[1] for c in v]):.0f}%'
+                                 for b, v in sorted(cells.get(kind, {}).items()))
+
+            if 'registered' in cells:
+                text[-1] += ('The registered prior (the misregistered grid moved back by the '
+                             'correction, nearest-cell resampling, as `prior-slam register` '
+                             'writes it) misses / adds these shares of the explored true wall '
+                             'cells: ' + shares('registered') + '.')
+                if 'roundtrip' in cells:
+                    text[-1] += (' Moved back by the exact inverse instead, the resampling '
+                                 'alone costs ' + shares('roundtrip') + '; the rest is the '
+                                 'registration\'s residual, which at a fraction of a cell '
+                                 'still moves a wall\'s edge cells into the next row.')
+                text[-1] += (' A true wall in cells the prior calls space is claimed by a hit '
+                             'only under a weak p_space: what pulls the registered optimum to '
+                             'a weak p_space is how many wall cells the registered prior '
+                             'gets wrong, not the metres alone. ')
             ex = []
             for model, m in doc['models'].items():
                 e = m.get('by_placement', {}).get('exact')
@@ -729,7 +764,64 @@ def section_optimise(doc: dict[str, Any]) -> str:
                  'shortlist, not a single pair, is the honest answer. Over the whole square, '
                  'F2 (recall weighted four times) can reward calling unseen cells occupied, '
                  'so the admissible pairs are reported beside it.')
+    text += thesis_ism_block(doc)
     return '\n'.join(text) + '\n' + failures(doc)
+
+
+def thesis_ism_block(doc: dict[str, Any]) -> list[str]:
+    """The same sweep with the thesis's literal inverse sensor model (beyond hits marked)."""
+    lit = doc.get('thesis_ism') or {}
+    if not lit:
+        return []
+
+    def at(m: dict[str, Any], best: list[float]) -> str:
+        d = float(np.hypot(best[0] - m['paper'][0], best[1] - m['paper'][1]))
+        return f"{best[0]:.2f} / {best[1]:.2f} ({d:.2f})"
+
+    out = ['', "With the thesis's literal inverse sensor model (the cells beyond each hit "
+           'marked occupied too, up to the usable range: `thesis_exact` 0.9/0.1 and '
+           '`thesis_exact_weak` 0.8/0.2, METHOD section 4), on the same runs and scenarios '
+           '(admissible pairs; distance to the paper\'s pair in brackets):', '',
+           '| ISM | paper | optimum, all scenarios | exact drawing only | misregistered only '
+           '| registered only | Pareto size |', '|---|---|---|---|---|---|---|']
+    for model, m in lit.items():
+        a = m['admissible']
+        bp = m.get('by_placement', {})
+        cells = [at(m, bp[k]['best']) if k in bp else 'n/a'
+                 for k in ('exact', 'misregistered', 'registered')]
+        out.append(f"| {model} | {m['paper'][0]} / {m['paper'][1]} | {at(m, a['best'])} | "
+                   + ' | '.join(cells) + f" | {len(a['front'])} |")
+    sound = doc.get('models', {})
+    pairs = [(lm, sm) for lm, sm in (('thesis_exact', 'accurate'), ('thesis_exact_weak', 'weak'))
+             if lm in lit and sm in sound]
+    if pairs:
+        parts = []
+        for lm, sm in pairs:
+            la, sa = lit[lm]['admissible'], sound[sm]['admissible']
+            parts.append(f"{sm} strength: {sa['best'][0]:.2f} / {sa['best'][1]:.2f} with the "
+                         f"sound model, {la['best'][0]:.2f} / {la['best'][1]:.2f} with the "
+                         f"literal one ({la['distance_to_paper']:.2f} from the paper's, "
+                         f"{'within' if la['distance_to_paper'] <= 0.1 + 1e-9 else 'outside'} "
+                         '0.1)')
+        text = ('**What the literal model changes.** Optimum over all scenarios, '
+                + '; '.join(parts) + '. The literal model marks the free space behind every '
+                'wall it sees occupied; a p_space near 1 keeps those marks from turning free '
+                'space into walls.')
+        strong = [lm for lm, _ in pairs
+                  if lit[lm].get('by_placement', {}).get('registered', {}).get(
+                      'best', [0, 0])[1] >= 0.95]
+        if strong:
+            values = ' and '.join(f"{lit[m]['by_placement']['registered']['best'][1]:.2f}"
+                                  for m in strong)
+            text += (" With the registered drawing the literal model's optimum has p_space "
+                     f"{values} ({', '.join(strong)}), as the paper's 1 for the accurate "
+                     "model: that part of the paper's optimum can follow from its sensor model.")
+        text += (" The paper's weak-model 0.4 / 0.75 (a prior that one reading overturns "
+                 'both ways) is not explained by it. prior_slam maps with the sound model (the '
+                 'cells beyond a hit are unobserved), so the shortlist above, not this one, is '
+                 'the one to use with it.')
+        out += ['', text]
+    return out
 
 
 def placement_scores(m: dict[str, Any], placement: str, building: str | None = None

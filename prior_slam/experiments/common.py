@@ -197,6 +197,18 @@ def misregistered(prior: Any, seed: int, shift: float = MISREGISTER_SHIFT,
                      unknown=warp(prior.unknown, 1.0) > 0.5)
 
 
+def moved_back(mis: Any, exact: Any, seed: int) -> Any:
+    """The misregistered prior moved back by the exact inverse of its misplacement (about
+    the grid's centre), as apply_correction would with a perfect registration."""
+    from prior_slam.core.registration import apply_correction, correction_matrix, grid_centre
+
+    centre = np.array(grid_centre(exact.spec))
+    inv = np.linalg.inv(correction_matrix(*misregistration(seed), tuple(centre)))
+    shift = inv[:2, :2] @ centre + inv[:2, 2] - centre
+    return apply_correction(mis, (float(shift[0]), float(shift[1]),
+                                  float(np.arctan2(inv[1, 0], inv[0, 0]))))
+
+
 def odometry_sensor_poses(run: Any) -> list[tuple[float, float, float]]:
     """The sensor's map-frame pose at each scan as the filter sees it: the recorded odometry
     moved so that the first scan's robot pose is the true start pose."""
@@ -215,14 +227,18 @@ def odometry_sensor_poses(run: Any) -> list[tuple[float, float, float]]:
     return [compose(compose(back, tuple(o)), run.sensor_pose) for o in run.odom]
 
 
-def registered(exact: Any, run: Any, seed: int, box: tuple[int, int, int, int] | None = None
-               ) -> tuple[Any, dict[str, Any]]:
+def registered(exact: Any, run: Any, seed: int, box: tuple[int, int, int, int] | None = None,
+               fine: Any = None) -> tuple[Any, dict[str, Any]]:
     """The misregistered prior (``misregistered(exact, seed)``) registered to the run's first
     scans at their odometry poses (core/registration.py, default settings), and how far the
     result is from the exact placement: the mean and largest displacement of the drawing's
     wall cells (all of them, and those in ``box``, the explored region (r0, r1, c0, c1)) and
     the rotation left. A registration that is refused leaves the prior as placed by hand
-    (what a user would keep), and says why."""
+    (what a user would keep), and says why.
+
+    ``fine``: the same drawing on a finer grid (``fit_prior``), placed by hand the same way;
+    the fit runs on it and its correction moves the coarse prior, as `prior-slam register
+    --fit-prior` does (the README's advice)."""
     from prior_slam.core.registration import (RegistrationConfig, apply_correction,
                                               correction_matrix, grid_centre, register_prior)
     from prior_slam.errors import PriorSlamError
@@ -245,8 +261,11 @@ def registered(exact: Any, run: Any, seed: int, box: tuple[int, int, int, int] |
                 'yaw_deg': float(np.degrees(np.arctan2(m[1, 0], m[0, 0])))}
 
     info: dict[str, Any] = {'misregistration': off(m_mis)}
+    fit = mis if fine is None else misregistered(fine, seed)
+    if fine is not None:
+        info['fit_resolution'] = float(fine.spec.resolution)
     try:
-        reg = register_prior(mis, run.scans, odometry_sensor_poses(run))
+        reg = register_prior(fit, run.scans, odometry_sensor_poses(run))
     except PriorSlamError as err:
         info['refused'] = str(err)
         info['residual'] = info['misregistration']
@@ -256,11 +275,18 @@ def registered(exact: Any, run: Any, seed: int, box: tuple[int, int, int, int] |
     # the same fit from the true poses, held: what it leaves when the poses are exact
     try:
         exact_poses = [tuple(p) for p in run.sensor_poses()]
-        held = register_prior(mis, run.scans, exact_poses, RegistrationConfig(refine_poses=False))
+        held = register_prior(fit, run.scans, exact_poses, RegistrationConfig(refine_poses=False))
         info['residual_true_poses'] = off(held.matrix() @ m_mis)
     except PriorSlamError as err:
         info['refused_true_poses'] = str(err)
     return apply_correction(mis, reg), info
+
+
+def fit_prior(plan_yaml: str | Path, resolution: float) -> Any:
+    """The drawing's prior on the grid registration fits: half the cells' size (a coarse
+    cell is a wall wherever a wall pixel falls in it, so its faces lie up to a cell from the
+    drawn ones)."""
+    return prior_grid(plan_yaml, resolution / 2.0)
 
 
 def observed_box(run: Any, spec: GridSpec, margin: float = 0.5

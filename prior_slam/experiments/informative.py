@@ -10,7 +10,8 @@ the truth (F2 1.0 before the first scan): its gain only measures how little the 
 The thesis's prior came from a drawing of a real building, placed by hand. So each run is also
 mapped from the ``misregistered`` prior (common.misregistered: the drawing 0.1 m and 1.5 deg
 off), and from the ``registered`` prior: the misregistered one registered to the run's first
-scans at their odometry poses (common.registered, core/registration.py), what a user gets who
+scans at their odometry poses (common.registered, core/registration.py; the fit on the same
+drawing at half the cell size, as `prior-slam register --fit-prior`), what a user gets who
 places the drawing by eye and lets the robot's first scans correct it: the honest comparison.
 F2 is scored on the cells the tour explored (common.observed_box), which is the whole
 building on a full tour. Each job also counts how many scans observe each
@@ -41,7 +42,9 @@ def map_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     out: dict[str, Any] = {}
     exact = common.prior_grid(config['plan'], config['resolution'], mode='informative')
     box = common.observed_box(run, exact.spec)
-    registered, registration = common.registered(exact, run, int(config['seed']), box)
+    registered, registration = common.registered(
+        exact, run, int(config['seed']), box,
+        common.fit_prior(config['plan'], config['resolution']))
     priors = {'informative': exact,
               'misregistered': common.misregistered(exact, int(config['seed'])),
               'registered': registered,

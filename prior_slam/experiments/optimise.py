@@ -3,11 +3,11 @@
 For each inverse sensor model (accurate 0.9/0.1, weak 0.8/0.2), every pair of a 0.05 grid over
 the unit square is scored by known-pose mapping on every scenario (building x readings per
 pose x the drawing placed exactly, misregistered (common.misregistered) or misregistered and
-then registered to the run's first scans (common.registered); averaged over
-seeds) by final and time-averaged F2, on the cells the tour explored; the non-dominated pairs
-are the Pareto shortlist, and the reported optimum is the shortlisted pair with the highest
-mean of all objectives (when several pairs tie for it, the centroid of the tied region, reported with
-the region's extent). The 441 pairs cost little more than one run each: see experiments/sweep.py.
+then registered to the run's first scans (common.registered, fitted at half the cell size);
+averaged over seeds) by final and time-averaged F2, on the cells the tour explored; the
+non-dominated pairs are the Pareto shortlist, and the reported optimum is the shortlisted pair
+with the highest mean of all objectives (when several pairs tie for it, the centroid of the
+tied region, reported with the region's extent). The 441 pairs cost little more than one run each: see experiments/sweep.py.
 
 The same sweep also runs with the thesis's literal inverse sensor model (``thesis_exact`` and
 ``thesis_exact_weak``: the cells beyond each hit marked occupied too, METHOD section 4), reported
@@ -48,10 +48,21 @@ def sweep_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     scored = np.zeros(exact.spec.shape, dtype=bool)
     scored[b0:b1, a0:a1] = True
     out: dict[str, Any] = {'scans': len(run.scans), 'models': {}}
-    registered, out['registration'] = common.registered(exact, run, int(config['seed']),
-                                                        (b0, b1, a0, a1))
+    registered, out['registration'] = common.registered(
+        exact, run, int(config['seed']), (b0, b1, a0, a1),
+        common.fit_prior(config['plan'], config['resolution']))
     placed = {'exact': exact, 'misregistered': common.misregistered(exact, int(config['seed'])),
               'registered': registered}
+    # how many of the explored wall cells each placement keeps and adds against the exact one;
+    # 'roundtrip': the misregistered grid moved back by the exact inverse (what nearest-cell
+    # resampling alone costs, with no registration error)
+    ex_walls = exact.walls & scored
+    cells = {**placed, 'roundtrip': common.moved_back(placed['misregistered'], exact,
+                                                      int(config['seed']))}
+    out['wall_cells'] = {k: {'exact': int(ex_walls.sum()),
+                             'missing': int((ex_walls & ~v.walls).sum()),
+                             'extra': int((v.walls & scored & ~exact.walls).sum())}
+                         for k, v in cells.items() if k != 'exact'}
     classes = {}
     for placement in PLACEMENTS:
         prior = placed[placement]
@@ -118,12 +129,13 @@ def run(opts: common.Options) -> dict[str, Any]:
     models = {model: m for model in SENSOR_MODELS + THESIS_MODELS
               if (m := summarise(report, model)) is not None}
     registrations = [{'building': r.job.config['building'], 'readings': r.job.config['readings'],
-                      'seed': r.job.config['seed'], **r.result['registration']}
+                      'seed': r.job.config['seed'], **r.result['registration'],
+                      'wall_cells': r.result['wall_cells']}
                      for r in report.results if r.ok]
     doc = {'experiment': NAME, 'seeds': opts.seeds, 'grid': GRID.tolist(),
            'models': {k: v for k, v in models.items() if k in SENSOR_MODELS},
            'thesis_ism': {k: v for k, v in models.items() if k in THESIS_MODELS},
-           'registrations': registrations,
+           'registrations': registrations, 'labels': [j.label for j in jobs],
            'failed': [f.summary() for f in sim_report.failed + report.failed],
            'wall_s': time.perf_counter() - t0}
     common.save_results(opts, NAME, doc)

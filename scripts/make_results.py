@@ -551,7 +551,11 @@ def section_localisation(doc: dict[str, Any]) -> str:
                      + '): the partial tour crosses open space where the Kinect sees nothing '
                      'within range, so most scans hold no usable reading; the filter follows '
                      'the odometry through them, and the few scans it can use see little of '
-                     'the prior, so these rows measure dead reckoning more than the prior.')
+                     'the prior, so these rows say little about the prior (over them the '
+                     f"filter's aligned ATE is {np.mean([r['ate_aligned']['rmse'] for r in rs]):.3f}"
+                     f" m, the odometry's {np.mean([r['odometry_ate_aligned']['rmse'] for r in rs]):.3f}"
+                     ' m: a few updates on sparse views move the estimate more than they '
+                     'correct it).')
     return '\n'.join(text) + '\n' + failures(doc)
 
 

@@ -250,6 +250,56 @@ def test_cli_fits_a_finer_prior_of_the_same_drawing_and_moves_the_given_one(
     assert 'fit-prior' in capsys.readouterr().err
 
 
+def test_cli_writes_the_drawing_placed_by_the_correction(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]
+                                                         ) -> None:
+    # A user places the drawing by eye in its plan YAML (15 cm, 10 cm and 3 deg off), makes
+    # the prior, registers it with --plan, and rebuilds the prior from the plan written.
+    import yaml
+
+    from prior_slam.io.prior_file import load_prior
+
+    src = REPO / 'config' / 'plans' / 'arena.yaml'
+    doc = yaml.safe_load(src.read_text(encoding='utf-8'))
+    true_origin = np.array(doc['origin'], dtype=float)
+    doc['image'] = str((src.parent / doc['image']).resolve())
+    doc['origin'] = [float(true_origin[0]) + 0.15, float(true_origin[1]) + 0.1,
+                     math.radians(3.0)]
+    by_eye = tmp_path / 'by_eye.yaml'
+    by_eye.write_text(yaml.safe_dump(doc), encoding='utf-8')
+    for name, plan in (('truth', src), ('off', by_eye)):
+        assert main(['prior', str(plan), '-o', str(tmp_path / name)]) == 0
+    argv = ['register', str(tmp_path / 'off.yaml'), str(REPO / 'bags' / 'arena_short'),
+            '-o', str(tmp_path / 'reg.yaml'), '--initial-pose', '1.025', '1.025', '0',
+            '--plan', str(by_eye)]
+    assert main(argv) == 0
+    assert 'reg_plan.yaml' in capsys.readouterr().out
+    moved = yaml.safe_load((tmp_path / 'reg_plan.yaml').read_text(encoding='utf-8'))
+    assert Path(moved['image']).is_absolute() and moved['resolution'] == doc['resolution']
+
+    def corners(origin: list[float]) -> np.ndarray:   # the drawing's corners in the map frame
+        c, s_ = math.cos(origin[2]), math.sin(origin[2])
+        local = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 4.0], [0.0, 4.0]])
+        return local @ np.array([[c, s_], [-s_, c]]) + np.array(origin[:2])
+
+    before = np.linalg.norm(corners(doc['origin']) - corners(list(true_origin)), axis=1).max()
+    after = np.linalg.norm(corners(moved['origin']) - corners(list(true_origin)), axis=1).max()
+    assert after < 0.08 and after < before / 3     # 7 scans fix the yaw to about 0.6 deg (sd)
+    # the prior rebuilt from it overlaps the true prior's walls better than the one by eye
+    assert main(['prior', str(tmp_path / 'reg_plan.yaml'), '-o', str(tmp_path / 'rebuilt')]) == 0
+    truth = load_prior(tmp_path / 'truth.yaml')
+
+    def overlap(name: str) -> float:     # share of its wall cells on a true wall cell
+        p = load_prior(tmp_path / f'{name}.yaml')
+        rr, cc = truth.spec.world_to_cell(*p.spec.cell_to_world(*np.nonzero(p.walls)))
+        ok = truth.spec.contains(rr, cc)
+        return float(truth.walls[rr[ok], cc[ok]].sum()) / max(1, int(p.walls.sum()))
+
+    assert overlap('rebuilt') > overlap('off') + 0.2
+    # an existing plan output is refused like the others
+    assert main(argv) == 2 and 'exists' in capsys.readouterr().err
+
+
 def test_cli_missing_bag_is_one_line_and_exit_2(misplaced_prior: Path, tmp_path: Path,
                                                 capsys: pytest.CaptureFixture[str]) -> None:
     capsys.readouterr()

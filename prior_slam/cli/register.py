@@ -7,7 +7,10 @@ the scans (core/registration.py) and written in the same format as `prior-slam p
 
 A prior on a coarse grid has its walls up to a cell from where they are drawn (a cell is a wall
 wherever a wall pixel falls in it), and the fit inherits that; ``--fit-prior`` fits the same
-drawing made on a finer grid instead and moves PRIOR by what that fit finds.
+drawing made on a finer grid instead and moves PRIOR by what that fit finds. ``--plan`` also
+writes the drawing's plan YAML with its origin moved by the correction (NAME_plan.yaml): a
+prior rebuilt from it with `prior-slam prior` has its walls rasterised afresh where the
+correction puts them, instead of resampled.
 """
 from __future__ import annotations
 
@@ -35,6 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='fit this prior instead (the same drawing, same placement, made '
                              'on a finer grid, e.g. half the cell size) and move PRIOR by the '
                              'correction it gives')
+    parser.add_argument('--plan', type=Path, metavar='PLAN.yaml',
+                        help='the plan YAML PRIOR was made from: also write NAME_plan.yaml, '
+                             'the same drawing placed by the correction (origin moved), to '
+                             'rebuild the prior from with `prior-slam prior`')
     parser.add_argument('--initial-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
                         default=(0.0, 0.0, 0.0),
                         help='start pose in the map frame (m, m, rad), as for `prior-slam slam`')
@@ -103,7 +110,7 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
 def run(args: argparse.Namespace) -> int:
     from prior_slam.core.registration import (RegistrationConfig, apply_correction,
                                               register_prior)
-    from prior_slam.io.atomic import refuse_existing
+    from prior_slam.io.atomic import refuse_existing, write_text_atomic
     from prior_slam.io.prior_file import load_prior, prior_paths, save_prior
 
     if args.scans < 1:
@@ -117,6 +124,11 @@ def run(args: argparse.Namespace) -> int:
                              refine_poses=not args.rigid)
     cfg.validate()
     paths = prior_paths(args.output)
+    if args.plan is not None:
+        paths['plan'] = paths['yaml'].with_name(paths['yaml'].stem + '_plan.yaml')
+        if not Path(args.plan).is_file():
+            msg = f'--plan {str(args.plan)!r} does not exist'
+            raise ConfigError(msg)
     for p in paths.values():
         refuse_existing(p, args.force)
     if not Path(args.prior).is_file():
@@ -138,7 +150,10 @@ def run(args: argparse.Namespace) -> int:
                                     args.odom_topic, args.depth_topic, args.camera_info_topic,
                                     tuple(args.sensor_pose) if args.sensor_pose else None)
     reg = register_prior(fit, scans, poses, cfg)
+    moved_plan = _moved_plan(args.plan, reg) if args.plan is not None else None
     save_prior(args.output, apply_correction(prior, reg))
+    if moved_plan is not None:
+        write_text_atomic(paths['plan'], moved_plan)
     d = reg.diagnostics
     print(f'{paths["yaml"]}: correction dx {reg.dx:+.3f} m, dy {reg.dy:+.3f} m, '
           f'dyaw {math.degrees(reg.dyaw):+.2f} deg about ({reg.centre[0]:.3f}, '
@@ -151,7 +166,32 @@ def run(args: argparse.Namespace) -> int:
           f'{d["rms_before"]:.3f} m before, {d["rms_after"]:.3f} m after; '
           f'{d["iterations"] + d["iterations_joint"]} iterations; standard deviation '
           f'{d["sd_shift"]:.3f} m, {d["sd_yaw_deg"]:.2f} deg; constraint {d["constraint"]:.2f}')
+    if moved_plan is not None:
+        print(f'{paths["plan"]}: {args.plan} placed by the correction; rebuild the prior from '
+              f'it with `prior-slam prior` for walls rasterised afresh')
     return 0
+
+
+def _moved_plan(plan_yaml: Path, reg: Any) -> str:
+    """The text of ``plan_yaml`` with its origin moved by the correction and its image named
+    by an absolute path (the new YAML lives elsewhere)."""
+    import yaml
+
+    from prior_slam.core.registration import moved_origin
+    from prior_slam.io.mapio import parse_origin, read_yaml_mapping
+
+    doc = read_yaml_mapping(plan_yaml, what='plan YAML')
+    src = f'plan YAML {str(plan_yaml)!r}'
+    if 'image' not in doc:
+        msg = f"{src}: missing field 'image'"
+        raise ConfigError(msg)
+    origin = parse_origin(doc.get('origin', [0.0, 0.0, 0.0]), src)
+    image = Path(str(doc['image']))
+    if not image.is_absolute():
+        image = (Path(plan_yaml).parent / image).resolve()
+    doc['image'] = str(image)
+    doc['origin'] = [round(v, 6) for v in moved_origin(origin, reg.matrix())]
+    return yaml.safe_dump(doc, sort_keys=False)
 
 
 def _overlap(a: Any, b: Any) -> float:

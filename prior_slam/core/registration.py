@@ -180,6 +180,17 @@ def correction_matrix(dx: float, dy: float, dyaw: float, centre: Sequence[float]
     return m
 
 
+def moved_origin(origin: Sequence[float], matrix: np.ndarray) -> tuple[float, float, float]:
+    """A drawing's origin (x, y, yaw of its bottom-left corner in the map frame) moved by a
+    3x3 map-frame transform (a correction's ``matrix()``): a prior rebuilt from the drawing
+    placed there has its walls where the correction puts them, rasterised afresh."""
+    x, y, yaw = (float(v) for v in origin)
+    m = np.asarray(matrix, dtype=np.float64)
+    p = m @ np.array([x, y, 1.0])
+    turned = yaw + math.atan2(m[1, 0], m[0, 0])
+    return (float(p[0]), float(p[1]), math.atan2(math.sin(turned), math.cos(turned)))
+
+
 def grid_centre(spec: GridSpec) -> tuple[float, float]:
     """The map-frame centre of a grid (the rotation centre of corrections)."""
     return (spec.origin_x + 0.5 * spec.width * spec.resolution,

@@ -124,11 +124,10 @@ def run(args: argparse.Namespace) -> int:
                              refine_poses=not args.rigid)
     cfg.validate()
     paths = prior_paths(args.output)
+    plan = None
     if args.plan is not None:
         paths['plan'] = paths['yaml'].with_name(paths['yaml'].stem + '_plan.yaml')
-        if not Path(args.plan).is_file():
-            msg = f'--plan {str(args.plan)!r} does not exist'
-            raise ConfigError(msg)
+        plan = _read_plan(args.plan)
     for p in paths.values():
         refuse_existing(p, args.force)
     if not Path(args.prior).is_file():
@@ -150,10 +149,9 @@ def run(args: argparse.Namespace) -> int:
                                     args.odom_topic, args.depth_topic, args.camera_info_topic,
                                     tuple(args.sensor_pose) if args.sensor_pose else None)
     reg = register_prior(fit, scans, poses, cfg)
-    moved_plan = _moved_plan(args.plan, reg) if args.plan is not None else None
     save_prior(args.output, apply_correction(prior, reg))
-    if moved_plan is not None:
-        write_text_atomic(paths['plan'], moved_plan)
+    if plan is not None:
+        write_text_atomic(paths['plan'], _moved_plan(*plan, reg))
     d = reg.diagnostics
     print(f'{paths["yaml"]}: correction dx {reg.dx:+.3f} m, dy {reg.dy:+.3f} m, '
           f'dyaw {math.degrees(reg.dyaw):+.2f} deg about ({reg.centre[0]:.3f}, '
@@ -166,20 +164,20 @@ def run(args: argparse.Namespace) -> int:
           f'{d["rms_before"]:.3f} m before, {d["rms_after"]:.3f} m after; '
           f'{d["iterations"] + d["iterations_joint"]} iterations; standard deviation '
           f'{d["sd_shift"]:.3f} m, {d["sd_yaw_deg"]:.2f} deg; constraint {d["constraint"]:.2f}')
-    if moved_plan is not None:
+    if plan is not None:
         print(f'{paths["plan"]}: {args.plan} placed by the correction; rebuild the prior from '
               f'it with `prior-slam prior` for walls rasterised afresh')
     return 0
 
 
-def _moved_plan(plan_yaml: Path, reg: Any) -> str:
-    """The text of ``plan_yaml`` with its origin moved by the correction and its image named
-    by an absolute path (the new YAML lives elsewhere)."""
-    import yaml
-
-    from prior_slam.core.registration import moved_origin
+def _read_plan(plan_yaml: Path) -> tuple[dict[str, Any], tuple[float, float, float]]:
+    """The plan YAML's fields, its image named by an absolute path (the moved copy lives
+    elsewhere), and its origin; read before the fit, so a bad plan costs no work."""
     from prior_slam.io.mapio import parse_origin, read_yaml_mapping
 
+    if not Path(plan_yaml).is_file():
+        msg = f'--plan {str(plan_yaml)!r} does not exist'
+        raise ConfigError(msg)
     doc = read_yaml_mapping(plan_yaml, what='plan YAML')
     src = f'plan YAML {str(plan_yaml)!r}'
     if 'image' not in doc:
@@ -189,17 +187,25 @@ def _moved_plan(plan_yaml: Path, reg: Any) -> str:
     image = Path(str(doc['image']))
     if not image.is_absolute():
         image = (Path(plan_yaml).parent / image).resolve()
-    doc['image'] = str(image)
-    doc['origin'] = [round(v, 6) for v in moved_origin(origin, reg.matrix())]
-    return yaml.safe_dump(doc, sort_keys=False)
+    return {**doc, 'image': str(image)}, origin
+
+
+def _moved_plan(doc: dict[str, Any], origin: tuple[float, float, float], reg: Any) -> str:
+    """The plan YAML text with its origin moved by the correction."""
+    import yaml
+
+    from prior_slam.core.registration import moved_origin
+
+    moved = [round(v, 6) for v in moved_origin(origin, reg.matrix())]
+    return yaml.safe_dump({**doc, 'origin': moved}, sort_keys=False)
 
 
 def _overlap(a: Any, b: Any) -> float:
     """Share of grid ``a``'s area that grid ``b`` covers."""
     ax0, ay0 = a.origin_x, a.origin_y
-    ax1, ay1 = ax0 + a.width * a.resolution, ay0 + a.height * a.resolution
+    ax1, ay1 = ax0 + a.size_m[0], ay0 + a.size_m[1]
     bx0, by0 = b.origin_x, b.origin_y
-    bx1, by1 = bx0 + b.width * b.resolution, by0 + b.height * b.resolution
+    bx1, by1 = bx0 + b.size_m[0], by0 + b.size_m[1]
     w = max(0.0, min(ax1, bx1) - max(ax0, bx0))
     h = max(0.0, min(ay1, by1) - max(ay0, by0))
     return w * h / ((ax1 - ax0) * (ay1 - ay0))

@@ -180,6 +180,16 @@ def correction_matrix(dx: float, dy: float, dyaw: float, centre: Sequence[float]
     return m
 
 
+def correction_about(matrix: np.ndarray, centre: Sequence[float]
+                     ) -> tuple[float, float, float]:
+    """(dx, dy, dyaw) of a 3x3 rigid map-frame transform as a correction about ``centre``
+    (the inverse of ``correction_matrix``)."""
+    m = np.asarray(matrix, dtype=np.float64)
+    rc = np.asarray(centre, dtype=np.float64)
+    t = m[:2, :2] @ rc + m[:2, 2] - rc
+    return float(t[0]), float(t[1]), math.atan2(m[1, 0], m[0, 0])
+
+
 def moved_origin(origin: Sequence[float], matrix: np.ndarray) -> tuple[float, float, float]:
     """A drawing's origin (x, y, yaw of its bottom-left corner in the map frame) moved by a
     3x3 map-frame transform (a correction's ``matrix()``): a prior rebuilt from the drawing
@@ -664,11 +674,9 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
         constraint = 0.0
     # the fitted transform moves the points onto the prior; the correction is its inverse
     # (moving the prior onto the points), expressed about the grid's centre
-    inv = np.linalg.inv(correction_matrix(p[0], p[1], p[2], ctr))
     centre = grid_centre(spec)
-    dyaw = math.atan2(inv[1, 0], inv[0, 0])
-    rc = np.array(centre)
-    t = inv[:2, :2] @ rc + inv[:2, 2] - rc
+    dx, dy, dyaw = correction_about(np.linalg.inv(correction_matrix(p[0], p[1], p[2], ctr)),
+                                    centre)
     moves = poses - poses0
     diag = {'points': int(n_all), 'points_used': int(len(pts)), 'scans': int(len(poses0)),
             'starts': len(starts), 'start': [float(v) for v in starts[k_best]],
@@ -681,7 +689,7 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
             'sd_shift': sd_shift, 'sd_yaw_deg': sd_yaw, 'sd_walls': sd_walls,
             'pose_refinement_max_m': float(np.max(np.hypot(moves[:, 0], moves[:, 1]))),
             'pose_refinement_max_deg': float(np.degrees(np.max(np.abs(moves[:, 2]))))}
-    reg = Registration(float(t[0]), float(t[1]), float(dyaw), centre, diag)
+    reg = Registration(dx, dy, dyaw, centre, diag)
     if frac1 < cfg.min_inlier_fraction:
         msg = (f'registration not trustworthy: inlier fraction {frac1:.2f} after registration '
                f'is below min_inlier_fraction {cfg.min_inlier_fraction} (end points within '

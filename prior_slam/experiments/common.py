@@ -200,13 +200,12 @@ def misregistered(prior: Any, seed: int, shift: float = MISREGISTER_SHIFT,
 def moved_back(mis: Any, exact: Any, seed: int) -> Any:
     """The misregistered prior moved back by the exact inverse of its misplacement (about
     the grid's centre), as apply_correction would with a perfect registration."""
-    from prior_slam.core.registration import apply_correction, correction_matrix, grid_centre
+    from prior_slam.core.registration import (apply_correction, correction_about,
+                                              correction_matrix, grid_centre)
 
-    centre = np.array(grid_centre(exact.spec))
-    inv = np.linalg.inv(correction_matrix(*misregistration(seed), tuple(centre)))
-    shift = inv[:2, :2] @ centre + inv[:2, 2] - centre
-    return apply_correction(mis, (float(shift[0]), float(shift[1]),
-                                  float(np.arctan2(inv[1, 0], inv[0, 0]))))
+    centre = grid_centre(exact.spec)
+    inv = np.linalg.inv(correction_matrix(*misregistration(seed), centre))
+    return apply_correction(mis, correction_about(inv, centre))
 
 
 def odometry_sensor_poses(run: Any) -> list[tuple[float, float, float]]:

@@ -211,13 +211,7 @@ def moved_back(mis: Any, exact: Any, seed: int) -> Any:
 def odometry_sensor_poses(run: Any) -> list[tuple[float, float, float]]:
     """The sensor's map-frame pose at each scan as the filter sees it: the recorded odometry
     moved so that the first scan's robot pose is the true start pose."""
-    def compose(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
-        c, s = np.cos(a[2]), np.sin(a[2])
-        return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
-
-    def inverse(a: tuple[float, ...]) -> tuple[float, float, float]:
-        c, s = np.cos(a[2]), np.sin(a[2])
-        return (-c * a[0] - s * a[1], s * a[0] - c * a[1], -a[2])
+    from prior_slam.core.fastslam import compose, inverse
 
     if run.truth is None:
         raise ConfigError('the run has no true start pose (/ground_truth)')

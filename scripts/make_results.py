@@ -671,6 +671,7 @@ def section_optimise(doc: dict[str, Any]) -> str:
         text[-1] += (' Target (the optimum within 0.1 of the paper\'s), for the registered '
                      'drawing (placed by eye, then registered to the first scans: the honest '
                      'realistic case): ' + '; '.join(verdicts) + '.')
+        text[-1] += seed_check(doc)
         flat = []
         for model, m in doc['models'].items():
             whole = placement_scores(m, 'registered')
@@ -770,6 +771,31 @@ def section_optimise(doc: dict[str, Any]) -> str:
                  'so the admissible pairs are reported beside it.')
     text += thesis_ism_block(doc)
     return '\n'.join(text) + '\n' + failures(doc)
+
+
+def seed_check(doc: dict[str, Any]) -> str:
+    """Whether the registered optimum is seed noise: each seed's optimum alone, and the paired
+    difference of the objective at the paper's pair (optimise.by_seed)."""
+    parts = []
+    for model, m in doc['models'].items():
+        s = m.get('by_placement', {}).get('registered', {}).get('seeds')
+        if not s or s.get('se_difference') is None:
+            continue
+        mean, se = s['mean_difference'], s['se_difference']
+        noise = abs(mean) <= 2.0 * se
+        best = m['by_placement']['registered']['best']
+        spread = max(float(np.hypot(w - best[0], p - best[1])) for w, p in s['best'])
+        parts.append(f"{model} ISM " + ', '.join(f'{w:.2f} / {p:.2f}' for w, p in s['best'])
+                     + f" (seeds {', '.join(map(str, s['seeds']))}; at most {spread:.2f} from "
+                     "the pooled optimum); the paper's pair scores "
+                     f"{mean:+.4f} ± {se:.4f} against the optimum ("
+                     + ('within seed noise' if noise else 'more than twice its standard error: '
+                        'not seed noise') + ')')
+    if not parts:
+        return ''
+    return (' Each seed\'s registered scenarios alone, and the mean objective at the paper\'s '
+            'pair minus that at the optimum, paired over the seeds (mean ± standard error): '
+            + '; '.join(parts) + '.')
 
 
 def thesis_ism_block(doc: dict[str, Any]) -> list[str]:

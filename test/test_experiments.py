@@ -281,3 +281,26 @@ def test_shortlist_among_admissible_pairs_keeps_walls_below_and_space_above_half
     assert full['best'] == [0.7, 0.3]
     assert adm['best'] == [0.45, 0.55]
     assert all(a < 0.5 < b for a, b, _s in adm['front'])
+
+
+def test_by_seed_finds_each_seeds_optimum_and_the_paired_gap_to_the_paper() -> None:
+    from prior_slam.experiments.optimise import GRID, by_seed
+
+    pw, ps = np.meshgrid(GRID, GRID, indexing='ij')
+
+    def bowl(w: float, s: float) -> list:
+        return (1.0 - np.abs(pw - w) - np.abs(ps - s)).tolist()
+
+    # two scenarios, three seeds; seed 2's optimum sits elsewhere
+    centres = {0: (0.1, 0.75), 1: (0.1, 0.75), 2: (0.2, 0.8)}
+    scen = {('a', 1, 'registered'): [], ('b', 1, 'registered'): []}
+    for k in scen:
+        for seed, (w, s) in centres.items():
+            scen[k].append({'final': bowl(w, s), 'mean': bowl(w, s), 'seed': seed})
+    out = by_seed(scen, sorted(scen), [0.1, 0.75], (0.2, 1.0))
+    assert out['seeds'] == [0, 1, 2]
+    assert out['best'] == [[0.1, 0.75], [0.1, 0.75], [0.2, 0.8]]
+    # paper (0.2, 1.0) against (0.1, 0.75): -0.35 for seeds 0 and 1; seed 2: -0.2 - (-0.15)
+    assert np.allclose(out['paper_minus_best'], [-0.35, -0.35, -0.05])
+    assert np.isclose(out['mean_difference'], -0.25)
+    assert np.isclose(out['se_difference'], np.std([-0.35, -0.35, -0.05], ddof=1) / np.sqrt(3))

@@ -151,7 +151,7 @@ def summarise(report: Any, model: str) -> dict[str, Any] | None:
         if one is not None:
             for placement in PLACEMENTS:
                 scen.setdefault((c['building'], c['readings'], placement), []).append(
-                    {**one[placement], 'sweep_s': one['sweep_s'],
+                    {**one[placement], 'sweep_s': one['sweep_s'], 'seed': c['seed'],
                      'precompute_s': one['precompute_s']})
     if not scen:
         return None
@@ -168,6 +168,7 @@ def summarise(report: Any, model: str) -> dict[str, Any] | None:
     adm['distance_to_paper'] = float(np.hypot(adm['best'][0] - pw, adm['best'][1] - ps))
     sl['admissible'] = {k: adm[k] for k in ('best', 'best_score', 'tied_region', 'front',
                                              'distance_to_paper')}
+    sl['admissible']['seeds'] = by_seed(scen, keys, adm['best'], (pw, ps))
     # the same per placement (exact / misregistered / registered), to show what decides
     # p_wall
     sl['by_placement'] = {}
@@ -177,6 +178,8 @@ def summarise(report: Any, model: str) -> dict[str, Any] | None:
             one = shortlist(final[sel], mean[sel], admissible_pairs())
             sl['by_placement'][placement] = {k: one[k] for k in
                                              ('best', 'best_score', 'tied_region')}
+            sl['by_placement'][placement]['seeds'] = by_seed(
+                scen, [keys[i] for i in sel], one['best'], (pw, ps))
     sl['scenarios'] = [f'{b} {n}pp {p}' for b, n, p in keys]
     sl['final_by_scenario'] = final.tolist()
     sl['mean_by_scenario'] = mean.tolist()
@@ -185,3 +188,27 @@ def summarise(report: Any, model: str) -> dict[str, Any] | None:
     sl['precompute_s'] = float(np.mean([x['precompute_s'] for v in scen.values()
                                         for x in v]))
     return sl
+
+
+def by_seed(scen: dict[tuple[str, int, str], list[dict[str, Any]]],
+            keys: list[tuple[str, int, str]], best: list[float], paper: tuple[float, float]
+            ) -> dict[str, Any]:
+    """Whether an optimum is seed noise: the admissible optimum of each seed's scenarios alone,
+    and the paired difference of the mean objective between the optimum ``best`` and the
+    ``paper``'s pair over the seeds every scenario has (mean and its standard error)."""
+    seeds = sorted(set.intersection(*({x['seed'] for x in scen[k]} for k in keys)))
+    at = {tuple(p): (int(np.argmin(np.abs(GRID - p[0]))), int(np.argmin(np.abs(GRID - p[1]))))
+          for p in (tuple(best), paper)}
+    out: dict[str, Any] = {'seeds': seeds, 'best': [], 'paper_minus_best': []}
+    for seed in seeds:
+        runs = [next(x for x in scen[k] if x['seed'] == seed) for k in keys]
+        final = np.array([x['final'] for x in runs])
+        mean = np.array([x['mean'] for x in runs])
+        one = shortlist(final, mean, admissible_pairs())
+        score = np.array(one['score'])
+        out['best'].append(one['best'])
+        out['paper_minus_best'].append(float(score[at[paper]] - score[at[tuple(best)]]))
+    d = np.array(out['paper_minus_best'])
+    out['mean_difference'] = float(d.mean()) if len(d) else None
+    out['se_difference'] = float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else None
+    return out

@@ -671,7 +671,7 @@ def section_optimise(doc: dict[str, Any]) -> str:
         text[-1] += (' Target (the optimum within 0.1 of the paper\'s), for the registered '
                      'drawing (placed by eye, then registered to the first scans: the honest '
                      'realistic case): ' + '; '.join(verdicts) + '.')
-        text[-1] += seed_check(doc)
+        text[-1] += seed_check(doc) + overturn_text(doc)
         flat = []
         for model, m in doc['models'].items():
             whole = placement_scores(m, 'registered')
@@ -796,6 +796,38 @@ def seed_check(doc: dict[str, Any]) -> str:
     return (' Each seed\'s registered scenarios alone, and the mean objective at the paper\'s '
             'pair minus that at the optimum, paired over the seeds (mean ± standard error): '
             + '; '.join(parts) + '.')
+
+
+def overturn_text(doc: dict[str, Any]) -> str:
+    """The optimum and the paper's pair in readings that overturn the prior (optimise.overturn):
+    pairs far apart on the unit square can make the same map."""
+    parts, alike = [], []
+    for model, m in doc['models'].items():
+        o = m.get('overturn', {})
+        if 'paper' not in o or 'optimum_registered' not in o:
+            continue
+        reg, pap = o['optimum_registered'], o['paper']
+        parts.append(f"{model} ISM: registered optimum {reg['hits']} / {reg['frees']}, "
+                     f"paper's pair (kept to [0.1, 0.9], as the paper used it) "
+                     f"{pap['hits']} / {pap['frees']}")
+        if reg == pap:
+            alike.append(model)
+    if not parts:
+        return ''
+    text = (' In readings that overturn the prior on a cell a scan sees wholly hit or wholly free '
+            '(hits that make prior space a wall / free readings that unmake a prior wall; '
+            '`optimise.overturn`): ' + '; '.join(parts) + '.')
+    if alike:
+        text += (f" For the {' and the '.join(alike)} ISM the two pairs classify every such "
+                 'cell alike after every scan: their objectives differ only through the cells '
+                 'scans see partly (a fraction of the ISM\'s strength) and the log-odds clamp, '
+                 'so there the distance on the unit square overstates how differently they map.')
+    differ = [k for k in doc['models'] if k not in alike and 'overturn' in doc['models'][k]]
+    if differ:
+        text += (f" For the {' and the '.join(differ)} ISM they differ in kind: the paper's "
+                 'pair needs more readings to overturn the prior (a prior that is trusted more), '
+                 'which the registered scenarios here do not reward.')
+    return text
 
 
 def thesis_ism_block(doc: dict[str, Any]) -> list[str]:

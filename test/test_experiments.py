@@ -304,3 +304,34 @@ def test_by_seed_finds_each_seeds_optimum_and_the_paired_gap_to_the_paper() -> N
     assert np.allclose(out['paper_minus_best'], [-0.35, -0.35, -0.05])
     assert np.isclose(out['mean_difference'], -0.25)
     assert np.isclose(out['se_difference'], np.std([-0.35, -0.35, -0.05], ddof=1) / np.sqrt(3))
+
+
+@pytest.mark.parametrize('sensor_model', ['accurate', 'weak'])
+def test_overturn_counts_the_readings_the_map_update_needs(sensor_model) -> None:
+    from prior_slam.core.grid import expit, logit
+    from prior_slam.core.ism import SENSOR_MODELS, apply_update
+    from prior_slam.core.prior import CLAMP_RANGE, PriorConfig
+    from prior_slam.experiments.optimise import GRID, overturn
+
+    p_free, p_hit = SENSOR_MODELS[sensor_model]
+    hit, free = np.array([logit(1.0 - p_hit)]), np.array([logit(1.0 - p_free)])
+
+    def readings(l0: float, delta: np.ndarray, done) -> int:
+        l, n = np.array([l0]), 0
+        while not done(expit(l)[0]):
+            l = apply_update(l, np.array([l0]), delta, 'bayes', 10.0)
+            n += 1
+        return n
+
+    for p_wall in GRID[GRID < 0.5]:
+        for p_space in GRID[GRID > 0.5]:
+            cfg = PriorConfig(p_wall=float(p_wall), p_space=float(p_space))
+            want = overturn(float(p_wall), float(p_space), sensor_model, CLAMP_RANGE)
+            assert readings(logit(cfg.p_occ_space), hit, lambda p: p > 0.5) == want['hits']
+            assert readings(logit(cfg.p_occ_wall), free, lambda p: p <= 0.5) == want['frees']
+            swept = overturn(float(p_wall), float(p_space), sensor_model)
+            assert readings(float(l0_of(p_space)), hit, lambda p: p > 0.5) == swept['hits']
+            assert readings(float(l0_of(p_wall)), free, lambda p: p <= 0.5) == swept['frees']
+    # the paper's weak pair and a pair 0.2 from it act alike; the accurate pair differs
+    assert overturn(0.4, 0.75, 'weak', CLAMP_RANGE) == overturn(0.2, 0.7, 'weak')
+    assert overturn(0.2, 1.0, 'accurate', CLAMP_RANGE) == {'hits': 2, 'frees': 1}

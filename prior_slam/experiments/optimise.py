@@ -22,9 +22,12 @@ from typing import Any
 
 import numpy as np
 
+from prior_slam.core.grid import logit
+from prior_slam.core.ism import SENSOR_MODELS as SENSOR_MODELS_ISM
+from prior_slam.core.prior import CLAMP_RANGE
 from prior_slam.experiments import common
 from prior_slam.experiments.runner import Job, print_progress, run_jobs
-from prior_slam.experiments.sweep import pareto_front, precompute, sweep
+from prior_slam.experiments.sweep import SWEEP_EPS, pareto_front, precompute, sweep
 
 VERSION = '4'
 CODE = {'sweep_job': common.REGISTRATION_CODE + ('experiments/sweep.py',
@@ -180,6 +183,10 @@ def summarise(report: Any, model: str) -> dict[str, Any] | None:
                                              ('best', 'best_score', 'tied_region')}
             sl['by_placement'][placement]['seeds'] = by_seed(
                 scen, [keys[i] for i in sel], one['best'], (pw, ps))
+    sl['overturn'] = {'paper': overturn(pw, ps, model, CLAMP_RANGE),
+                      'optimum': overturn(*adm['best'], model),
+                      **{f'optimum_{k}': overturn(*v['best'], model)
+                         for k, v in sl['by_placement'].items()}}
     sl['scenarios'] = [f'{b} {n}pp {p}' for b, n, p in keys]
     sl['final_by_scenario'] = final.tolist()
     sl['mean_by_scenario'] = mean.tolist()
@@ -188,6 +195,25 @@ def summarise(report: Any, model: str) -> dict[str, Any] | None:
     sl['precompute_s'] = float(np.mean([x['precompute_s'] for v in scen.values()
                                         for x in v]))
     return sl
+
+
+def overturn(p_wall: float, p_space: float, model: str,
+             bounds: tuple[float, float] = (SWEEP_EPS, 1.0 - SWEEP_EPS)) -> dict[str, int]:
+    """How many readings overturn a prior built with (p_wall, p_space) on a cell a scan sees
+    wholly hit or wholly free (the ISM's full strength; mixed cells get less): ``hits`` make a
+    prior space cell a wall (p_occ > 0.5), ``frees`` make a prior wall cell no wall. The
+    probabilities are kept within ``bounds`` first: the sweep's by default (what it scored),
+    core.prior's CLAMP_RANGE for a pair as the paper used it. Two pairs with the same counts
+    classify every such cell alike after every scan; they differ only on mixed cells and at
+    the log-odds clamp."""
+    p_free, p_hit = SENSOR_MODELS_ISM[model]
+    lo, hi = bounds
+    l_wall = float(logit(1.0 - min(max(p_wall, lo), hi)))
+    l_space = float(logit(1.0 - min(max(p_space, lo), hi)))
+    up, down = float(logit(1.0 - p_hit)), float(logit(1.0 - p_free))
+    tol = 1e-9
+    return {'hits': int(np.ceil((tol - l_space) / up + 1e-12)) if l_space <= tol else 0,
+            'frees': int(np.ceil((l_wall - tol) / -down - 1e-12)) if l_wall > tol else 0}
 
 
 def by_seed(scen: dict[tuple[str, int, str], list[dict[str, Any]]],

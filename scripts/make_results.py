@@ -239,6 +239,21 @@ def registration_table(rows: list[dict[str, Any]]) -> str:
     return '\n'.join(text)
 
 
+def fit_res(rows: list[dict[str, Any]]) -> float:
+    """The registrations' fit grid as a fraction of the prior's cell (common.FIT_FRACTION)."""
+    got = {round(r['registration']['fit_resolution'] / r['resolution'], 4) for r in rows
+           if 'fit_resolution' in r.get('registration', {})}
+    if len(got) != 1:
+        msg = f'registrations fitted at {sorted(got)} of the cell size, expected one fraction'
+        raise ValueError(msg)
+    return got.pop()
+
+
+def fit_of(rows: list[dict[str, Any]]) -> str:
+    f = fit_res(rows)
+    return {0.5: 'half', 0.25: 'a quarter', 0.125: 'an eighth'}.get(f, f'{f:g}')
+
+
 def section_informative(doc: dict[str, Any]) -> str:
     import matplotlib.pyplot as plt
 
@@ -255,8 +270,8 @@ def section_informative(doc: dict[str, Any]) -> str:
             'placed by eye, 0.1 m and 1.5 deg off (**misregistered**, the situation of a '
             f'real drawing), that drawing registered to the run\'s first {first} scans with a '
             'hit at their odometry poses from the true start (**registered**, `prior-slam '
-            'register --fit-prior` with its defaults: fitted on the same drawing at half the '
-            'cell size, the correction moving the prior; what a user who places the drawing by '
+            f'register --fit-prior` with its defaults: fitted on the same drawing at {fit_of(rows)} '
+            'of the cell size, the correction moving the prior; what a user who places the drawing by '
             'eye gets, the '
             'honest comparison; its series start from the registered prior, which a user has '
             'only after those scans, so over the first scans the time-averaged F2 flatters '
@@ -427,12 +442,12 @@ def section_informative(doc: dict[str, Any]) -> str:
                          'registered for the 0.1 m grid (the fit on the drawing at 0.05 m), '
                          f'the drawing is left {np.mean(done_c):.3f} m off on the explored '
                          f'walls (mean over the registered runs; {np.mean(done_f):.3f} m for '
-                         'the 0.05 m grid, fitted at 0.025 m; the same fits from the true '
+                         f'the 0.05 m grid, fitted at {0.05 * fit_res(fine):g} m; the same fits from the true '
                          f'poses, held, leave {np.mean(true_c):.3f} m and '
                          f'{np.mean(true_f):.3f} m): a cell is a wall wherever any wall pixel '
                          'falls in it, so a grid\'s wall faces lie up to a cell from the drawn '
-                         'ones and a fit inherits half of that; hence `--fit-prior` at half '
-                         'the cell size. ')
+                         f'ones and a fit inherits part of that; hence `--fit-prior` at {fit_of(fine)} '
+                         'of the cell size. ')
     unseen = [r['wall_observations']['histogram']['0'] / max(1, r['wall_observations']['cells'])
               for r in arena]
     uni = [r['final_uninformative'] for r in fine if r['building'] == 'arena'] or [

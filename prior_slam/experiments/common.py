@@ -275,11 +275,17 @@ def registered(exact: Any, run: Any, seed: int, box: tuple[int, int, int, int] |
     return apply_correction(mis, reg), info
 
 
+# The grid registration fits on, as a fraction of the prior's cell: a cell is a wall wherever
+# a wall pixel falls in it, so a grid's wall faces lie up to a cell from the drawn ones and a fit
+# inherits part of that. A quarter left the explored walls 0.001-0.037 m off where a half left
+# 0.002-0.038 m (arena, office, WRS, seeds 0-1, odometry poses; 0.0005-0.0095 m against
+# 0.0014-0.020 m from the true poses), for 0.1-0.4 s more; an eighth gains little more.
+FIT_FRACTION = 0.25
+
+
 def fit_prior(plan_yaml: str | Path, resolution: float) -> Any:
-    """The drawing's prior on the grid registration fits: half the cells' size (a coarse
-    cell is a wall wherever a wall pixel falls in it, so its faces lie up to a cell from the
-    drawn ones)."""
-    return prior_grid(plan_yaml, resolution / 2.0)
+    """The drawing's prior on the grid registration fits (FIT_FRACTION of the cell size)."""
+    return prior_grid(plan_yaml, resolution * FIT_FRACTION)
 
 
 def observed_box(run: Any, spec: GridSpec, margin: float = 0.5

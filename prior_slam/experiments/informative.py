@@ -11,7 +11,7 @@ The thesis's prior came from a drawing of a real building, placed by hand. So ea
 mapped from the ``misregistered`` prior (common.misregistered: the drawing 0.1 m and 1.5 deg
 off), and from the ``registered`` prior: the misregistered one registered to the run's first
 scans at their odometry poses (common.registered, core/registration.py; the fit on the same
-drawing at half the cell size, as `prior-slam register --fit-prior`), what a user gets who
+drawing at a quarter of the cell size, as `prior-slam register --fit-prior`), what a user gets who
 places the drawing by eye and lets the robot's first scans correct it: the honest comparison.
 F2 is scored on the cells the tour explored (common.observed_box), which is the whole
 building on a full tour. Each job also counts how many scans observe each

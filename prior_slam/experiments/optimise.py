@@ -3,7 +3,7 @@
 For each inverse sensor model (accurate 0.9/0.1, weak 0.8/0.2), every pair of a 0.05 grid over
 the unit square is scored by known-pose mapping on every scenario (building x readings per
 pose x the drawing placed exactly, misregistered (common.misregistered) or misregistered and
-then registered to the run's first scans (common.registered, fitted at half the cell size);
+then registered to the run's first scans (common.registered, fitted at a quarter of the cell size);
 averaged over seeds) by final and time-averaged F2, on the cells the tour explored; the
 non-dominated pairs are the Pareto shortlist, and the reported optimum is the shortlisted pair
 with the highest mean of all objectives (when several pairs tie for it, the centroid of the

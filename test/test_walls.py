@@ -378,3 +378,23 @@ def test_real_full_drawing_reaches_the_iou_target_and_beats_as_is_clearly(full_d
     assert iou >= 0.5, (iou, precision, recall)
     as_is = acc.scores(extract_walls(plan, 'as_is'), truth)
     assert iou >= 4.0 * as_is[0] and precision >= 4.0 * as_is[1]
+
+
+@pytest.mark.parametrize('shape,dtype', [((700, 33), np.uint8), ((600, 40), np.uint16),
+                                         ((513, 21, 3), np.uint8), ((800, 17, 4), np.uint8),
+                                         ((300, 9, 4), np.uint16), ((257, 5, 2), np.uint8),
+                                         ((1, 5, 3), np.uint8)])
+def test_image_to_ink_by_blocks_equals_the_whole_image_at_once(shape, dtype) -> None:
+    """The drawing is converted a block of rows at a time (a large scan would need gigabytes at
+    once): grey, 16-bit, colour, alpha and grey+alpha images give the same arrays."""
+    from prior_slam.io.plan import INK_BLOCK_ROWS, _block_to_ink
+
+    assert shape[0] == 1 or shape[0] > INK_BLOCK_ROWS     # several blocks, and a ragged last one
+    img = np.random.default_rng(0).integers(0, np.iinfo(dtype).max + 1, shape, dtype=dtype)
+    whole_rgb, whole_ink = _block_to_ink(img)
+    rgb, ink = image_to_ink(img)
+    assert rgb.dtype == np.uint8 and ink.dtype == np.float32
+    assert np.array_equal(rgb, whole_rgb) and np.array_equal(ink, whole_ink)
+    if len(shape) == 3 and shape[2] == 4 and dtype == np.uint8:
+        clear = img[:, :, 3] == 0                                 # transparent is paper
+        assert (rgb[clear] == 255).all() and (ink[clear] == 0).all()

@@ -70,8 +70,12 @@ def _scale_bar_resolution(value: Any, source: str) -> float:
     return length / pixels
 
 
-def image_to_ink(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(rgb uint8 on white paper, ink float32 in [0, 1]) from an image as OpenCV reads it."""
+# Rows converted at a time by image_to_ink: the float64 arithmetic of a whole drawing (a 9600 x
+# 6784 scan at 6.6 mm per pixel) would need 6 GB; a block of rows needs tens of MB.
+INK_BLOCK_ROWS = 256
+
+
+def _block_to_ink(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     shade, alpha = image_shade_and_alpha(img)
     scale = 257.0 if img.dtype == np.uint16 else 1.0
     if img.ndim == 2:
@@ -85,6 +89,20 @@ def image_to_ink(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         shade = shade * alpha + 255.0 * (1.0 - alpha)
     ink = (1.0 - shade / 255.0).astype(np.float32)
     return np.clip(np.rint(rgb), 0, 255).astype(np.uint8), np.clip(ink, 0.0, 1.0)
+
+
+def image_to_ink(img: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rgb uint8 on white paper, ink float32 in [0, 1]) from an image as OpenCV reads it.
+
+    Converted INK_BLOCK_ROWS rows at a time (each pixel's arithmetic is its own, so the result
+    is the same as the whole image's at once), keeping the peak memory near the outputs'."""
+    h, w = img.shape[:2]
+    rgb = np.empty((h, w, 3), dtype=np.uint8)
+    ink = np.empty((h, w), dtype=np.float32)
+    for r0 in range(0, h, INK_BLOCK_ROWS):
+        rgb[r0:r0 + INK_BLOCK_ROWS], ink[r0:r0 + INK_BLOCK_ROWS] = _block_to_ink(
+            img[r0:r0 + INK_BLOCK_ROWS])
+    return rgb, ink
 
 
 def load_plan(yaml_path: str | os.PathLike[str]) -> FloorPlan:

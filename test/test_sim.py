@@ -399,3 +399,30 @@ def test_order_tour_picks_the_nearest_room_by_path_length_not_straight_line() ->
     order = order_tour(grid, [behind_wall, same_room_far], start)
     assert order == [same_room_far, behind_wall]
     assert math.dist(start, behind_wall) < math.dist(start, same_room_far)
+
+
+@pytest.mark.parametrize('yaw', [0.0, 0.3, -1.2, math.pi / 2])
+def test_alterations_touch_exactly_the_pixels_whose_centres_lie_in_the_rectangle(yaw) -> None:
+    """Each alteration works on its rectangle's window only; the pixels it changes are those a
+    test over every pixel centre of the drawing finds."""
+    from prior_slam.core.sim_world import PlanFrame, apply_alterations, parse_alterations
+
+    walls = np.random.default_rng(1).random((300, 420)) < 0.2
+    frame = PlanFrame(0.01, walls.shape, (0.5, -0.7, yaw))
+    rows, cols = np.indices(walls.shape)
+    px, py = frame.pixel_centres_to_map(rows, cols)
+    hits = 0
+    for kind, rect in [('remove_wall', (0.6, -0.5, 1.9, 0.9)), ('add_box', (1.0, 0.0, 1.3, 0.4)),
+                       ('block_door', (0.4, -0.9, 0.8, -0.3)), ('remove_wall', (-5, -5, 10, 10))]:
+        x0, y0, x1, y1 = rect
+        inside = (px >= x0) & (px <= x1) & (py >= y0) & (py <= y1)
+        alts = parse_alterations(f"{kind}:{','.join(map(str, rect))}")
+        if not inside.any():
+            with pytest.raises(ConfigError, match='does not cover any pixel'):
+                apply_alterations(walls, frame, alts)
+            continue
+        hits += 1
+        want = walls.copy()
+        want[inside] = kind != 'remove_wall'
+        assert np.array_equal(apply_alterations(walls, frame, alts), want)
+    assert hits >= 2

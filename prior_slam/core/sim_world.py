@@ -153,27 +153,43 @@ class PlanFrame:
         return GridSpec(self.resolution, width, height, x0, y0)
 
 
+def _window(frame: PlanFrame, rect: tuple[float, float, float, float]
+            ) -> tuple[slice, slice]:
+    """Image rows and columns holding every pixel whose centre may fall in the map-frame
+    rectangle (x0, y0, x1, y1): the box of its corners' pixels, a pixel wider."""
+    x0, y0, x1, y1 = rect
+    r, c = frame.map_to_pixel(np.array([x0, x1, x1, x0]), np.array([y0, y0, y1, y1]))
+    h, w = frame.shape
+    return (slice(int(np.clip(r.min() - 1, 0, h)), int(np.clip(r.max() + 2, 0, h))),
+            slice(int(np.clip(c.min() - 1, 0, w)), int(np.clip(c.max() + 2, 0, w))))
+
+
 def apply_alterations(walls: np.ndarray, frame: PlanFrame,
                       alterations: list[Alteration]) -> np.ndarray:
-    """The wall mask (image row order) of the building as built, given its drawing's mask."""
+    """The wall mask (image row order) of the building as built, given its drawing's mask.
+
+    Each alteration looks only at the pixels of its rectangle's window (a drawing of tens of
+    millions of pixels would otherwise need gigabytes of pixel coordinates)."""
     out = np.asarray(walls, dtype=bool).copy()
-    rows, cols = np.indices(out.shape)
-    px, py = frame.pixel_centres_to_map(rows, cols)
     for alt in alterations:
         x0, y0, x1, y1 = alt.rect
+        rs, cs = _window(frame, alt.rect)
+        rows, cols = np.mgrid[rs, cs]
+        px, py = frame.pixel_centres_to_map(rows, cols)
         inside = (px >= x0) & (px <= x1) & (py >= y0) & (py <= y1)
         if not inside.any():
             msg = (f'alteration {alt.kind!r} rectangle {alt.rect!r} does not cover any pixel of '
                    'the plan')
             raise ConfigError(msg)
+        win = out[rs, cs]                       # a view: writes go to ``out``
         if alt.kind == 'remove_wall':
-            out[inside] = False
+            win[inside] = False
         elif alt.kind in ('add_box', 'block_door'):
-            out[inside] = True
+            win[inside] = True
         else:  # shift_wall
             dx, dy = alt.values[4], alt.values[5]
-            moving = inside & out
-            out[moving] = False
+            moving = inside & win
+            win[moving] = False
             r, c = frame.map_to_pixel(px[moving] + dx, py[moving] + dy)
             ok = (r >= 0) & (r < out.shape[0]) & (c >= 0) & (c < out.shape[1])
             out[r[ok], c[ok]] = True

@@ -426,3 +426,55 @@ def test_alterations_touch_exactly_the_pixels_whose_centres_lie_in_the_rectangle
         want[inside] = kind != 'remove_wall'
         assert np.array_equal(apply_alterations(walls, frame, alts), want)
     assert hits >= 2
+
+
+def test_astar_finds_a_least_cost_path_of_free_cells() -> None:
+    """Against a plain Dijkstra over the same step costs (straight 1, diagonal sqrt 2, times the
+    clearance penalty of the cell entered) on a cluttered room."""
+    import heapq
+
+    frame = PlanFrame(0.05, (80, 120), (0.0, 0.0, 0.0))
+    mask = np.zeros(frame.shape, dtype=bool)
+    mask[[0, -1], :] = True
+    mask[:, [0, -1]] = True
+    rng = np.random.default_rng(3)
+    for _ in range(12):                                         # pillars
+        r, c = int(rng.integers(5, 70)), int(rng.integers(5, 110))
+        mask[r:r + 6, c:c + 6] = True
+    grid = PlanningGrid.from_world(build_world(mask, frame).occupied,
+                                   build_world(mask, frame).spec, DriveConfig())
+    penalty = 1.0 + 0.5 * np.clip(0.6 - grid.clearance, 0.0, None) / 0.6
+    h, w = grid.free.shape
+
+    def step(r: int, c: int, diag: bool) -> float:
+        return float((math.sqrt(2) if diag else 1.0) * penalty[r, c])
+
+    def dijkstra(a: tuple[int, int]) -> np.ndarray:
+        dist = np.full((h, w), np.inf)
+        dist[a] = 0.0
+        heap = [(0.0, a)]
+        while heap:
+            d, (r, c) = heapq.heappop(heap)
+            if d > dist[r, c]:
+                continue
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    rr, cc = r + dr, c + dc
+                    if (dr or dc) and 0 <= rr < h and 0 <= cc < w and grid.free[rr, cc]:
+                        nd = d + step(rr, cc, bool(dr and dc))
+                        if nd < dist[rr, cc]:
+                            dist[rr, cc] = nd
+                            heapq.heappush(heap, (nd, (rr, cc)))
+        return dist
+
+    free = np.argwhere(grid.free)
+    a = tuple(int(v) for v in free[0])
+    dist = dijkstra(a)
+    for k in rng.choice(len(free), 15, replace=False):
+        b = tuple(int(v) for v in free[k])
+        path = grid.astar(a, b)
+        assert path[0] == a and path[-1] == b
+        assert all(grid.free[p] for p in path)
+        assert all(max(abs(p[0] - q[0]), abs(p[1] - q[1])) == 1 for p, q in zip(path, path[1:]))
+        cost = sum(step(q[0], q[1], p[0] != q[0] and p[1] != q[1]) for p, q in zip(path, path[1:]))
+        assert cost == pytest.approx(dist[b], rel=1e-9)

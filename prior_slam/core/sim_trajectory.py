@@ -276,46 +276,66 @@ class PlanningGrid:
         cc = np.rint(np.linspace(a[1], b[1], n)).astype(int)
         return bool(self.free[rr, cc].all())
 
+    def _search_tables(self) -> tuple[list[bool], list[float], list[float]]:
+        """Flat free flags and the costs of a straight and of a diagonal step into each cell,
+        built once per grid (a grid is not changed after it is made). The costs are computed
+        in the clearance's own precision, as numpy computes step by step."""
+        tables = self.__dict__.get('_tables')
+        if tables is None:
+            # Prefer cells away from walls: a small cost for low clearance keeps paths centred.
+            penalty = 1.0 + 0.5 * np.clip(0.6 - self.clearance, 0.0, None) / 0.6
+            tables = (self.free.ravel().tolist(), (1.0 * penalty).ravel().tolist(),
+                      (math.sqrt(2) * penalty).ravel().tolist())
+            self.__dict__['_tables'] = tables
+        return tables
+
     def astar(self, a: tuple[int, int], b: tuple[int, int]) -> list[tuple[int, int]]:
-        """Shortest 8-connected path of free cells from a to b (inclusive)."""
+        """Shortest 8-connected path of free cells from a to b (inclusive).
+
+        Cells are flat indices r * w + c into Python lists (the heap orders equal costs by that
+        index, as it would by (r, c)): numpy element access costs more than the search."""
         if a == b:
             return [a]
         h, w = self.free.shape
-        # Prefer cells away from walls: a small cost for low clearance keeps paths centred.
-        penalty = 1.0 + 0.5 * np.clip(0.6 - self.clearance, 0.0, None) / 0.6
-        g = np.full((h, w), np.inf)
-        parent = -np.ones((h, w), dtype=np.int64)
-        g[a] = 0.0
-        heap = [(0.0, a)]
-        moves = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0),
-                 (-1, -1, math.sqrt(2)), (-1, 1, math.sqrt(2)), (1, -1, math.sqrt(2)),
-                 (1, 1, math.sqrt(2))]
+        free, straight, diagonal = self._search_tables()
+        inf = math.inf
+        g: dict[int, float] = {}
+        parent: dict[int, int] = {}
+        ka, kb = a[0] * w + a[1], b[0] * w + b[1]
+        br, bc = b
+        g[ka] = 0.0
+        heap = [(0.0, ka)]
+        moves = [(-1, 0, straight), (1, 0, straight), (0, -1, straight), (0, 1, straight),
+                 (-1, -1, diagonal), (-1, 1, diagonal), (1, -1, diagonal), (1, 1, diagonal)]
+        hypot, heappop, heappush = math.hypot, heapq.heappop, heapq.heappush
         while heap:
-            f, cur = heapq.heappop(heap)
-            if cur == b:
+            f, k = heappop(heap)
+            if k == kb:
                 break
-            gc = g[cur]
-            if f - math.hypot(cur[0] - b[0], cur[1] - b[1]) > gc + 1e-9:
+            cr, cc = divmod(k, w)
+            gc = g[k]
+            if f - hypot(cr - br, cc - bc) > gc + 1e-9:
                 continue
             for dr, dc, cost in moves:
-                r, c = cur[0] + dr, cur[1] + dc
-                if 0 <= r < h and 0 <= c < w and self.free[r, c]:
-                    ng = gc + cost * penalty[r, c]
-                    if ng < g[r, c]:
-                        g[r, c] = ng
-                        parent[r, c] = cur[0] * w + cur[1]
-                        heapq.heappush(heap, (ng + math.hypot(r - b[0], c - b[1]), (r, c)))
-        if not math.isfinite(g[b]):
+                r, c = cr + dr, cc + dc
+                if 0 <= r < h and 0 <= c < w:
+                    n = r * w + c
+                    if free[n]:
+                        ng = gc + cost[n]
+                        if ng < g.get(n, inf):
+                            g[n] = ng
+                            parent[n] = k
+                            heappush(heap, (ng + hypot(r - br, c - bc), n))
+        if kb not in g:
             pa, pb = self.spec.cell_to_world(*a), self.spec.cell_to_world(*b)
             msg = (f'no drivable path from ({float(pa[0]):.2f}, {float(pa[1]):.2f}) to '
                    f'({float(pb[0]):.2f}, {float(pb[1]):.2f}): a doorway narrower than the '
                    'robot, or the point is in another room with no door')
             raise TrajectoryError(msg)
-        path = [b]
-        while path[-1] != a:
-            p = int(parent[path[-1]])
-            path.append((p // w, p % w))
-        return path[::-1]
+        path = [kb]
+        while path[-1] != ka:
+            path.append(parent[path[-1]])
+        return [divmod(k, w) for k in reversed(path)]
 
     def shortcut(self, path: list[tuple[int, int]]) -> list[tuple[int, int]]:
         """Keep only the corners a straight drive needs (greedy line of sight)."""

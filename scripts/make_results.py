@@ -270,9 +270,9 @@ def section_informative(doc: dict[str, Any]) -> str:
             'placed by eye, 0.1 m and 1.5 deg off (**misregistered**, the situation of a '
             f'real drawing), that drawing registered to the run\'s first {first} scans with a '
             'hit at their odometry poses from the true start (**registered**, `prior-slam '
-            f'register --fit-prior` with its defaults: fitted on the same drawing at {fit_of(rows)} '
-            'of the cell size, the correction moving the prior; what a user who places the drawing by '
-            'eye gets, the '
+            f'register --fit-prior` with its defaults: fitted on the same drawing at '
+            f'{fit_of(rows)} of the cell size, the correction moving the prior; what a user who '
+            'places the drawing by eye gets, the '
             'honest comparison; its series start from the registered prior, which a user has '
             'only after those scans, so over the first scans the time-averaged F2 flatters '
             'it), and 0.5 everywhere (**uninformative**). '
@@ -439,15 +439,17 @@ def section_informative(doc: dict[str, Any]) -> str:
         if done_c and done_f and true_c and true_f:
             text[-1] += (f'The registered prior gains {cr:+.3f} points there, '
                          f"{'less' if cr < cm else 'more'} than the misregistered one: "
-                         'registered for the 0.1 m grid (the fit on the drawing at 0.05 m), '
+                         'registered for the 0.1 m grid (the fit on the drawing at '
+                         f'{0.1 * fit_res(coarse):g} m), '
                          f'the drawing is left {np.mean(done_c):.3f} m off on the explored '
                          f'walls (mean over the registered runs; {np.mean(done_f):.3f} m for '
-                         f'the 0.05 m grid, fitted at {0.05 * fit_res(fine):g} m; the same fits from the true '
+                         f'the 0.05 m grid, fitted at {0.05 * fit_res(fine):g} m; the same fits '
+                         'from the true '
                          f'poses, held, leave {np.mean(true_c):.3f} m and '
                          f'{np.mean(true_f):.3f} m): a cell is a wall wherever any wall pixel '
                          'falls in it, so a grid\'s wall faces lie up to a cell from the drawn '
-                         f'ones and a fit inherits part of that; hence `--fit-prior` at {fit_of(fine)} '
-                         'of the cell size. ')
+                         'ones and a fit inherits part of that; hence `--fit-prior` at '
+                         f'{fit_of(fine)} of the cell size. ')
     unseen = [r['wall_observations']['histogram']['0'] / max(1, r['wall_observations']['cells'])
               for r in arena]
     uni = [r['final_uninformative'] for r in fine if r['building'] == 'arena'] or [

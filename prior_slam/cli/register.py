@@ -36,8 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f'{d.scans})')
     parser.add_argument('--fit-prior', type=Path, metavar='FINE.yaml',
                         help='fit this prior instead (the same drawing, same placement, made '
-                             'on a finer grid, e.g. a quarter of the cell size) and move PRIOR by the '
-                             'correction it gives')
+                             'on a finer grid, e.g. a quarter of the cell size) and move PRIOR '
+                             'by the correction it gives')
     parser.add_argument('--plan', type=Path, metavar='PLAN.yaml',
                         help='the plan YAML PRIOR was made from: also write NAME_plan.yaml, '
                              'the same drawing placed by the correction (origin moved), to '

@@ -277,9 +277,9 @@ def registered(exact: Any, run: Any, seed: int, box: tuple[int, int, int, int] |
 
 # The grid registration fits on, as a fraction of the prior's cell: a cell is a wall wherever
 # a wall pixel falls in it, so a grid's wall faces lie up to a cell from the drawn ones and a fit
-# inherits part of that. A quarter left the explored walls 0.001-0.037 m off where a half left
-# 0.002-0.038 m (arena, office, WRS, seeds 0-1, odometry poses; 0.0005-0.0095 m against
-# 0.0014-0.020 m from the true poses), for 0.1-0.4 s more; an eighth gains little more.
+# inherits part of that. A quarter leaves the explored walls of the arena, office and WRS arena
+# 0.002 / 0.016 / 0.007 m off on average where a half left 0.006 / 0.021 / 0.021 m (seeds 0-3,
+# docs/RESULTS.md), for 0.1-0.4 s more per fit; an eighth gained little more on seeds 0-1.
 FIT_FRACTION = 0.25
 
 

@@ -32,8 +32,7 @@ from prior_slam.core.grid import LOG_ODDS_CLAMP, GridSpec
 from prior_slam.core.ism import (SENSOR_MODELS, UPDATE_RULES, OccupancyGridMap, check_choice,
                                  scan_cells_many, usable_beams)
 from prior_slam.core.measurement import (LikelihoodField, beam_log_likelihood, bilinear,
-                                         bilinear_with_gradient, distance_transform,
-                                         likelihood_field_log_likelihood, transform_points)
+                                         bilinear_with_gradient, transform_points)
 from prior_slam.core.motion import OdometryMotionModel, check_pose, wrap
 from prior_slam.core.particle_maps import PatchedField, PatchedGrids
 from prior_slam.core.resample import (effective_sample_size, normalise_log_weights,

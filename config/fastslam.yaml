@@ -66,6 +66,9 @@ fastslam_node:
     # Prior
     prior_file: ''                    # a prior YAML from `prior-slam prior`; '' = prior_map topic
     wait_for_prior: false
+    # Carrying on a saved run (its output_dir); its map and last pose replace prior and start
+    resume_from: ''
+    resume_odometry: true             # add the drive since the saved pose (false: odom reset)
     # Saving (save_map service and shutdown)
     output_dir: 'prior_slam_map'
     overwrite: false

@@ -547,3 +547,98 @@ def test_fastslam_node_warns_when_scans_need_a_mounting_it_cannot_look_up(
             assert ("'rplidar_link'" in err and 'sensor_pose' in err) == warned, (frame, err)
         finally:
             slam.destroy_node()
+
+
+def _along(x: float) -> tuple[float, float, float]:
+    return (x, 1.0, 0.0)
+
+
+@pytest.mark.dds
+def test_fastslam_node_resumed_from_its_saved_run_maps_on_where_the_robot_drove_meanwhile(
+        ros_context, spin_until, tmp_path) -> None:
+    # The first node maps the room's west half and is stopped; the robot drives 2 m on
+    # while no node runs (further than scan matching reaches). A node with resume_from starts
+    # from the saved map and pose plus that drive, and saves one map of both runs: the
+    # drawing's prior as l0, the counts of both, the whole trajectory.
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.node import Node
+
+    from prior_slam.io.mapio import load_map_state
+    from prior_slam.io.resume import onto, read_last_pose
+    from prior_slam.io.trajectory import read_tum
+
+    spec, occ = _room()
+    out = tmp_path / 'out'
+    to_odom = (0.7, -0.3, 0.4)            # odometry has a frame of its own
+    prior_node = Node('prior_pub', context=ros_context)
+    pub = prior_node.create_publisher(OccupancyGrid, 'prior_map', _latched())
+    pub.publish(_prior_msg(spec, occ))
+    slam = _slam_node(ros_context, tmp_path, wait_for_prior=True)
+    feeder = Feeder(ros_context)
+    ex = _executor(ros_context, slam, feeder.node, prior_node)
+
+    def feed(node, ks) -> None:
+        for k in ks:
+            pose = _along(1.0 + 0.1 * k)
+            want = len(node.trajectory) + 1
+            feeder.send(spec, occ, pose, T0 + k * DT, odom_pose=compose(to_odom, pose))
+            assert spin_until(ex, lambda: len(node.trajectory) >= want, 10.0), f'scan {k}'
+
+    try:
+        assert spin_until(ex, lambda: slam.prior is not None)
+        assert spin_until(ex, lambda: feeder.scan.get_subscription_count() > 0
+                          and feeder.odom.get_subscription_count() > 0)
+        feed(slam, range(12))
+        slam.save()
+        first = load_map_state(out / 'map_state.npz')
+        first_rows = read_tum(out / 'trajectory.tum')
+        saved_pose, saved_odom, frame = read_last_pose(out / 'last_pose.yaml')
+        assert frame == 'odom'
+        assert np.allclose(saved_odom, compose(to_odom, _along(2.1)), atol=1e-9)
+        ex.remove_node(slam)
+        slam.destroy_node()
+
+        again = _slam_node(ros_context, tmp_path, resume_from=str(out), initial_pose=[0., 0., 0.],
+                           wait_for_prior=True)
+        ex.add_node(again)
+        assert again.prior is None and again.resume is not None
+        assert spin_until(ex, lambda: feeder.odom.get_subscription_count() > 0)
+        feed(again, range(32, 40))                    # x 4.2 .. 4.9: 2.1 m on
+        assert _off_path_x(again.trajectory[0], 4.2) < 0.1
+        assert _off_path_x(again.trajectory[-1], 4.9) < 0.1
+        assert again.faults.counts.get('prior_resume', 0) >= 1    # the latched prior: ignored
+        again.save()
+        ex.remove_node(again)
+        again.destroy_node()
+    finally:
+        _close(ex, feeder.node, prior_node)
+    both = load_map_state(out / 'map_state.npz')
+    assert np.allclose(onto(first.l0, first.spec, both.spec), both.l0, atol=1e-6)
+    assert np.abs(both.l0).max() > 0             # the drawing's prior, not the resumed map
+    before = onto(first.counts, first.spec, both.spec)
+    assert (both.counts >= before).all() and (both.counts > before).sum() > 100
+    rows = read_tum(out / 'trajectory.tum')
+    assert len(rows) == len(first_rows) + 8
+    assert np.allclose(rows[:len(first_rows)], first_rows)
+
+
+def _off_path_x(row: tuple[float, ...], x: float) -> float:
+    return math.hypot(row[1] - x, row[2] - 1.0)
+
+
+@pytest.mark.dds
+def test_fastslam_node_refuses_a_resume_it_cannot_use(tmp_path) -> None:
+    missing = tmp_path / 'nowhere'
+    proc = subprocess.run(_node_cmd(f'resume_from:={missing}', f'output_dir:={tmp_path}/o'),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and 'resume_from' in proc.stderr and 'nowhere' in proc.stderr
+    run = tmp_path / 'run'
+    run.mkdir()
+    (run / 'last_pose.yaml').write_text('x: 1.0\ny: 2.0\nyaw: nan\n')
+    proc = subprocess.run(_node_cmd(f'resume_from:={run}', f'output_dir:={run}'),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "'yaw'" in proc.stderr, proc.stderr
+    proc = subprocess.run(_node_cmd(f'resume_from:={run}', 'prior_file:=p.yaml',
+                                    f'output_dir:={run}'),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and 'prior_file' in proc.stderr, proc.stderr

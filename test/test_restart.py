@@ -1,4 +1,4 @@
-"""Restarting nodes: fastslam_node resumes from its last saved pose, the prior is re-latched.
+"""Restarting nodes: fastslam_node maps on from its saved run, the prior is re-latched.
 
 The nodes run as processes exactly as `prior-slam bringup` starts them (the same planned
 commands), so one of them can be killed and restarted while the others carry on.
@@ -16,6 +16,8 @@ import yaml
 from processes import OutputProcess
 
 from prior_slam.bringup import BringupChoices, bag_topics, config_dir, plan_bringup
+from prior_slam.io.mapio import load_map_state
+from prior_slam.io.resume import onto
 
 REPO = Path(__file__).resolve().parents[1]
 BAG = REPO / 'bags' / 'arena_3pp'
@@ -40,7 +42,7 @@ def _specs(out: Path, rate: float) -> dict[str, Any]:
 
 
 @pytest.mark.skipif(not BAG.is_dir(), reason='bags/arena_3pp is not built')
-def test_fastslam_node_killed_mid_replay_resumes_mapping_from_its_last_saved_pose(
+def test_fastslam_node_killed_mid_replay_resumes_its_saved_run_where_the_robot_drove(
         tmp_path: Path, ros_context: Any, spin_until: Any) -> None:
     from geometry_msgs.msg import PoseWithCovarianceStamped
     from rclpy.executors import SingleThreadedExecutor
@@ -51,7 +53,7 @@ def test_fastslam_node_killed_mid_replay_resumes_mapping_from_its_last_saved_pos
     watcher.create_subscription(PoseWithCovarianceStamped, '/pose', poses.append, 50)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(watcher)
-    first_out, second_out = tmp_path / 'first', tmp_path / 'second'
+    first_out = tmp_path / 'first'
     specs = _specs(first_out, rate=5.0)
     procs: dict[str, OutputProcess] = {}
     try:
@@ -68,13 +70,13 @@ def test_fastslam_node_killed_mid_replay_resumes_mapping_from_its_last_saved_pos
         saved = yaml.safe_load((first_out / 'last_pose.yaml').read_text())
         resume = [float(saved['x']), float(saved['y']), float(saved['yaw'])]
         first_rows = np.loadtxt(first_out / 'trajectory.tum', ndmin=2)
+        first_counts = load_map_state(first_out / 'map_state.npz')
 
+        # carried on in the same folder, as the README says
         spec = specs['fastslam_node']
-        spec.parameters = {**spec.parameters, 'initial_pose': resume,
-                           'output_dir': str(second_out)}
+        spec.parameters = {**spec.parameters, 'resume_from': str(first_out)}
         again = procs['fastslam_node'] = node_process(spec.command())
-        assert again.wait_for(r'prior received', 60.0), again.text
-        assert again.wait_for(r'mapping started: .* with a prior', 60.0), again.text
+        assert again.wait_for(r'mapping started: .* from the resumed map', 60.0), again.text
         assert procs['bag_player_node'].proc.wait(120.0) == 0, procs['bag_player_node'].text
         assert again.stop(signal.SIGINT) == 0, again.text
     finally:
@@ -82,14 +84,15 @@ def test_fastslam_node_killed_mid_replay_resumes_mapping_from_its_last_saved_pos
             p.stop()
         ex.shutdown()
         watcher.destroy_node()
-    rows = np.loadtxt(second_out / 'trajectory.tum', ndmin=2)
+    all_rows = np.loadtxt(first_out / 'trajectory.tum', ndmin=2)
+    # the saved trajectory holds both runs: the first run's rows, then the second's
+    assert np.allclose(all_rows[:len(first_rows)], first_rows, atol=1e-6)
+    rows = all_rows[len(first_rows):]
     assert len(rows) >= 2, 'the restarted node mapped nothing'
-    # It started where the first one stopped (in the same map frame) and went on after it.
     # The replay does not pause while the node restarts: the robot drives on (at 5x, under
-    # load, more than a metre of bag time) before the restarted node's first scan and on until
-    # the prior reaches it. The node starts at the saved pose at its first scan and carries it
-    # along by the odometry while it waits for the prior (the drive while it was down it cannot
-    # know): its first pose is no farther from the saved one than the robot truly drove.
+    # load, often more than a metre of bag time) before the restarted node's first scan. The
+    # node starts at the saved pose plus the drive its odometry shows since: its first pose is
+    # as far from the saved one as the robot truly drove (moved ~ 0 would be the drive lost).
     from prior_slam.conversions.pose import pose2d_from_pose
     from prior_slam.conversions.time import stamp_to_ns
     from prior_slam.io.bag import BagReader
@@ -103,12 +106,13 @@ def test_fastslam_node_killed_mid_replay_resumes_mapping_from_its_last_saved_pos
     assert was is not None and now is not None
     drove = np.hypot(now[0] - was[0], now[1] - was[1])
     moved = np.hypot(rows[0, 1] - resume[0], rows[0, 2] - resume[1])
-    assert moved <= drove + 0.3, (moved, drove)
+    assert abs(moved - drove) <= 0.3, (moved, drove)
     assert rows[0, 0] > first_rows[-1, 0]
-    from prior_slam.io.mapio import load_map
-
-    m = load_map(second_out / 'map.yaml')
-    assert m.spec.shape[0] > 10 and m.spec.shape[1] > 10
+    # one map of both runs: the drawing's prior kept as l0, the counts of both
+    both = load_map_state(first_out / 'map_state.npz')
+    assert np.allclose(onto(first_counts.l0, first_counts.spec, both.spec), both.l0, atol=1e-6)
+    before = onto(first_counts.counts, first_counts.spec, both.spec)
+    assert (both.counts >= before).all() and (both.counts > before).any()
 
 
 def test_prior_map_node_restarted_re_latches_the_prior_for_late_subscribers(

@@ -242,7 +242,11 @@ class _Beams:
 
 
 class FastSlam:
-    """The filter: particles as arrays, one map or a map per particle."""
+    """The filter: particles as arrays, one map or a map per particle.
+
+    ``prior``: a PriorGrid (P(occupied) per cell), or any object with ``spec`` and ``l0`` (a
+    map in log-odds, e.g. a saved run's, to map on from), or None (an unknown map).
+    """
 
     def __init__(self, config: FastSlamConfig, rng: np.random.Generator | None = None,
                  prior: Any = None, initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
@@ -298,6 +302,16 @@ class FastSlam:
 
     # -- set-up --------------------------------------------------------------------------------
     def _initial_grid(self, prior: Any) -> tuple[GridSpec, np.ndarray | None]:
+        exact = getattr(prior, 'l0', None)
+        if exact is not None:
+            # a map in log-odds already (a saved run carried on): taken as it is
+            l0 = np.asarray(exact, dtype=np.float64)
+            if l0.shape != prior.spec.shape:
+                msg = f'starting map shape {l0.shape} does not match its grid {prior.spec.shape}'
+                raise ConfigError(msg)
+            if not np.isfinite(l0).all():
+                raise ConfigError('starting map log-odds hold non-finite values')
+            return prior.spec, l0
         if prior is not None:
             p = np.asarray(prior.p_occ, dtype=np.float64)
             spec = prior.spec

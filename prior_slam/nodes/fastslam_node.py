@@ -5,7 +5,8 @@ Subscribes ``scan`` (sensor-data QoS), ``odom`` (nav_msgs/Odometry), ``prior_map
 transient_local), ``map_probability`` (graded), ``pose``, ``particles``, ``trajectory``,
 ``map_to_odom`` (and /tf when tf2_ros is importable), and with a prior ``prior_discrepancy`` +
 ``prior_discrepancy_regions``. Service ``save_map`` (std_srvs/Trigger); the same files are
-written on shutdown. The filter is prior_slam.core.fastslam; this module only wires it.
+written on shutdown; ``resume_from`` maps on from such a saved run (prior_slam.io.resume).
+The filter is prior_slam.core.fastslam; this module only wires it.
 """
 from __future__ import annotations
 
@@ -224,6 +225,13 @@ def _make_node_class() -> type:
             p['prior_file'] = d(
                 self, 'prior_file', '', 'a prior YAML written by `prior-slam prior` (instead '
                 'of the prior_map topic)', read_only=True)
+            p['resume_from'] = d(
+                self, 'resume_from', '', 'an output_dir saved by an earlier run: map on from '
+                'its map and last pose (its prior comes with it)', read_only=True)
+            p['resume_odometry'] = d(
+                self, 'resume_odometry', True, 'with resume_from: add the drive the odometry '
+                'shows since the saved pose (false if the odometry was reset meanwhile)',
+                read_only=True)
             p['wait_for_prior'] = d(
                 self, 'wait_for_prior', False, 'do not start mapping before a prior arrives',
                 read_only=True)
@@ -303,7 +311,14 @@ def _make_node_class() -> type:
             self.initial_cov: np.ndarray | None = None
             self.sensor_pose: tuple[float, float, float] | None = None
             self.output_dir = Path(os.path.expanduser(p['output_dir']))
-            if not p['overwrite'] and (self.output_dir / 'map.yaml').exists():
+            self.resume: Any = None       # the saved run mapping goes on from
+            self.start_map: Any = None    # its map, as the filter's starting log-odds
+            self.last_raw_odom: tuple[float, float, float] | None = None
+            if p['resume_from']:
+                self._load_resume()
+            same_dir = (self.resume is not None
+                        and self.output_dir.resolve() == self.resume.run_dir.resolve())
+            if not p['overwrite'] and not same_dir and (self.output_dir / 'map.yaml').exists():
                 msg = (f"output_dir {str(self.output_dir)!r} already holds a map.yaml; set "
                        f"'output_dir' elsewhere or 'overwrite' to true")
                 raise PriorSlamError(msg)
@@ -317,6 +332,61 @@ def _make_node_class() -> type:
                         "initial_pose is [0, 0, 0]: the robot is taken to start at the prior's "
                         'origin; set initial_pose or publish initialpose (RViz 2D Pose '
                         'Estimate) if it does not')
+
+        def _load_resume(self) -> None:
+            from prior_slam.io.resume import StartMap, load_resume
+
+            p = self.params
+            if p['prior_file']:
+                msg = ("set 'resume_from' or 'prior_file', not both (a saved run holds its own "
+                       'prior)')
+                raise ConfigError(msg)
+            if any(self.initial_pose):
+                msg = (f"set 'resume_from' or 'initial_pose', not both ('resume_from' starts "
+                       f"at the saved pose; got initial_pose {list(self.initial_pose)})")
+                raise ConfigError(msg)
+            self.resume = load_resume(p['resume_from'])
+            state = self.resume.state
+            self.start_map = StartMap(spec=state.spec, l0=state.logodds)
+            self.initial_pose = self.resume.pose
+            odom, frame = self.resume.odom, self.resume.odom_frame
+            if not p['resume_odometry']:
+                carried = 'the odometry since is not added (resume_odometry false)'
+            elif odom is None:
+                carried = 'its last_pose.yaml holds no odometry pose, so none is added'
+            elif frame is not None and frame != p['odom_frame']:
+                carried = (f'its odometry was in {frame!r}, not {p["odom_frame"]!r}, so none '
+                           f'is added')
+            else:
+                self.start_odom = odom   # _start_filter adds the drive since this pose
+                carried = 'plus the drive its odometry shows since'
+            x, y, yaw = self.initial_pose
+            self.get_logger().info(
+                f'resuming {str(self.resume.run_dir)!r}: {state.spec.width} x '
+                f'{state.spec.height} cells, {len(self.resume.trajectory)} poses; starting at '
+                f'x={x:.2f} y={y:.2f} yaw={math.degrees(yaw):.1f} deg, {carried}')
+
+        def _waiting_for_prior(self) -> bool:
+            return bool(self.params['wait_for_prior'] and self.prior is None
+                        and self.resume is None)
+
+        def full_map(self) -> Any:
+            """The estimate's map with the resumed run's history: the drawing's prior as l0
+            and the observations of both runs as counts (the filter's own map starts from the
+            saved log-odds, which it takes as its prior)."""
+            import copy
+
+            from prior_slam.io.resume import onto
+
+            grid = self.slam.map
+            if self.resume is None:
+                return grid
+            state = self.resume.state
+            out = copy.copy(grid)
+            out.l0 = onto(state.l0, state.spec, grid.spec, 0.0)
+            out.counts = grid.counts + onto(state.counts, state.spec, grid.spec, 0).astype(
+                grid.counts.dtype)
+            return out
 
         # ---- interfaces ------------------------------------------------------------------
         def _create_interfaces(self) -> None:
@@ -360,7 +430,7 @@ def _make_node_class() -> type:
             # Validate first (ranges are rclpy's; cross-field checks here), apply after.
             add_choice_validator(self, {}, self._check_live)
             self.add_post_set_parameters_callback(self._on_set)
-            if self.params['wait_for_prior'] and self.prior is None:
+            if self._waiting_for_prior():
                 self.get_logger().info('waiting for a prior on prior_map')
 
         def _restart_map_timer(self) -> None:
@@ -392,6 +462,10 @@ def _make_node_class() -> type:
             from prior_slam.conversions.grid import grid_from_msg, p_occ_from_data
 
             if self.prior is not None:
+                return
+            if self.resume is not None:
+                self.faults.report('prior_resume', 'prior_map ignored: mapping goes on from '
+                                   'resume_from, which holds its own prior', 'info')
                 return
             if self.slam is not None:
                 self.faults.report('prior_late', 'a prior arrived after mapping started; it is '
@@ -487,6 +561,7 @@ def _make_node_class() -> type:
                 self.faults.report('process', f'scan dropped: {err}', 'warn')
                 return
             self.last_scan_ns = scan.stamp_ns
+            self.last_raw_odom = raw_odom
             pose = tuple(float(v) for v in self.slam.pose)
             self.trajectory.append((scan.stamp_ns * 1e-9, *pose))
             self.anchors.append(self.slam.anchor(odom))
@@ -500,7 +575,7 @@ def _make_node_class() -> type:
 
             if self.start_odom is None:
                 self.start_odom = odom
-            if self.params['wait_for_prior'] and self.prior is None:
+            if self._waiting_for_prior():
                 self.faults.report('no_prior', 'scan dropped: waiting for a prior on prior_map',
                                    'info')
                 return False
@@ -513,14 +588,17 @@ def _make_node_class() -> type:
             # estimate started a turn behind the robot).
             start = compose(self.initial_pose, compose(inverse(self.start_odom), odom))
             rng = np.random.default_rng(int(self.config.seed))
-            self.slam = FastSlam(self.config, rng=rng, prior=self.prior,
+            start_map = self.start_map if self.start_map is not None else self.prior
+            self.slam = FastSlam(self.config, rng=rng, prior=start_map,
                                  initial_pose=start, sensor_pose=sensor)
             if self.initial_cov is not None:
                 self.slam.reset_pose(*start, covariance=self.initial_cov)
+            source = ('from the resumed map' if self.resume is not None else
+                      'with a prior' if self.prior is not None else 'without a prior')
             self.get_logger().info(
-                f'mapping started: {self.config.particles} particles, '
-                f'{"with" if self.prior is not None else "without"} a prior, sensor at '
-                f'{tuple(round(v, 3) for v in sensor)}')
+                f'mapping started: {self.config.particles} particles, {source}, sensor at '
+                f'{tuple(round(v, 3) for v in sensor)}, robot at x={start[0]:.2f} '
+                f'y={start[1]:.2f} yaw={math.degrees(start[2]):.1f} deg')
             return True
 
         def _sensor_pose(self, frame_id: str) -> tuple[float, float, float] | None:
@@ -595,7 +673,7 @@ def _make_node_class() -> type:
             if len(self.trajectory) != self.trajectory_published:
                 self.trajectory_published = len(self.trajectory)
                 self.pub_traj.publish(path_msg(self.trajectory_array(), frame, stamp))
-            grid = self.slam.map
+            grid = self.full_map()
             version = getattr(grid, 'version', len(self.trajectory))
             if version == self.map_version_published:
                 return  # nothing new: do not resend a large grid
@@ -606,7 +684,7 @@ def _make_node_class() -> type:
                                              frame, stamp))
             self.pub_prob.publish(grid_to_msg(occupancy_values(p_occ, unknown), grid.spec,
                                               frame, stamp))
-            if self.prior is not None:
+            if self.prior is not None or self.resume is not None:
                 try:
                     disc = analyse_map(grid, self.discrepancy_config)
                 except PriorSlamError as err:
@@ -619,16 +697,19 @@ def _make_node_class() -> type:
         def trajectory_array(self) -> np.ndarray:
             """Every processed scan's pose; in per_particle mode along the best particle's
             path (the RBPF's path estimate, which a late loop closure corrects)."""
-            traj = np.asarray(self.trajectory, dtype=np.float64)
+            traj = np.asarray(self.trajectory, dtype=np.float64).reshape(-1, 4)
             if self.slam is not None and self.slam.config.map_mode == 'per_particle':
                 traj = self.slam.lineage_trajectory(traj, self.anchors)
+            if self.resume is not None and len(self.resume.trajectory):
+                traj = np.vstack([self.resume.trajectory, traj])
             return traj
 
         # ---- saving ----------------------------------------------------------------------
         def save(self) -> str:
             """Write the map files into output_dir; returns a one-line summary."""
-            from prior_slam.io.mapio import save_map, save_map_state
             from prior_slam.io.atomic import write_text_atomic
+            from prior_slam.io.mapio import save_map, save_map_state
+            from prior_slam.io.resume import last_pose_text
             from prior_slam.io.trajectory import write_tum
 
             if self.slam is None or not self.trajectory:
@@ -636,7 +717,7 @@ def _make_node_class() -> type:
                 raise PriorSlamError(msg)
             out = self.output_dir
             out.mkdir(parents=True, exist_ok=True)
-            grid = self.slam.map
+            grid = self.full_map()
             p_occ = grid.probability()
             unknown = (grid.counts == 0) & (grid.l0 == 0.0)
             save_map(out / 'map.yaml', p_occ, grid.spec, mode='trinary', unknown=unknown)
@@ -645,12 +726,10 @@ def _make_node_class() -> type:
             traj = self.trajectory_array()
             write_tum(out / 'trajectory.tum', traj)
             save_map_state(out / 'map_state.npz', grid.logodds, grid.l0, grid.counts, grid.spec)
-            x, y, yaw = (float(v) for v in traj[-1][1:])
             write_text_atomic(out / 'last_pose.yaml',
-                              f'# last estimate in {self.params["map_frame"]}; restart with '
-                              f'initial_pose: [{x:.4f}, {y:.4f}, {yaw:.5f}]\n'
-                              f'x: {x!r}\ny: {y!r}\nyaw: {yaw!r}\n')
-            return f'map saved to {out} ({len(self.trajectory)} poses)'
+                              last_pose_text(traj[-1][1:], self.last_raw_odom,
+                                             self.params['map_frame'], self.params['odom_frame']))
+            return f'map saved to {out} ({len(traj)} poses)'
 
         def _on_save_map(self, request: Any, response: Any) -> Any:
             try:

@@ -93,6 +93,49 @@ def test_a_record_with_a_negative_timestamp_is_left_out_and_reported(tmp_path, c
     assert len(msgs['/scan']) == 1
 
 
+def test_lines_the_log_clock_cannot_place_are_left_out_not_moved_to_the_start(
+        tmp_path, capsys) -> None:
+    # One laser line stamped far back, ODOM lines stamped 0 among positive stamps (about half
+    # of the Freiburg 079 log's) would be played at the start of the bag; two neighbours that
+    # merely swapped places are sorted.
+    lines = []
+    for k in range(40):
+        t = 158.0 + 0.1 * k
+        lines.append(f'ODOM {0.01 * k} 0.0 0.0 0 0 0 {0.0 if k % 2 else t:.6f} host {t}\n')
+        lines.append(_flaser(180, 1.0 if k == 20 else t + 0.05, (0.01 * k, 0.0, 0.0)))
+    lines[11], lines[13] = lines[13], lines[11]        # laser lines 5 and 6 swapped
+    log = tmp_path / 'g.log'
+    log.write_text(''.join(lines))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
+    err = capsys.readouterr().err
+    assert 'left out 1 laser line(s) out of time order' in err and 'line 42,' in err, err
+    assert 'left out 20 ODOM line(s) stamped 0' in err and 'line 3,' in err, err
+    msgs = _bag(tmp_path / 'b')
+    scans = [t for t, _ in msgs['/scan']]
+    assert len(scans) == 39 and scans == sorted(scans) and scans[0] == 158_050_000_000
+    odom = [t for t, _ in msgs['/odom']]
+    assert len(odom) == 20 and min(odom) == 158_000_000_000
+
+
+def test_many_laser_lines_out_of_order_are_refused_with_the_order_hint(tmp_path, capsys) -> None:
+    log = tmp_path / 'm.log'
+    log.write_text(''.join(_flaser(180, 100.0 + k if k % 3 == 0 else 500.0 + 0.1 * k,
+                                   (0.0, 0.0, 0.0)) for k in range(1, 30)))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'out of time order' in err[0] and '--stamps order' in err[0]
+
+
+def test_a_compressed_log_is_read_whatever_its_name(tmp_path) -> None:
+    import gzip
+
+    log = tmp_path / 'fr101.clf'                       # gzip inside, a plain log's name
+    with gzip.open(log, 'wt') as handle:
+        handle.write(_flaser(180, 10.0, (0.0, 0.0, 0.0)) + _flaser(180, 10.1, (0.1, 0.0, 0.0)))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
+    assert len(_bag(tmp_path / 'b')['/scan']) == 2
+
+
 def test_a_log_whose_timestamps_do_not_increase_is_refused_or_placed_by_order(
         tmp_path, capsys) -> None:
     # Some published logs print every stamp as 0 (Freiburg campus) or with six digits

@@ -62,6 +62,40 @@ def laser_mounting(scans: list) -> tuple[float, float, float] | None:  # noqa: A
     return float(np.median(a[:, 0])), float(np.median(a[:, 1])), yaw
 
 
+def _in_time(log_path: str, scans: list, odometry: list) -> tuple[list, list]:
+    """The records the log's clock can place, the others left out with a warning.
+
+    A line stamped 0 in a log of positive stamps, or far back or ahead of the lines around it,
+    would be played at that instant: at the start of the bag, or after its end. More laser
+    lines out of order than two, or one in a hundred, mean the stamps are not the log's clock
+    at all: refused, with the hint to place the lines by their order.
+    """
+    from prior_slam.io.carmen import out_of_time
+
+    kept = []
+    for kind, records in (('laser', scans), ('ODOM', odometry)):
+        zero, backwards = out_of_time([r.stamp for r in records])
+        if kind == 'laser' and backwards.sum() > max(2.0, 0.01 * len(records)):
+            first = records[int(np.flatnonzero(backwards)[0])]
+            msg = (f'CARMEN log {log_path!r}: {int(backwards.sum())} of {len(records)} laser '
+                   f'lines are out of time order (first: line {first.lineno}, timestamp '
+                   f'{first.stamp!r}); import it with --stamps order to place them by their '
+                   f'order')
+            raise LogFileError(msg)
+        for mask, why in ((zero, 'stamped 0 among positive timestamps'),
+                          (backwards, 'out of time order with the lines around them')):
+            if mask.any():
+                first = records[int(np.flatnonzero(mask)[0])]
+                print(f'warning: CARMEN log {log_path!r}: left out {int(mask.sum())} {kind} '
+                      f'line(s) {why} (first: line {first.lineno}, timestamp {first.stamp!r})',
+                      file=sys.stderr)
+        kept.append([r for r, bad in zip(records, zero | backwards) if not bad])
+    if not kept[0]:
+        msg = f'CARMEN log {log_path!r}: no laser reading has a usable timestamp'
+        raise LogFileError(msg)
+    return kept[0], kept[1]
+
+
 def run(args: argparse.Namespace) -> int:
     from prior_slam.conversions.family import ROSBAGS
     from prior_slam.conversions.pose import (odometry_msg, quaternion_from_yaw,
@@ -106,9 +140,10 @@ def run(args: argparse.Namespace) -> int:
             if not log.scans:
                 msg = f'CARMEN log {args.log!r}: no laser reading has a valid timestamp'
                 raise LogFileError(msg)
+        log.scans, log.odometry = _in_time(args.log, log.scans, log.odometry)
         t = np.array([r.stamp for r in log.scans])
         stuck = int(np.count_nonzero(np.diff(t) <= 0))
-        if stuck > 0.01 * max(1, len(t) - 1):
+        if stuck > max(2.0, 0.01 * (len(t) - 1)):
             msg = (f'CARMEN log {args.log!r}: the laser lines\' timestamps do not increase '
                    f'({stuck} of {len(t) - 1} consecutive pairs are equal or go backwards); '
                    'import it with --stamps order to place them by their order')

@@ -18,6 +18,7 @@ from __future__ import annotations
 import gzip
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -157,6 +158,70 @@ def _parse_odom(parts: list[str], lineno: int, source: str) -> CarmenOdometry:
                           lineno=lineno)
 
 
+def _longest_in_order(stamps: np.ndarray) -> np.ndarray:
+    """Indexes of the longest run of records, in file order, whose stamps never decrease."""
+    tails: list[float] = []          # smallest last stamp of a kept run of each length
+    tail_at: list[int] = []
+    parent = np.full(len(stamps), -1, dtype=np.int64)
+    for i, t in enumerate(stamps):
+        k = int(np.searchsorted(tails, t, side='right'))
+        if k > 0:
+            parent[i] = tail_at[k - 1]
+        if k == len(tails):
+            tails.append(float(t))
+            tail_at.append(i)
+        else:
+            tails[k], tail_at[k] = float(t), i
+    out = []
+    i = tail_at[-1] if tail_at else -1
+    while i >= 0:
+        out.append(i)
+        i = int(parent[i])
+    return np.asarray(out[::-1], dtype=np.int64)
+
+
+# A log whose first positive stamp is past this is in absolute time (Unix seconds), where a
+# stamp of 0 cannot be a real instant.
+_ABSOLUTE_S = 3600.0
+
+
+def out_of_time(stamps: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Which records of one kind, in file order, a log's clock cannot place: (zero, backwards).
+
+    ``zero``: stamped exactly 0 in a log whose stamps are otherwise positive (a logger glitch:
+    about half the ODOM lines of the Freiburg 079 log), after a positive stamp, or before the
+    first one when that is in absolute time. ``backwards``: records outside the longest run
+    of the rest whose stamps never decrease, and far (over a second, or ten typical steps)
+    from the stamps of the lines around them: a line stamped far back or ahead. Two
+    neighbours that merely swapped places (the Intel log has a few) are not marked; sorting
+    puts them right. Both are boolean masks over ``stamps``; negative or non-finite stamps are
+    the caller's to leave out first.
+    """
+    t = np.asarray(stamps, dtype=np.float64)
+    zero = np.zeros(len(t), dtype=bool)
+    positive = np.flatnonzero(t > 0)
+    if len(positive):
+        first = int(positive[0])
+        zero = t == 0
+        if t[first] <= _ABSOLUTE_S:
+            zero[:first] = False     # a log in relative time may start at 0
+    backwards = np.zeros(len(t), dtype=bool)
+    rest = np.flatnonzero(~zero)
+    if len(rest) > 2:
+        r = t[rest]
+        in_order = _longest_in_order(r)
+        off = np.ones(len(r), dtype=bool)
+        off[in_order] = False
+        step = np.diff(r[in_order])
+        typical = float(np.median(step)) if len(step) else 0.0
+        far = max(1.0, 10.0 * typical)
+        for j in np.flatnonzero(off):
+            around = np.concatenate([r[max(0, j - 2):j], r[j + 1:j + 3]])
+            if abs(r[j] - float(np.median(around))) > far:
+                backwards[rest[j]] = True
+    return zero, backwards
+
+
 def read_carmen(path: str | os.PathLike[str],
                 no_return_range: float = NO_RETURN_RANGE) -> CarmenLog:
     """Parse a CARMEN log into scans and odometry records, in file order.
@@ -170,7 +235,13 @@ def read_carmen(path: str | os.PathLike[str],
         msg = f'{source} does not exist'
         raise LogFileError(msg)
     log = CarmenLog()
-    opener = gzip.open if p.suffix == '.gz' else open
+    try:
+        with open(p, 'rb') as handle:
+            compressed = handle.read(2) == b'\x1f\x8b'   # gzip's magic, whatever the name
+    except OSError as err:
+        msg = f'{source} cannot be read: {err}'
+        raise LogFileError(msg) from err
+    opener = gzip.open if compressed else open
     try:
         with opener(p, 'rt', encoding='utf-8', errors='replace') as handle:
             for lineno, line in enumerate(handle, 1):

@@ -342,6 +342,18 @@ def evaluate_map(map_path: str | os.PathLike[str], truth_path: str | os.PathLike
     truth = load_truth(truth_path)
     grid = load_grid(map_path)
     s = score_on_truth(grid, truth, threshold, unknown, positive)
+    if s.tp + s.fp + s.fn + s.tn == 0:
+        why = ('the truth has no known cell' if truth.unknown.all() else
+               'no known cell of the map lies on a known cell of the truth (check both '
+               'origins and resolutions)')
+        msg = f'no cell of {str(truth_path)!r} was scored: {why}'
+        raise MapFileError(msg)
+    # a map that misses the truth's grid altogether scores F2 0 with unknown=negative: say so
+    overlap = int((~resample_to(grid, truth.spec, truth.yaw).unknown & ~truth.unknown).sum())
+    warnings = []
+    if overlap == 0:
+        warnings.append('no known cell of the map lies on a known cell of the truth: every '
+                        'truth wall counts as missed (check both origins and resolutions)')
     out: dict[str, Any] = {
         'kind': 'map', 'map': str(map_path), 'truth': str(truth_path),
         'threshold': threshold, 'unknown': unknown, 'positive': positive,
@@ -349,6 +361,7 @@ def evaluate_map(map_path: str | os.PathLike[str], truth_path: str | os.PathLike
                        'height': truth.spec.height, 'origin': [truth.spec.origin_x,
                                                                truth.spec.origin_y, truth.yaw]},
         'resampled': not same_grid(grid.spec, grid.yaw, truth.spec, truth.yaw),
+        'overlap_cells': overlap, 'warnings': warnings,
         **s.as_dict(),
     }
     if snapshots is not None:
@@ -367,17 +380,26 @@ def evaluate_trajectory(estimate: np.ndarray, reference: np.ndarray | None = Non
     if not (math.isfinite(tolerance) and tolerance >= 0):
         msg = f'tolerance must be a number of seconds >= 0, got {tolerance!r}'
         raise ConfigError(msg)
+    warnings: list[str] = []
     out: dict[str, Any] = {'kind': 'trajectory', 'poses': int(len(estimate)),
-                           'tolerance': tolerance}
+                           'tolerance': tolerance, 'warnings': warnings}
     if reference is not None:
         unaligned: TrajectoryError2D = absolute_trajectory_error(estimate, reference, False,
                                                                  tolerance)
         out['ate_unaligned'] = unaligned.as_dict()
+        out['reference_poses'] = int(len(reference))
         if align:
             aligned = absolute_trajectory_error(estimate, reference, True, tolerance)
             out['ate'] = aligned.as_dict()
+            if aligned.count < 3:
+                warnings.append(f'only {aligned.count} pose(s) compared: the SE(2) alignment '
+                                f'fits them (nearly) exactly, so the aligned ATE says little; '
+                                f'see the unaligned one')
         else:
             out['ate'] = unaligned.as_dict()
+        if unaligned.count < 0.5 * len(reference):
+            warnings.append(f'the estimate covers {unaligned.count} of the reference\'s '
+                            f'{len(reference)} poses: the ATE is of that part only')
     if relations is not None:
         rel: RelationsError = relations_error(estimate, relations, tolerance)
         out['relations'] = rel.as_dict()

@@ -342,3 +342,69 @@ def test_tum_quaternions_are_normalised_and_a_zero_or_nan_row_is_named(tmp_path)
         (tmp_path / name).write_text(f'1.0 0 0 0 0 0 0 1\n{row}\n')
         with pytest.raises(TrajectoryError, match=f"{name}' line 2"):
             read_tum(tmp_path / name)
+
+
+def test_a_map_that_misses_the_truth_is_refused_or_warned_not_scored_silently(
+        tmp_path, capsys) -> None:
+    save_map(tmp_path / 'truth.yaml', np.where(room_walls(), 1.0, 0.0), SPEC)
+    far = GridSpec(0.1, 8, 6, origin_x=1000.0, origin_y=0.2)      # 1 km away
+    save_map(tmp_path / 'far.yaml', np.where(room_walls(), 1.0, 0.0), far)
+    args = ['evaluate', 'map', str(tmp_path / 'far.yaml'), '--truth', str(tmp_path / 'truth.yaml')]
+    # unknown cells left out: nothing at all is scored
+    assert cli_main([*args, '--unknown', 'ignore']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'no cell' in err[0] and 'origins' in err[0]
+    # unknown cells negative: every truth wall missed, F2 0, with a warning saying why
+    assert cli_main([*args, '--json']) == 0
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out)
+    assert doc['f2'] == 0.0 and doc['overlap_cells'] == 0
+    assert 'warning: no known cell of the map' in captured.err
+
+
+def test_a_trajectory_with_two_poses_at_one_stamp_is_refused_naming_the_lines(tmp_path) -> None:
+    from prior_slam.io.trajectory import read_tum
+
+    traj = loop_trajectory()[:10]
+    write_tum(tmp_path / 'a.tum', traj)
+    lines = (tmp_path / 'a.tum').read_text().splitlines(keepends=True)
+    (tmp_path / 'rep.tum').write_text(''.join(lines[:5] + [lines[4]] + lines[5:]))
+    assert np.allclose(read_tum(tmp_path / 'rep.tum'), read_tum(tmp_path / 'a.tum'))
+    moved = lines[4].split()
+    moved[1] = str(float(moved[1]) + 5.0)
+    (tmp_path / 'dup.tum').write_text(''.join(lines[:5] + [' '.join(moved) + '\n'] + lines[5:]))
+    with pytest.raises(TrajectoryError, match='lines 5 and 6: two different poses'):
+        read_tum(tmp_path / 'dup.tum')
+
+
+def test_trajectory_warnings_for_a_degenerate_alignment_and_a_partial_estimate(
+        tmp_path, capsys) -> None:
+    traj = loop_trajectory()
+    write_tum(tmp_path / 'ref.tum', traj)
+    write_tum(tmp_path / 'one.tum', traj[5:6])
+    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'one.tum'), '--reference',
+                     str(tmp_path / 'ref.tum'), '--json']) == 0
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out)
+    assert doc['ate']['count'] == 1 and len(doc['warnings']) == 2
+    assert 'alignment' in captured.err and 'covers 1 of' in captured.err
+    write_tum(tmp_path / 'all.tum', traj)
+    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'all.tum'), '--reference',
+                     str(tmp_path / 'ref.tum')]) == 0
+    assert 'warning' not in capsys.readouterr().err
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly(tmp_path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    traj = loop_trajectory()
+    write_tum(tmp_path / 'ref.tum', traj)
+    read, write = os.pipe()
+    os.close(read)                               # `... | head` that has already gone
+    proc = subprocess.run([sys.executable, '-m', 'prior_slam', 'evaluate', 'trajectory',
+                           str(tmp_path / 'ref.tum'), '--reference', str(tmp_path / 'ref.tum')],
+                          stdout=write, stderr=subprocess.PIPE, text=True, timeout=60)
+    os.close(write)
+    assert proc.returncode == 1 and proc.stderr == '', proc.stderr

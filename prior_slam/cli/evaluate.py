@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 
 from prior_slam.errors import ConfigError
 
@@ -65,6 +66,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument('--json', action='store_true', help='print one JSON object')
 
 
+def _warn(report: dict) -> None:
+    for text in report.get('warnings', ()):
+        print(f'warning: {text}', file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> int:
     from prior_slam import evaluation
 
@@ -72,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         report = evaluation.evaluate_map(args.map, args.truth, threshold=args.threshold,
                                          unknown=args.unknown, positive=args.positive,
                                          snapshots=args.snapshots)
+        _warn(report)
         print(json.dumps(report) if args.json else evaluation.map_report_table(report))
         return 0
     if args.what == 'trajectory':
@@ -86,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
         report['estimate'] = args.estimate
         report['reference' if ref is not None else 'relations_file'] = (args.reference
                                                                        or args.relations)
+        _warn(report)
         print(json.dumps(report) if args.json else evaluation.trajectory_report_table(report))
         return 0
     msg = f'unknown evaluation {args.what!r}'

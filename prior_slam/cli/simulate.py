@@ -96,13 +96,20 @@ def run(args: argparse.Namespace) -> int:
                           stop_angle=math.radians(args.stop_angle),
                           room_spin=not args.no_spin))
 
+    live = sys.stderr.isatty()   # a terminal redraws one line; a log gets a line a tenth
+
     def progress(done: int, total: int) -> None:
-        if not args.quiet and (done % 10 == 0 or done == total):
+        if args.quiet:
+            return
+        if live and (done % 10 == 0 or done == total):
             print(f'\rrendered {done}/{total} depth images', end='', file=sys.stderr,
                   flush=True)
+        elif not live and (done == total or done % max(1, total // 10) == 0):
+            print(f'rendered {done}/{total} depth images', file=sys.stderr, flush=True)
 
     summary = simulate(args.plan, args.output, cfg, force=args.force, progress=progress)
     if not args.quiet:
-        print(file=sys.stderr)
+        if live:
+            print(file=sys.stderr)
         print(json.dumps(summary, indent=2))
     return 0

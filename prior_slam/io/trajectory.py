@@ -13,9 +13,11 @@ from prior_slam.io.atomic import write_text_atomic
 
 
 def _read_rows(path: str | os.PathLike[str], columns: int, what: str,
-               quaternion_at: int | None = None) -> np.ndarray:
+               quaternion_at: int | None = None, linenos: list[int] | None = None
+               ) -> np.ndarray:
     """The numeric rows of a whitespace (or comma) separated file; ``quaternion_at``: the
-    column of a quaternion, normalised (a zero one is refused)."""
+    column of a quaternion, normalised (a zero one is refused); ``linenos`` gets each row's
+    line number."""
     p = Path(path)
     if not p.is_file():
         msg = f'{what} {str(p)!r} does not exist'
@@ -47,6 +49,8 @@ def _read_rows(path: str | os.PathLike[str], columns: int, what: str,
                     raise TrajectoryError(msg)
                 row[quaternion_at:quaternion_at + 4] = [v / norm for v in q]
             rows.append(row)
+            if linenos is not None:
+                linenos.append(lineno)
     if not rows:
         msg = f'{what} {str(p)!r} holds no rows'
         raise TrajectoryError(msg)
@@ -56,7 +60,22 @@ def _read_rows(path: str | os.PathLike[str], columns: int, what: str,
 def read_tum(path: str | os.PathLike[str]) -> np.ndarray:
     """(n, 4) array of t, x, y, yaw from a TUM trajectory file (planar yaw from the quaternion,
     normalised first)."""
-    a = _read_rows(path, 8, 'trajectory', quaternion_at=4)
+    lines: list[int] = []
+    a = _read_rows(path, 8, 'trajectory', quaternion_at=4, linenos=lines)
+    # The same stamp twice: a repeated line is dropped; two different poses at one instant
+    # leave the trajectory undefined there, and are refused.
+    order = np.argsort(a[:, 0], kind='stable')
+    same = np.flatnonzero(np.diff(a[order, 0]) == 0)
+    if len(same):
+        i, j = order[same], order[same + 1]
+        differ = np.abs(a[i, 1:] - a[j, 1:]).max(axis=1) > 1e-9
+        if differ.any():
+            k = int(np.flatnonzero(differ)[0])
+            first, second = sorted((lines[i[k]], lines[j[k]]))
+            msg = (f'trajectory {str(path)!r} lines {first} and {second}: two different poses '
+                   f'at t={a[i[k], 0]!r} ({int(differ.sum())} stamp(s) like it)')
+            raise TrajectoryError(msg)
+        a = np.delete(a, j, axis=0)
     qx, qy, qz, qw = a[:, 4], a[:, 5], a[:, 6], a[:, 7]
     yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
     return np.column_stack([a[:, 0], a[:, 1], a[:, 2], yaw])

@@ -287,6 +287,24 @@ def test_monochrome_drawing_keeps_all_its_ink_for_extraction() -> None:
     assert scores == {} and np.array_equal(kept, ink)
 
 
+def test_black_line_work_on_yellowed_paper_through_jpeg_stays_one_layer() -> None:
+    # A scan of an old print: cream paper, JPEG. Dark pixels a few levels off grey have a
+    # high HSV saturation; read as colour they split the black line work into false layers,
+    # and the walls of all but one were thrown away.
+    img, walls, _ = synthetic_drawing()
+    cream = np.array([221, 232, 236], np.float64)                  # BGR of yellowed paper
+    tinted = (img.astype(np.float64) / 255.0 * cream).astype(np.uint8)
+    ok, buf = cv2.imencode('.jpg', tinted, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    assert ok
+    plan = _plan_from_bgr(cv2.imdecode(buf, cv2.IMREAD_COLOR))
+    ink = binarise(plan.rgb, WallConfig())
+    kept, scores = wall_layers(plan.rgb, ink, plan.resolution, WallConfig())
+    assert scores == {} and np.array_equal(kept, ink)
+    clean = extract_walls(_plan_from_bgr(img))
+    iou, _ = _overlap(extract_walls(plan), clean)
+    assert iou >= 0.9
+
+
 # --- single-line drawings -------------------------------------------------------------------
 
 def single_line_drawing() -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -60,7 +60,7 @@ MODES = ('extracted', 'as_is')
 BINARISATIONS = ('fraction', 'otsu')
 SINGLE_LINE = ('auto', 'on', 'off')
 NEUTRAL = 180          # layer label of unsaturated ink (black, grey): hues are 0..179
-MIN_SATURATION = 64    # OpenCV saturation (0..255) under which ink counts as neutral
+MIN_CHROMA = 64        # max - min channel (0..255) under which ink counts as neutral
 MIN_LAYER_SHARE = 0.01  # colours holding less of the ink are not a layer of their own
 MAX_LAYERS = 10        # the largest colour layers scored (CAD drawings use a handful)
 SCORE_RESOLUTION = 0.02  # metres per pixel colour layers and loose lines are scored at
@@ -349,16 +349,20 @@ def ink_layers(rgb: np.ndarray, ink: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
     A layer is a hue cluster: the hues of saturated ink form peaks (CAD layers draw in a few
     pure colours; anti-aliasing against white paper keeps the hue), and every hue belongs to
-    the peak it climbs to on the smoothed circular histogram. Unsaturated ink (black, grey) is
-    one more layer, :data:`NEUTRAL`.
+    the peak it climbs to on the smoothed circular histogram. Ink of little chroma (the spread
+    of its channels: black, grey, and dark pixels whose hue is noise) is one more layer,
+    :data:`NEUTRAL`. Chroma, not HSV saturation: saturation is chroma over brightness, so a
+    dark pixel a few levels off grey (JPEG artefacts, black lines on yellowed paper) would
+    count as a strong colour and split black line work into false colour layers.
     """
     idx = np.flatnonzero(ink)
     if rgb.ndim != 3 or idx.size == 0:
         return idx, np.full(idx.size, NEUTRAL, np.int16)
     px = rgb.reshape(-1, 3)[idx].reshape(-1, 1, 3)
-    hsv = cv2.cvtColor(px, cv2.COLOR_RGB2HSV).reshape(-1, 3)
-    hue, sat = hsv[:, 0].astype(np.int64), hsv[:, 1]
-    coloured = sat >= MIN_SATURATION
+    hue = cv2.cvtColor(px, cv2.COLOR_RGB2HSV).reshape(-1, 3)[:, 0].astype(np.int64)
+    flat = px.reshape(-1, 3)
+    chroma = flat.max(axis=1).astype(np.int16) - flat.min(axis=1)
+    coloured = chroma >= MIN_CHROMA
     hist = np.bincount(hue[coloured], minlength=180).astype(np.float64)
     smooth = sum(np.roll(hist, s) * (4 - abs(s)) for s in range(-3, 4))
     dest = np.arange(180)

@@ -311,3 +311,48 @@ def test_prior_cli_warns_when_the_outline_leaks_through_a_wide_opening(tmp_path)
     assert r.returncode == 0 and 'warning' not in r.stderr, r.stderr
     assert load_prior(tmp_path / 'wide.yaml').unknown.mean() < \
         load_prior(tmp_path / 'open.yaml').unknown.mean()
+
+
+def _building_on_a_sheet(tmp_path: Path, frame: bool, core: bool = False) -> 'PriorGrid':
+    """A 10 m x 6 m building with two rooms and a 1 m entrance, 2 m inside a sheet frame with
+    a title block (or no frame); ``core``: a free-standing 2 m x 1.5 m core in the open plan
+    instead of the partition. 1 cm per pixel, 0.05 m cells."""
+    img = np.full((1000, 1400), 255, np.uint8)                # 14 m x 10 m
+    cv2.rectangle(img, (200, 200), (1200, 800), 0, 15)
+    img[793:808, 600:700] = 255                               # the entrance, south wall
+    if core:
+        cv2.rectangle(img, (600, 420), (800, 570), 0, 15)
+    else:
+        cv2.line(img, (500, 200), (500, 800), 0, 15)
+        img[400:480, 493:508] = 255                           # a door in the partition
+    if frame:
+        cv2.rectangle(img, (20, 20), (1380, 980), 0, 6)
+        cv2.rectangle(img, (1000, 880), (1380, 980), 0, 4)    # title block joined to it
+        cv2.line(img, (1000, 930), (1380, 930), 0, 4)
+    cv2.imwrite(str(tmp_path / 'plan.png'), img)
+    (tmp_path / 'plan.yaml').write_text('image: plan.png\nresolution: 0.01\norigin: [0, 0, 0]\n')
+    return build_prior(load_plan(tmp_path / 'plan.yaml'), PriorConfig(extraction='as_is'))
+
+
+def test_a_sheet_frame_around_the_building_is_not_its_outline(tmp_path) -> None:
+    # Taken for the outline, the frame made the 2 m band between it and the building free
+    # space; the band is outside the building (unknown), as it is on a sheet without a frame.
+    framed = _building_on_a_sheet(tmp_path, frame=True)
+    bare = _building_on_a_sheet(tmp_path, frame=False)
+    rows, cols = np.indices(framed.spec.shape)
+    band = ((cols > 2) & (cols < 37)) | ((rows > 2) & (rows < 37))   # 0.15-1.85 m margin
+    band &= ~framed.walls
+    assert framed.unknown[band].mean() > 0.98
+    rooms = (rows > 43) & (rows < 157) & (cols > 43) & (cols < 237) & ~framed.walls
+    assert framed.unknown[rooms].mean() < 0.02
+    off_frame = ~framed.walls          # the frame's own lines are drawing, kept as walls
+    assert np.array_equal(framed.unknown[off_frame], bare.unknown[off_frame])
+
+
+def test_an_outer_wall_around_a_free_standing_core_stays_the_outline(tmp_path) -> None:
+    # An open-plan floor: the outer wall is a rectangle holding a core it does not touch.
+    # The core encloses little of the floor, so the outer wall is no sheet frame.
+    prior = _building_on_a_sheet(tmp_path, frame=False, core=True)
+    rows, cols = np.indices(prior.spec.shape)
+    floor = (rows > 43) & (rows < 157) & (cols > 43) & (cols < 237) & ~prior.walls
+    assert prior.unknown[floor].mean() < 0.02

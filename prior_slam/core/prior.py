@@ -290,10 +290,56 @@ def cell_fractions(mask_top_first: np.ndarray, plan: FloorPlan, spec: GridSpec) 
     return _area_fractions(rot, px, px, float(lo[0]), float(lo[1]), spec)
 
 
-def _inside_outline(walls: np.ndarray, spec: GridSpec, max_door_width: float) -> np.ndarray:
-    """Cells inside the building outline: walls with doorways bridged, holes filled."""
+def _sheet_frame(walls: np.ndarray, spec: GridSpec, max_door_width: float
+                 ) -> np.ndarray | None:
+    """The walls without the drawing's sheet frame, or None when there is no frame.
+
+    A drawing sheet's frame (and the title block joined to it) is line work around the whole
+    building: taken for the building's outline it makes the space between them inside, and
+    the prior calls it free. The frame is the wall piece with the largest box when it is a
+    rectangle holding all the other walls, does not touch what they enclose, and what they
+    enclose on their own is a large part of its inside (30 % or more). A building's outer wall
+    is joined to its partitions; a core standing free inside an open-plan floor encloses far
+    less than that share.
+    """
+    u8 = walls.astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(u8, connectivity=8)
+    if n <= 2:
+        return None
+    c = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_WIDTH] * stats[1:, cv2.CC_STAT_HEIGHT]))
+    x, y = stats[c, cv2.CC_STAT_LEFT], stats[c, cv2.CC_STAT_TOP]
+    w, h = stats[c, cv2.CC_STAT_WIDTH], stats[c, cv2.CC_STAT_HEIGHT]
+    frame = labels == c
+    others = walls & ~frame
+    rows, cols = np.nonzero(others)
+    if not (x < cols.min() and cols.max() < x + w - 1 and y < rows.min()
+            and rows.max() < y + h - 1):
+        return None
+    contours, _ = cv2.findContours(frame.view(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    outer = np.zeros(walls.shape, np.uint8)
+    cv2.drawContours(outer, contours, -1, 1, -1)
+    if np.count_nonzero(outer) < 0.9 * w * h:
+        return None                                  # not a rectangle
+    enclosed = _inside_outline(others, spec, max_door_width) & ~others
+    if np.count_nonzero(enclosed) < 0.3 * np.count_nonzero(outer.view(bool) & ~frame):
+        return None
+    near = cv2.dilate(frame.view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
+    if (near & enclosed).any():
+        return None
+    return others
+
+
+def _inside_outline(walls: np.ndarray, spec: GridSpec, max_door_width: float,
+                    frames: int = 2) -> np.ndarray:
+    """Cells inside the building outline: walls with doorways bridged, holes filled; a sheet
+    frame around the building (up to ``frames`` of them) is not its outline."""
     if not walls.any():
         return np.zeros(walls.shape, dtype=bool)
+    if frames > 0:
+        building = _sheet_frame(walls, spec, max_door_width)
+        if building is not None:
+            return _inside_outline(building, spec, max_door_width, frames - 1) | walls
     k = max(1, int(math.ceil(max_door_width / spec.resolution)))
     pad = k + 1
     w = np.pad(walls.astype(np.uint8), pad)

@@ -642,3 +642,80 @@ def test_fastslam_node_refuses_a_resume_it_cannot_use(tmp_path) -> None:
                                     f'output_dir:={run}'),
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and 'prior_file' in proc.stderr, proc.stderr
+
+
+@pytest.mark.dds
+def test_fastslam_node_maps_on_when_a_replay_restarts_and_time_jumps_back(
+        ros_context, spin_until, tmp_path) -> None:
+    # A looped or restarted bag sends its stamps again: the node used to drop every scan of
+    # the second pass as "time going backwards". It keeps the map, puts the robot where the
+    # first pass had it at that stamp, and maps on.
+    spec, occ = _room()
+    slam = _slam_node(ros_context, tmp_path)
+    feeder = Feeder(ros_context)
+    ex = _executor(ros_context, slam, feeder.node)
+    try:
+        assert spin_until(ex, lambda: feeder.odom.get_subscription_count() > 0
+                          and feeder.scan.get_subscription_count() > 0)
+        _feed(ex, spin_until, feeder, slam, 45, spec, occ)      # 9 s: past the 5 s buffer
+        updates = slam.slam.stats['updates']
+        for k in range(10):                                     # the same 0 .. 1.8 s again
+            feeder.send(spec, occ, _path(60)[k], T0 + k * DT)
+            assert spin_until(ex, lambda: slam.faults.counts.get('time_jump', 0) == 1
+                              and len(slam.trajectory) == k + 1, 10.0), f'scan {k} not used'
+        assert slam.faults.counts.get('time_jump', 0) == 1
+        assert len(slam.trajectory) == 10                       # the second pass's poses
+        assert slam.trajectory[0][0] == pytest.approx(T0 * 1e-9)
+        assert all(_off_path(row, k) < 0.1 for k, row in enumerate(slam.trajectory))
+        assert slam.slam.stats['updates'] > updates
+    finally:
+        _close(ex, slam, feeder.node)
+
+
+@pytest.mark.dds
+def test_fastslam_node_waits_for_late_odometry_without_losing_scans(
+        ros_context, spin_until, tmp_path) -> None:
+    # Odometry 30 scans behind (a laggy base or EKF), inside transform_timeout: the scans
+    # wait; none may be thrown away unseen.
+    spec, occ = _room()
+    slam = _slam_node(ros_context, tmp_path, transform_timeout=10.0)
+    feeder = Feeder(ros_context)
+    ex = _executor(ros_context, slam, feeder.node)
+    try:
+        assert spin_until(ex, lambda: feeder.odom.get_subscription_count() > 0
+                          and feeder.scan.get_subscription_count() > 0)
+        feeder.odom.publish(_odom_msg(_path(60)[0], T0 - DT))   # odometry exists, but lags
+        assert spin_until(ex, lambda: len(slam.odom) == 1)
+        for k in range(30):
+            feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], T0 + k * DT)))
+            assert spin_until(ex, lambda: len(slam.pending) == k + 1), f'scan {k} not queued'
+        for k in range(31):
+            feeder.odom.publish(_odom_msg(_path(60)[k], T0 + k * DT))
+            assert spin_until(ex, lambda: len(slam.odom) >= 2 and slam.odom.newest_ns
+                              == T0 + k * DT), f'odometry {k} not received'
+        assert len(slam.trajectory) == 30 and not slam.pending
+        assert slam.faults.counts.get('scan_queue', 0) == 0
+    finally:
+        _close(ex, slam, feeder.node)
+
+
+@pytest.mark.dds
+def test_fastslam_node_maps_with_the_newest_prior_that_came_before_mapping(
+        ros_context, spin_until, tmp_path) -> None:
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.node import Node
+
+    spec, occ = _room()
+    coarse = GridSpec(0.1, 70, 50, origin_x=-0.5, origin_y=-0.5)
+    prior_node = Node('prior_pub', context=ros_context)
+    pub = prior_node.create_publisher(OccupancyGrid, 'prior_map', _latched())
+    slam = _slam_node(ros_context, tmp_path, wait_for_prior=True)
+    ex = _executor(ros_context, slam, prior_node)
+    try:
+        pub.publish(_prior_msg(coarse, np.zeros(coarse.shape, bool)))
+        assert spin_until(ex, lambda: slam.prior is not None)
+        pub.publish(_prior_msg(spec, occ))                  # republished, corrected
+        assert spin_until(ex, lambda: slam.prior.spec.resolution == RES)
+        assert slam.prior.walls.any()
+    finally:
+        _close(ex, slam, prior_node)

@@ -164,3 +164,32 @@ def test_node_warns_when_the_outline_leaks_and_max_door_width_closes_it(
         finally:
             node.destroy_node()
     assert unknown[1] < 0.5 * unknown[0]                   # the room is free once enclosed
+
+
+def test_node_reads_the_plan_yamls_walls_section_as_the_prior_cli_does(tmp_path) -> None:
+    # The same plan must give the same prior on the robot (bringup) as on the desk (`prior`):
+    # the walls: section's thresholds apply, and a bad or misspelt field stops the node.
+    from prior_slam.cli.walls import wall_config
+    from prior_slam.nodes.prior_map_node import make_prior
+
+    arena = Path(__file__).resolve().parents[1] / 'config' / 'plans' / 'arena.png'
+    values = {'plan': '', 'prior': '', 'frame_id': 'map', 'resolution': 0.05,
+              'wall_fraction': 0.0, 'p_wall': 0.2, 'p_space': 0.9, 'keep_away': 'clamp',
+              'outside': 'unknown', 'mode': 'informative', 'extraction': 'extracted',
+              'allow_unusual': False, 'max_door_width': 1.5}
+    plans = {}
+    for name, section in (('plain', ''), ('thick', 'walls:\n  min_wall_thickness: 0.3\n'),
+                          ('bad', 'walls:\n  max_wall_thickness: -1\n'),
+                          ('typo', 'walls:\n  max_wall_thicknes: 0.4\n')):
+        plans[name] = tmp_path / f'{name}.yaml'
+        plans[name].write_text(f'image: {arena}\nresolution: 0.01\n{section}')
+    node_thick = make_prior({**values, 'plan': str(plans['thick'])})
+    cli_thick = build_prior(load_plan(plans['thick']), PriorConfig(
+        walls=wall_config(type('Args', (), {})(), load_plan(plans['thick']))))
+    assert np.array_equal(node_thick.walls, cli_thick.walls)
+    plain = make_prior({**values, 'plan': str(plans['plain'])})
+    assert node_thick.walls.sum() != plain.walls.sum()      # the section changed the walls
+    from prior_slam.errors import ConfigError
+    for name, field in (('bad', 'max_wall_thickness'), ('typo', 'max_wall_thicknes')):
+        with pytest.raises(ConfigError, match=field):
+            make_prior({**values, 'plan': str(plans[name])})

@@ -7,8 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from prior_slam.core.walls import MODES, WallConfig, extract_walls
-from prior_slam.errors import ConfigError, MapFileError
+from prior_slam.core.walls import MODES, WallConfig, extract_walls, plan_wall_config
+from prior_slam.errors import MapFileError
 from prior_slam.io.atomic import atomic_path, refuse_existing
 from prior_slam.io.plan import FloorPlan, load_plan
 
@@ -42,25 +42,21 @@ def wall_options(parser: argparse.ArgumentParser) -> None:
 def wall_config(args: argparse.Namespace, plan: FloorPlan | None = None) -> WallConfig:
     """WallConfig from the plan YAML's optional ``walls:`` section, then the command line."""
     values: dict[str, object] = {}
-    if plan is not None and 'walls' in plan.extra:
-        section = plan.extra['walls']
-        if not isinstance(section, dict):
-            msg = (f"plan YAML {str(plan.path)!r}: field 'walls' must be a mapping of wall "
-                   f'config fields, got {section!r}')
-            raise ConfigError(msg)
-        values.update(section)
     for name in ('min_wall_thickness', 'max_wall_thickness', 'min_wall_length',
                  'max_text_size', 'binarisation'):
         v = getattr(args, name, None)
         if v is not None:
             values[name] = v
-    return WallConfig.from_mapping(values)
+    if plan is None:
+        return WallConfig.from_mapping(values)
+    return plan_wall_config(plan, values)
 
 
 def preview(plan: FloorPlan, walls: np.ndarray) -> np.ndarray:
-    """BGR picture: the drawing faded, walls in solid red over it."""
-    bgr = plan.rgb[:, :, ::-1].astype(np.float32)
-    img = (255.0 - 0.45 * (255.0 - bgr)).astype(np.uint8)
+    """BGR picture: the drawing faded, walls in solid red over it (uint8 throughout: a
+    10000 x 8000 px drawing in float would take gigabytes)."""
+    bgr = np.ascontiguousarray(plan.rgb[:, :, ::-1])
+    img = cv2.addWeighted(bgr, 0.45, np.full_like(bgr, 255), 0.55, 0.0)
     img[walls] = (30, 30, 220)
     return img
 

@@ -391,6 +391,15 @@ class FastSlam:
             self._record_lineage(None, self._last_odom)
         self.covariance = self._covariance(np.full(n, 1.0 / n))
 
+    def restart_clock(self, x: float, y: float, yaw: float) -> None:
+        """Time went back (a replayed bag restarted or looped, a simulator reset): the robot is
+        at (x, y, yaw) in the map frame, and odometry and stamps start again from there. The
+        map is kept; the next usable scan is matched against it at that pose."""
+        self.reset_pose(x, y, yaw)
+        self._last_stamp = None
+        self._last_odom = None
+        self._update_odom = None
+
     def process(self, odom_pose: tuple[float, float, float], scan: Scan) -> bool:
         """Feed one scan with the odometry pose at its stamp; True if the filter updated."""
         odom = check_pose(odom_pose, 'odometry pose')
@@ -432,7 +441,8 @@ class FastSlam:
             self._last_stamp = scan.stamp_ns
         self.stats['scans'] += 1
         self._last_odom = odom
-        if self.stats['updates'] == 0:      # first usable scan: map it where the robot is
+        if self.stats['updates'] == 0 or self._update_odom is None:
+            # first usable scan (or the first after restart_clock): map it where the robot is
             if self._update_odom is not None and self._update_odom != odom:
                 # Scans before it held nothing (or the pose was reset): the robot has moved
                 # by their odometry since the start.

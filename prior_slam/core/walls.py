@@ -692,6 +692,21 @@ def _draws_double_lines(ink: np.ndarray, res: float, cfg: WallConfig) -> bool:
     return _layer_score(cover, res * step, cfg) > 0.0
 
 
+def plan_wall_config(plan: FloorPlan, overrides: dict[str, object] | None = None) -> WallConfig:
+    """WallConfig from the plan YAML's optional ``walls:`` section, then ``overrides``
+    (ConfigError naming the field for a bad or unknown one)."""
+    values: dict[str, object] = {}
+    if 'walls' in plan.extra:
+        section = plan.extra['walls']
+        if not isinstance(section, dict):
+            msg = (f"plan YAML {str(plan.path)!r}: field 'walls' must be a mapping of wall "
+                   f'config fields, got {section!r}')
+            raise ConfigError(msg)
+        values.update(section)
+    values.update(overrides or {})
+    return WallConfig.from_mapping(values)
+
+
 def extract_walls(plan: FloorPlan, mode: str = 'extracted',
                   config: WallConfig | None = None, full_size: bool = True) -> np.ndarray:
     """Bool (h, w) wall mask of ``plan`` in the image's row order (top first); True = wall.

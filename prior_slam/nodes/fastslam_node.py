@@ -33,6 +33,7 @@ except ImportError:  # pragma: no cover - depends on the install
     tf2_ros = None
 
 NAME = 'fastslam_node'
+MAX_PENDING = 1000   # scans that may wait for odometry (over 15 s of a 60 Hz sensor)
 
 # Descriptions of the filter's parameters (FastSlamConfig fields); their ranges and choices are
 # FastSlamConfig's own. Fields not listed are declared too, described by name.
@@ -297,7 +298,9 @@ def _make_node_class() -> type:
             self.odom = OdomBuffer(p['odom_buffer_duration'], p['odom_max_jump'])
             self.slam: Any = None
             self.prior: Any = None
-            self.pending: deque[Any] = deque(maxlen=20)
+            # scans waiting for the odometry to cover their stamps (a laggy base or EKF);
+            # bounded, and a scan pushed out is reported (see _on_scan)
+            self.pending: deque[Any] = deque()
             self.trajectory: list[tuple[float, float, float, float]] = []
             self.anchors: list[tuple[int, tuple[float, ...]]] = []   # see FastSlam.anchor
             self.last_scan_ns: int | None = None
@@ -461,15 +464,18 @@ def _make_node_class() -> type:
         def _on_prior(self, msg: Any) -> None:
             from prior_slam.conversions.grid import grid_from_msg, p_occ_from_data
 
-            if self.prior is not None:
-                return
+            if self.params['prior_file']:
+                return                          # the prior file was asked for: it stays
             if self.resume is not None:
                 self.faults.report('prior_resume', 'prior_map ignored: mapping goes on from '
                                    'resume_from, which holds its own prior', 'info')
                 return
             if self.slam is not None:
-                self.faults.report('prior_late', 'a prior arrived after mapping started; it is '
-                                   'ignored (set wait_for_prior to use it)', 'warn')
+                why = ('a newer prior arrived after mapping started; it is ignored (restart '
+                       'the node to map with it)' if self.prior is not None else
+                       'a prior arrived after mapping started; it is ignored (set '
+                       'wait_for_prior to use it)')
+                self.faults.report('prior_late', why, 'warn')
                 return
             try:
                 data, spec = grid_from_msg(msg)
@@ -478,12 +484,14 @@ def _make_node_class() -> type:
                 spec = dataclasses.replace(spec, resolution=float(str(np.float32(
                     spec.resolution))))
                 p_occ, unknown = p_occ_from_data(data)
-                self.prior = _prior_grid(p_occ, unknown, spec)
+                new_prior = _prior_grid(p_occ, unknown, spec)
             except PriorSlamError as err:
                 self.faults.report('prior', f'prior_map dropped: {err}')
                 return
-            self.get_logger().info(f'prior received: {spec.width} x {spec.height} cells at '
-                                   f'{spec.resolution} m')
+            replaced = self.prior is not None
+            self.prior = new_prior
+            self.get_logger().info(f'prior {"replaced by a newer one" if replaced else "received"}'
+                                   f': {spec.width} x {spec.height} cells at {spec.resolution} m')
 
         def _on_initial_pose(self, msg: Any) -> None:
             from prior_slam.conversions.slam_msgs import initial_pose_from_msg
@@ -516,12 +524,54 @@ def _make_node_class() -> type:
                 self.faults.report('scan', f'scan dropped: {err}', 'warn')
                 return
             if self.last_scan_ns is not None and scan.stamp_ns <= self.last_scan_ns:
-                self.faults.report('scan_time', f'scan dropped: stamp {scan.stamp_ns * 1e-9:.3f}'
-                                   f' s is not after the previous scan\'s (time going '
-                                   f'backwards)', 'warn')
-                return
+                if self.last_scan_ns - scan.stamp_ns > self.odom.span_ns:
+                    self._time_jumped_back(scan.stamp_ns)
+                else:
+                    zero = ' (the scan driver leaves stamps at 0)' if not scan.stamp_ns else ''
+                    self.faults.report('scan_time', f'scan dropped: stamp '
+                                       f'{scan.stamp_ns * 1e-9:.3f} s is not after the '
+                                       f'previous scan\'s (time going backwards){zero}', 'warn')
+                    return
+            if len(self.pending) >= MAX_PENDING:
+                old = self.pending.popleft()
+                self.faults.report('scan_queue', f'scan dropped: {MAX_PENDING} scans wait for '
+                                   f'odometry to reach their stamps (the oldest, '
+                                   f'{old.stamp_ns * 1e-9:.3f} s, is pushed out); is odometry '
+                                   f'late or missing?', 'warn')
             self.pending.append(scan)
             self._drain_pending()
+
+        def _time_jumped_back(self, stamp_ns: int) -> None:
+            """A scan far older than the last one: the replay restarted or looped (or the
+            simulator was reset). The map is kept; the robot is put where the estimate had it
+            at that stamp (the start, for a stamp before the run) and mapping goes on."""
+            traj = self.trajectory_array()
+            t = stamp_ns * 1e-9
+            if t <= traj[0, 0]:
+                pose = tuple(float(v) for v in traj[0, 1:])
+            else:
+                from prior_slam.offline import interpolate_odometry
+
+                rows = np.column_stack([np.round(traj[:, 0] * 1e9), traj[:, 1:]])
+                found = interpolate_odometry(rows, stamp_ns, tolerance_ns=0)
+                pose = found if found is not None else tuple(float(v) for v in traj[-1, 1:])
+            back = (self.last_scan_ns - stamp_ns) * 1e-9
+            self.faults.report(
+                'time_jump', f'time jumped back {back:.1f} s (a replay restarted or looped, '
+                f'or a simulator reset): the map is kept, the robot is put at x={pose[0]:.2f} '
+                f'y={pose[1]:.2f}, where the estimate had it then, and the trajectory starts '
+                f'again', 'warn')
+            self.slam.restart_clock(*pose)
+            newest = self.odom.newest_ns
+            if newest is not None and newest - stamp_ns > self.odom.span_ns:
+                self.odom.clear()          # still the old timeline's: wait for the new one
+            self.pending.clear()
+            self.trajectory.clear()
+            self.anchors.clear()
+            if self.resume is not None:       # its trajectory is of an earlier timeline too
+                self.resume = dataclasses.replace(self.resume,
+                                                  trajectory=np.empty((0, 4)))
+            self.last_scan_ns = None
 
         def _drain_pending(self) -> None:
             timeout_ns = int(float(self.params['transform_timeout']) * 1e9)

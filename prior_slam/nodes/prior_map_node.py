@@ -8,6 +8,7 @@ an invalid value is refused and the old prior stays.
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,7 @@ from prior_slam.core.grid import occupancy_values
 from prior_slam.core.prior import (KEEP_AWAY, OUTSIDE, PRIOR_MODES, PriorConfig, PriorGrid,
                                    build_prior)
 from prior_slam.core.walls import MODES as EXTRACTIONS
+from prior_slam.core.walls import plan_wall_config
 from prior_slam.errors import ConfigError, PriorSlamError
 from prior_slam.nodes.common import add_choice_validator, check_choice, declare, run_node
 
@@ -50,8 +52,11 @@ def make_prior(values: dict[str, Any]) -> PriorGrid:
                       mode=values['mode'], extraction=values['extraction'],
                       allow_unusual=bool(values['allow_unusual']),
                       max_door_width=float(values['max_door_width']))
+    drawing = load_plan(Path(plan))
+    # the plan YAML's own walls: section, as `prior-slam prior` reads it
+    cfg = dataclasses.replace(cfg, walls=plan_wall_config(drawing))
     cfg.validate()
-    return build_prior(load_plan(Path(plan)), cfg)
+    return build_prior(drawing, cfg)
 
 
 def _node_class() -> type:

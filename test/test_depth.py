@@ -207,7 +207,7 @@ def test_strip_row_for_height_follows_the_pinhole_model() -> None:
     assert strip_row_for_height(0.5, 0.5, 3.0, KINECT) == 240
     with pytest.raises(DepthImageError, match='outside the image'):
         strip_row_for_height(0.3, 3.0, 0.5, KINECT)
-    with pytest.raises(ConfigError, match="'distance'"):
+    with pytest.raises(ConfigError, match="'target_distance'"):
         strip_row_for_height(0.3, 1.0, 0.0, KINECT)
 
 

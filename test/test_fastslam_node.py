@@ -719,3 +719,22 @@ def test_fastslam_node_maps_with_the_newest_prior_that_came_before_mapping(
         assert slam.prior.walls.any()
     finally:
         _close(ex, slam, prior_node)
+
+
+@pytest.mark.dds
+def test_whole_numbers_are_taken_for_double_parameters(ros_context, tmp_path) -> None:
+    # `--set "fastslam_node.initial_pose=[1, 2, 0]"` (the README's own form) and
+    # `ros2 param set ... map_update_interval 1` give integers; rclpy refused them for doubles.
+    from rclpy.parameter import Parameter
+
+    slam = _slam_node(ros_context, tmp_path, initial_pose=[1, 2, 0], map_update_interval=5)
+    try:
+        assert slam.initial_pose == (1.0, 2.0, 0.0)
+        assert slam.get_parameter('map_update_interval').value == 5.0
+        ok = slam.set_parameters([Parameter('map_update_interval', value=1)])[0]
+        assert ok.successful, ok.reason
+        assert slam.map_timer.timer_period_ns == 1_000_000_000
+        bad = slam.set_parameters([Parameter('map_update_interval', value='soon')])[0]
+        assert not bad.successful
+    finally:
+        slam.destroy_node()

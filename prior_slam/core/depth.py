@@ -166,26 +166,29 @@ class DepthScanConfig:
         return self
 
 
-def strip_row_for_height(camera_height: float, wall_height: float, distance: float,
+def strip_row_for_height(camera_height: float, target_height: float, target_distance: float,
                          intrinsics: Intrinsics) -> int:
-    """The row where a level camera at ``camera_height`` sees ``wall_height`` at ``distance``.
+    """The row where a level camera at ``camera_height`` sees ``target_height`` at
+    ``target_distance``.
 
-    v = cy + fy * (camera_height - wall_height) / distance (METHOD section 5), rounded. A
-    camera mounted low sees walls above its centre row; pick a wall height clear of furniture.
+    v = cy + fy * (camera_height - target_height) / target_distance (METHOD section 5),
+    rounded. A camera mounted low sees walls above its centre row; pick a wall height clear of
+    furniture.
     """
-    for name, v in (('camera_height', camera_height), ('wall_height', wall_height)):
+    for name, v in (('camera_height', camera_height), ('target_height', target_height)):
         if not math.isfinite(v):
             msg = f'strip geometry field {name!r} must be finite, got {v!r}'
             raise ConfigError(msg)
-    if not (math.isfinite(distance) and distance > 0.0):
-        msg = f'strip geometry field \'distance\' must be finite and > 0, got {distance!r}'
+    if not (math.isfinite(target_distance) and target_distance > 0.0):
+        msg = (f"strip geometry field 'target_distance' must be finite and > 0, got "
+               f'{target_distance!r}')
         raise ConfigError(msg)
-    v = intrinsics.cy + intrinsics.fy * (camera_height - wall_height) / distance
+    v = intrinsics.cy + intrinsics.fy * (camera_height - target_height) / target_distance
     row = int(math.floor(v + 0.5))
     if not 0 <= row < intrinsics.height:
-        msg = (f'strip row {row} for camera_height {camera_height!r}, wall_height '
-               f'{wall_height!r}, distance {distance!r} is outside the image rows '
-               f'[0, {intrinsics.height})')
+        msg = (f'strip row {row} for camera_height {camera_height!r}, target_height '
+               f'{target_height!r}, target_distance {target_distance!r} is outside the image '
+               f'rows [0, {intrinsics.height})')
         raise DepthImageError(msg)
     return row
 

@@ -41,6 +41,38 @@ class FaultLog:
             self._logger.debug(text)
 
 
+def widen(param: Any, default: Any) -> Any:
+    """``param`` as a double (array) when it holds integers and ``default`` is a float (list).
+
+    rclpy refuses ``-p initial_pose:=[1, 2, 0]`` or ``map_update_interval:=5`` for a double
+    parameter (type INTEGER_ARRAY, expecting DOUBLE_ARRAY); a whole number is a valid double.
+    """
+    from rclpy.parameter import Parameter
+
+    value, kind = param.value, param.type_
+    if isinstance(default, float) and kind == Parameter.Type.INTEGER:
+        return Parameter(param.name, Parameter.Type.DOUBLE, float(value))
+    if (isinstance(default, list) and default and all(isinstance(v, float) for v in default)
+            and kind == Parameter.Type.INTEGER_ARRAY):
+        return Parameter(param.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
+    return param
+
+
+def widen_live_sets(node: Any) -> None:
+    """Let live sets (``ros2 param set``) give whole numbers for double parameters too."""
+
+    def _pre(params: list[Any]) -> list[Any]:
+        out = []
+        for prm in params:
+            if node.has_parameter(prm.name):
+                out.append(widen(prm, node.get_parameter(prm.name).value))
+            else:
+                out.append(prm)
+        return out
+
+    node.add_pre_set_parameters_callback(_pre)
+
+
 def declare(node: Any, name: str, default: Any, description: str,
             lo: float | None = None, hi: float | None = None,
             choices: Sequence[str] | None = None, read_only: bool = False) -> Any:
@@ -52,6 +84,9 @@ def declare(node: Any, name: str, default: Any, description: str,
     """
     from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
+    overrides = getattr(node, '_parameter_overrides', None)
+    if overrides and name in overrides:
+        overrides[name] = widen(overrides[name], default)
     desc = ParameterDescriptor(description=description, read_only=read_only)
     if choices:
         desc.additional_constraints = f'one of: {", ".join(choices)}'

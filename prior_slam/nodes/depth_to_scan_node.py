@@ -30,7 +30,8 @@ from prior_slam.core.depth import (
     strip_row_for_height,
 )
 from prior_slam.errors import ConfigError, PriorSlamError
-from prior_slam.nodes.common import FaultLog, add_choice_validator, declare, run_node
+from prior_slam.nodes.common import (FaultLog, add_choice_validator, declare, run_node,
+                                     widen_live_sets)
 
 # name -> (default, description, lo, hi)
 PARAMETERS: dict[str, tuple[Any, str, float | None, float | None]] = {
@@ -73,8 +74,10 @@ class DepthToScanNode(Node):
         self._faults = FaultLog(self.get_logger())
         self._config = self._config_from(self._values())  # start-up check: raises ConfigError
         self._intrinsics: Intrinsics | None = None
+        self._info_refused = ''          # why the last camera info was refused
         self._converter: DepthToScan | None = None
         add_choice_validator(self, {'reducer': REDUCERS}, extra=self._check_live)
+        widen_live_sets(self)
         self.add_post_set_parameters_callback(self._on_parameters_set)
 
         self._pub = self.create_publisher(
@@ -125,7 +128,10 @@ class DepthToScanNode(Node):
             intrinsics = intrinsics_from_camera_info(msg)
         except PriorSlamError as err:
             self._faults.report('camera_info', f'ignored a camera info: {err}')
+            self._info_refused = str(err)
             return
+        self._info_refused = ''
+
         if intrinsics != self._intrinsics:
             self._intrinsics = intrinsics
             self._converter = None
@@ -168,10 +174,13 @@ class DepthToScanNode(Node):
         intrinsics = self._intrinsics
         if intrinsics is None:
             if not self.get_parameter('use_fallback_fov').value:
+                refused = self._info_refused
+                what = (f'no usable camera info on depth/camera_info (the last was refused: '
+                        f'{refused})' if refused else 'no camera info on depth/camera_info yet')
                 self._faults.report(
-                    'no_camera_info', f'no camera info on depth/camera_info yet; skipping '
-                    f'images from {self._depth_topic} (set use_fallback_fov to convert them '
-                    f'with a {self._config.fallback_fov_deg:g} deg field of view)', level='info')
+                    'no_camera_info', f'{what}; skipping images from {self._depth_topic} (set '
+                    f'use_fallback_fov to convert them with a '
+                    f'{self._config.fallback_fov_deg:g} deg field of view)', level='info')
                 return None
             intrinsics = nominal_intrinsics(width, height, self._config.fallback_fov_deg)
         config = self._config

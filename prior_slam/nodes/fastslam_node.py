@@ -25,7 +25,8 @@ from prior_slam.conversions.pose import BASE_FRAMES
 from prior_slam.core.discrepancy import KIND_COLOURS, DiscrepancyConfig, analyse_map
 from prior_slam.core.grid import GridSpec, occupancy_values, trinary_values
 from prior_slam.errors import ConfigError, PoseError, PriorSlamError
-from prior_slam.nodes.common import FaultLog, add_choice_validator, declare, run_node
+from prior_slam.nodes.common import (FaultLog, add_choice_validator, declare, run_node,
+                                     widen_live_sets)
 
 try:  # a real ROS 2 install; absent from the PyPI rclpy
     import tf2_ros  # type: ignore[import-not-found]
@@ -432,6 +433,7 @@ def _make_node_class() -> type:
             self._restart_tf_timer()
             # Validate first (ranges are rclpy's; cross-field checks here), apply after.
             add_choice_validator(self, {}, self._check_live)
+            widen_live_sets(self)
             self.add_post_set_parameters_callback(self._on_set)
             if self._waiting_for_prior():
                 self.get_logger().info('waiting for a prior on prior_map')
@@ -791,7 +793,8 @@ def _make_node_class() -> type:
 
         def on_shutdown(self) -> None:
             if self.slam is None or not self.trajectory:
-                self.get_logger().info('shutting down; no map to save')
+                # rclpy's context may be gone already: not through the ROS logger
+                print(f'{NAME}: shutting down; no map to save', file=sys.stderr)
                 return
             print(f'{NAME}: {self.save()}', file=sys.stderr)
 

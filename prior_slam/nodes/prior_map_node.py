@@ -19,7 +19,8 @@ from prior_slam.core.prior import (KEEP_AWAY, OUTSIDE, PRIOR_MODES, PriorConfig,
 from prior_slam.core.walls import MODES as EXTRACTIONS
 from prior_slam.core.walls import plan_wall_config
 from prior_slam.errors import ConfigError, PriorSlamError
-from prior_slam.nodes.common import add_choice_validator, check_choice, declare, run_node
+from prior_slam.nodes.common import (add_choice_validator, check_choice, declare, run_node,
+                                     widen_live_sets)
 
 CHOICES = {'mode': PRIOR_MODES, 'extraction': EXTRACTIONS, 'outside': OUTSIDE,
            'keep_away': KEEP_AWAY}
@@ -98,6 +99,7 @@ def _node_class() -> type:
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
             self._pub = self.create_publisher(_occupancy_grid_type(), self._values['topic'], qos)
             add_choice_validator(self, CHOICES, self._check)
+            widen_live_sets(self)
             self.add_post_set_parameters_callback(self._after_set)
             self.publish()
 

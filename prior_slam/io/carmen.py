@@ -15,6 +15,7 @@ at or above ``no_return_range`` become +inf (REP 117). Negative readings become 
 """
 from __future__ import annotations
 
+import bisect
 import gzip
 import math
 import os
@@ -164,7 +165,7 @@ def _longest_in_order(stamps: np.ndarray) -> np.ndarray:
     tail_at: list[int] = []
     parent = np.full(len(stamps), -1, dtype=np.int64)
     for i, t in enumerate(stamps):
-        k = int(np.searchsorted(tails, t, side='right'))
+        k = bisect.bisect_right(tails, float(t))
         if k > 0:
             parent[i] = tail_at[k - 1]
         if k == len(tails):

@@ -549,7 +549,9 @@ def _make_node_class() -> type:
             at that stamp (the start, for a stamp before the run) and mapping goes on."""
             traj = self.trajectory_array()
             t = stamp_ns * 1e-9
-            if t <= traj[0, 0]:
+            if not len(traj):
+                pose = tuple(float(v) for v in self.slam.pose)
+            elif t <= traj[0, 0]:
                 pose = tuple(float(v) for v in traj[0, 1:])
             else:
                 from prior_slam.offline import interpolate_odometry

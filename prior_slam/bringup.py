@@ -46,7 +46,15 @@ def config_dir() -> Path:
 
 
 def ros_value(value: Any) -> str:
-    """A parameter value as rcl's ``-p name:=value`` parses it (YAML flow style)."""
+    """A parameter value as rcl's ``-p name:=value`` parses it (YAML flow style).
+
+    rcl refuses a list of mixed numbers (``[1.025, 1.025, 0]``: "Sequence should be of same
+    type"), so such a list is written as doubles; the nodes take whole numbers for doubles.
+    """
+    if (isinstance(value, list) and value
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+            and any(isinstance(v, float) for v in value)):
+        value = [float(v) for v in value]
     text = yaml.safe_dump(value, default_flow_style=True, width=10_000).strip()
     if text.endswith('...'):
         text = text[:-3].strip()

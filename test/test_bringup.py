@@ -65,6 +65,23 @@ def test_ros_value_writes_values_rcl_parses():
     assert ros_value('/tmp/a b') == '/tmp/a b'
     assert ros_value('1.0') == "'1.0'"
     assert ros_value(['/a', '/b']) == '[/a, /b]'
+    # rcl refuses a sequence of mixed numbers; whole numbers alone the nodes widen themselves
+    assert ros_value([1.025, 1.025, 0]) == '[1.025, 1.025, 0.0]'
+    assert ros_value([1, 2, 0]) == '[1, 2, 0]'
+
+
+@pytest.mark.dds
+def test_set_values_in_the_readmes_forms_reach_the_node(tmp_path):
+    # `--set "fastslam_node.initial_pose=[1.025, 1.025, 0]"` and `=[1, 2, 0]`: the node must
+    # get past rcl's parsing and its own typing to the next check (here: particles 0).
+    import subprocess
+
+    for pose in ([1.025, 1.025, 0], [1, 2, 0]):
+        spec = ProcessSpec(name='fastslam_node', module='prior_slam.nodes.fastslam_node',
+                           parameters={'initial_pose': pose, 'map_update_interval': 5,
+                                       'output_dir': str(tmp_path), 'particles': 0})
+        proc = subprocess.run(spec.command(), capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and 'particles' in proc.stderr, proc.stderr
 
 
 def test_parse_set_reads_yaml_values_and_raises_on_bad_items():

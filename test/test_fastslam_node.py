@@ -118,6 +118,16 @@ def _slam_node(context, tmp_path: Path, **params):
                                                            for k, v in values.items()])
 
 
+def _connected(context, spin_until, tmp_path: Path, **params):
+    """(fastslam node, feeder, executor), the feeder's odometry and scans matched."""
+    slam = _slam_node(context, tmp_path, **params)
+    feeder = Feeder(context)
+    ex = _executor(context, slam, feeder.node)
+    assert spin_until(ex, lambda: feeder.scan.get_subscription_count() > 0
+                      and feeder.odom.get_subscription_count() > 0)
+    return slam, feeder, ex
+
+
 def _close(ex, *nodes) -> None:
     ex.shutdown()
     for n in nodes:
@@ -293,12 +303,8 @@ def test_fastslam_node_turns_odometry_and_scans_into_map_pose_and_trajectory(
 def test_fastslam_node_survives_bad_messages_and_keeps_processing(
         ros_context, spin_until, tmp_path) -> None:
     spec, occ = _room()
-    slam = _slam_node(ros_context, tmp_path)
-    feeder = Feeder(ros_context)
-    ex = _executor(ros_context, slam, feeder.node)
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
     try:
-        assert spin_until(ex, lambda: feeder.scan.get_subscription_count() > 0
-                          and feeder.odom.get_subscription_count() > 0)
         _feed(ex, spin_until, feeder, slam, 5, spec, occ)
         n = len(slam.trajectory)
         stamp = T0 + 5 * DT
@@ -651,12 +657,8 @@ def test_fastslam_node_maps_on_when_a_replay_restarts_and_time_jumps_back(
     # the second pass as "time going backwards". It keeps the map, puts the robot where the
     # first pass had it at that stamp, and maps on.
     spec, occ = _room()
-    slam = _slam_node(ros_context, tmp_path)
-    feeder = Feeder(ros_context)
-    ex = _executor(ros_context, slam, feeder.node)
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
     try:
-        assert spin_until(ex, lambda: feeder.odom.get_subscription_count() > 0
-                          and feeder.scan.get_subscription_count() > 0)
         _feed(ex, spin_until, feeder, slam, 45, spec, occ)      # 9 s: past the 5 s buffer
         updates = slam.slam.stats['updates']
         for k in range(10):                                     # the same 0 .. 1.8 s again
@@ -678,12 +680,8 @@ def test_fastslam_node_waits_for_late_odometry_without_losing_scans(
     # Odometry 30 scans behind (a laggy base or EKF), inside transform_timeout: the scans
     # wait; none may be thrown away unseen.
     spec, occ = _room()
-    slam = _slam_node(ros_context, tmp_path, transform_timeout=10.0)
-    feeder = Feeder(ros_context)
-    ex = _executor(ros_context, slam, feeder.node)
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path, transform_timeout=10.0)
     try:
-        assert spin_until(ex, lambda: feeder.odom.get_subscription_count() > 0
-                          and feeder.scan.get_subscription_count() > 0)
         feeder.odom.publish(_odom_msg(_path(60)[0], T0 - DT))   # odometry exists, but lags
         assert spin_until(ex, lambda: len(slam.odom) == 1)
         for k in range(30):

@@ -313,15 +313,18 @@ def test_prior_cli_warns_when_the_outline_leaks_through_a_wide_opening(tmp_path)
         load_prior(tmp_path / 'open.yaml').unknown.mean()
 
 
-def _building_on_a_sheet(tmp_path: Path, frame: bool, core: bool = False) -> 'PriorGrid':
+def _building_on_a_sheet(tmp_path: Path, frame: bool, core: float = 0.0,
+                         entrance: bool = True) -> 'PriorGrid':
     """A 10 m x 6 m building with two rooms and a 1 m entrance, 2 m inside a sheet frame with
-    a title block (or no frame); ``core``: a free-standing 2 m x 1.5 m core in the open plan
-    instead of the partition. 1 cm per pixel, 0.05 m cells."""
+    a title block (or no frame); ``core``: instead of the partition, a free-standing core
+    taking that share of the floor, centred in the open plan. 1 cm per pixel, 0.05 m cells."""
     img = np.full((1000, 1400), 255, np.uint8)                # 14 m x 10 m
     cv2.rectangle(img, (200, 200), (1200, 800), 0, 15)
-    img[793:808, 600:700] = 255                               # the entrance, south wall
+    if entrance:
+        img[793:808, 600:700] = 255                           # the entrance, south wall
     if core:
-        cv2.rectangle(img, (600, 420), (800, 570), 0, 15)
+        hw, hh = int(500 * math.sqrt(core)), int(300 * math.sqrt(core))
+        cv2.rectangle(img, (700 - hw, 500 - hh), (700 + hw, 500 + hh), 0, 15)
     else:
         cv2.line(img, (500, 200), (500, 800), 0, 15)
         img[400:480, 493:508] = 255                           # a door in the partition
@@ -349,10 +352,13 @@ def test_a_sheet_frame_around_the_building_is_not_its_outline(tmp_path) -> None:
     assert np.array_equal(framed.unknown[off_frame], bare.unknown[off_frame])
 
 
-def test_an_outer_wall_around_a_free_standing_core_stays_the_outline(tmp_path) -> None:
-    # An open-plan floor: the outer wall is a rectangle holding a core it does not touch.
-    # The core encloses little of the floor, so the outer wall is no sheet frame.
-    prior = _building_on_a_sheet(tmp_path, frame=False, core=True)
+@pytest.mark.parametrize(('core', 'entrance'), [(0.05, True), (0.5, False)])
+def test_an_outer_wall_around_a_free_standing_core_stays_the_outline(tmp_path, core: float,
+                                                                     entrance: bool) -> None:
+    # An open-plan floor: the outer wall is a rectangle holding a core it does not touch,
+    # closed all round on an upper floor. It is as thick as the core's walls, so it is no
+    # sheet frame, however much of the floor the core takes.
+    prior = _building_on_a_sheet(tmp_path, frame=False, core=core, entrance=entrance)
     rows, cols = np.indices(prior.spec.shape)
     floor = (rows > 43) & (rows < 157) & (cols > 43) & (cols < 237) & ~prior.walls
     assert prior.unknown[floor].mean() < 0.02

@@ -287,6 +287,29 @@ def test_monochrome_drawing_keeps_all_its_ink_for_extraction() -> None:
     assert scores == {} and np.array_equal(kept, ink)
 
 
+@pytest.mark.parametrize('frame_px', [2, 3, 5])
+def test_a_thin_sheet_frame_round_solid_walls_does_not_turn_them_into_single_lines(
+        frame_px: int) -> None:
+    # A 10 m x 8 m building of 15 cm solid walls, 2 m inside a 2-5 cm sheet frame: the frame
+    # is long loose line work, and the single-stroke reading used to win the choice and keep
+    # the frame alone (building-wall recall 0). (A 5 cm frame line is as thick as a thin wall
+    # and may stay; the prior does not take it for the outline.)
+    img = np.full((1200, 1400, 3), 255, np.uint8)
+    walls = np.zeros(img.shape[:2], np.uint8)
+    for m in (img, walls):
+        val = (0, 0, 0) if m is img else 1
+        cv2.rectangle(m, (200, 200), (1200, 1000), val, 15)
+        cv2.line(m, (700, 200), (700, 1000), val, 15)
+        cv2.line(m, (200, 600), (650, 600), val, 15)
+    img[993:1008, 400:500] = 255                                    # the entrance
+    walls[993:1008, 400:500] = 0
+    cv2.rectangle(img, (20, 20), (1380, 1180), (0, 0, 0), frame_px)
+    cv2.rectangle(img, (1000, 1080), (1380, 1180), (0, 0, 0), frame_px)   # title block
+    pred = extract_walls(_plan_from_bgr(img))
+    _, found = _overlap(pred, walls.astype(bool))
+    assert found > 0.95
+
+
 def test_black_line_work_on_yellowed_paper_through_jpeg_stays_one_layer() -> None:
     # A scan of an old print: cream paper, JPEG. Dark pixels a few levels off grey have a
     # high HSV saturation; read as colour they split the black line work into false layers,

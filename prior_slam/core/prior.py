@@ -297,10 +297,10 @@ def _sheet_frame(walls: np.ndarray, spec: GridSpec, max_door_width: float
     A drawing sheet's frame (and the title block joined to it) is line work around the whole
     building: taken for the building's outline it makes the space between them inside, and
     the prior calls it free. The frame is the wall piece with the largest box when it is a
-    rectangle holding all the other walls, does not touch what they enclose, and what they
-    enclose on their own is a large part of its inside (30 % or more). A building's outer wall
-    is joined to its partitions; a core standing free inside an open-plan floor encloses far
-    less than that share.
+    rectangle holding all the other walls, drawn thinner than they are, not touching what
+    they enclose, and what they enclose on their own is a large part of its inside (30 % or
+    more). A building's outer wall is as thick as its other walls, and a core standing free
+    inside an open-plan floor mostly encloses far less than that share.
     """
     u8 = walls.astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(u8, connectivity=8)
@@ -321,6 +321,17 @@ def _sheet_frame(walls: np.ndarray, spec: GridSpec, max_door_width: float
     cv2.drawContours(outer, contours, -1, 1, -1)
     if np.count_nonzero(outer) < 0.9 * w * h:
         return None                                  # not a rectangle
+    # A frame is a drawn line, thinner than the walls (a building's closed outer wall round a
+    # detached core or a ring of rooms is as thick as its other walls): compare the share of
+    # cells with all four neighbours inside the piece.
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+    def core_share(mask: np.ndarray) -> float:
+        inner = cv2.erode(mask.view(np.uint8), cross).view(bool)
+        return float(np.count_nonzero(inner)) / max(1, int(np.count_nonzero(mask)))
+
+    if core_share(frame) >= 0.5 * core_share(others):
+        return None
     enclosed = _inside_outline(others, spec, max_door_width) & ~others
     if np.count_nonzero(enclosed) < 0.3 * np.count_nonzero(outer.view(bool) & ~frame):
         return None

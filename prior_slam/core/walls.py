@@ -648,6 +648,30 @@ def _loose_line_length(ink: np.ndarray, walls: np.ndarray, res: float, cfg: Wall
     return float(np.count_nonzero(drawn & loose)) * sres
 
 
+def _frame_strokes(ink: np.ndarray) -> np.ndarray | None:
+    """The strokes of a sheet frame round the drawing, or None: the ink piece with the largest
+    box when that box holds all other ink and the piece is a thin rectangle (its outer
+    contour fills the box, its ink under a tenth of it; a title block joined to it counts)."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(ink.view(np.uint8), connectivity=8)
+    if n <= 2:
+        return None
+    c = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_WIDTH] * stats[1:, cv2.CC_STAT_HEIGHT]))
+    x, y = stats[c, cv2.CC_STAT_LEFT], stats[c, cv2.CC_STAT_TOP]
+    w, h = stats[c, cv2.CC_STAT_WIDTH], stats[c, cv2.CC_STAT_HEIGHT]
+    if stats[c, cv2.CC_STAT_AREA] > 0.1 * w * h:
+        return None
+    frame = labels == c
+    rows, cols = np.nonzero(ink & ~frame)
+    if not (x < cols.min() and cols.max() < x + w - 1 and y < rows.min()
+            and rows.max() < y + h - 1):
+        return None
+    contours, _ = cv2.findContours(frame.view(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    if sum(cv2.contourArea(cnt) for cnt in contours) < 0.9 * (w - 1) * (h - 1):
+        return None
+    return frame
+
+
 def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> np.ndarray:
     """The ``extracted`` pipeline on a binary drawing at ``res`` metres per pixel.
 
@@ -662,7 +686,14 @@ def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> n
     walls = _double_line_walls(ink, res, config)
     if config.single_line != 'auto':
         return walls
-    if _loose_line_length(ink, walls, res, config) > _wall_length(walls, res, config):
+    # A thin sheet frame round walls drawn solid or as double lines is long loose line work,
+    # but no evidence that the walls are single strokes: it is left out of the choice (taken
+    # in, a frame round a small building outweighed the building and only the frame was kept).
+    judged = ink
+    frame = _frame_strokes(ink) if walls.any() else None
+    if frame is not None and (walls & ~frame).any():
+        judged = ink & ~frame
+    if _loose_line_length(judged, walls, res, config) > _wall_length(walls, res, config):
         return single_line_walls(ink, res, config)
     if not _draws_double_lines(ink, res, config):
         # No joined double-line walls anywhere: what the outline fill found between strokes
@@ -672,7 +703,7 @@ def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> n
         # The single-stroke reading must then also find more wall than the outline one (a
         # drawing of solid and outlined walls has no long loose strokes that make a network).
         solid = _double_line_walls(ink, res, replace(config, fill_outlines=False))
-        if _loose_line_length(ink, solid, res, config) > _wall_length(solid, res, config):
+        if _loose_line_length(judged, solid, res, config) > _wall_length(solid, res, config):
             single = single_line_walls(ink, res, config)
             if _wall_length(single, res, config) > _wall_length(walls, res, config):
                 return single

@@ -108,7 +108,7 @@ def test_lines_the_log_clock_cannot_place_are_left_out_not_moved_to_the_start(
     log.write_text(''.join(lines))
     assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
     err = capsys.readouterr().err
-    assert 'left out 1 laser line(s) out of time order' in err and 'line 42,' in err, err
+    assert 'left out 1 laser line(s) stamped far from' in err and 'line 42,' in err, err
     assert 'left out 20 ODOM line(s) stamped 0' in err and 'line 3,' in err, err
     msgs = _bag(tmp_path / 'b')
     scans = [t for t, _ in msgs['/scan']]
@@ -117,13 +117,52 @@ def test_lines_the_log_clock_cannot_place_are_left_out_not_moved_to_the_start(
     assert len(odom) == 20 and min(odom) == 158_000_000_000
 
 
+@pytest.mark.parametrize(('case', 'laser_left', 'odom_left', 'source'), [
+    ('first laser line far behind', 39, 80, 'odom'),
+    ('last laser line far ahead', 39, 80, 'odom'),
+    ('second laser line far behind', 39, 80, 'odom'),
+    ('swap right after a 30 s pause', 40, 80, 'odom'),
+    ('every ODOM line stamped 0', 40, 40, 'laser'),
+    ('denormal ODOM stamps', 40, 75, 'odom'),
+])
+def test_the_clock_check_leaves_out_only_the_lines_it_cannot_place(
+        tmp_path, capsys, case, laser_left, odom_left, source) -> None:
+    laser = [500.0 + 0.2 * k + (30.0 if k >= 20 else 0.0) for k in range(40)]
+    odom = [500.0 + 0.1 * k + (30.0 if k >= 40 else 0.0) for k in range(80)]
+    if case == 'first laser line far behind':
+        laser[0] -= 1000.0
+    elif case == 'last laser line far ahead':
+        laser[-1] += 1000.0
+    elif case == 'second laser line far behind':
+        laser[1] -= 1000.0
+    elif case == 'swap right after a 30 s pause':
+        laser[20], laser[21] = laser[21], laser[20]
+    elif case == 'every ODOM line stamped 0':
+        odom = [0.0] * 80
+    else:
+        for k in range(10, 15):
+            odom[k] = 1.2e-71
+    log = tmp_path / 'c.log'
+    text = ''.join(f'ODOM {0.01 * k} 0.0 0.0 0 0 0 {t!r} host 1\n' for k, t in enumerate(odom))
+    text += ''.join(_flaser(180, laser[k], (0.01 * k, 0.0, 0.0)) for k in range(40))
+    log.write_text(text)
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b')]) == 0
+    err = capsys.readouterr().err
+    assert f'from {source} lines' in err, err
+    msgs = _bag(tmp_path / 'b')
+    scans = [t for t, _ in msgs['/scan']]
+    assert len(scans) == laser_left and len(msgs['/odom']) == odom_left, err
+    span = (scans[-1] - scans[0]) * 1e-9
+    assert 35.0 < span < 40.0                       # 7.8 s of lines and the 30 s pause
+
+
 def test_many_laser_lines_out_of_order_are_refused_with_the_order_hint(tmp_path, capsys) -> None:
     log = tmp_path / 'm.log'
     log.write_text(''.join(_flaser(180, 100.0 + k if k % 3 == 0 else 500.0 + 0.1 * k,
                                    (0.0, 0.0, 0.0)) for k in range(1, 30)))
     assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b')]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and 'out of time order' in err[0] and '--stamps order' in err[0]
+    assert len(err) == 1 and 'stamped far from' in err[0] and '--stamps order' in err[0]
 
 
 def test_a_compressed_log_is_read_whatever_its_name(tmp_path) -> None:

@@ -73,17 +73,18 @@ def _in_time(log_path: str, scans: list, odometry: list) -> tuple[list, list]:
     from prior_slam.io.carmen import out_of_time
 
     kept = []
+    positive = any(r.stamp > 0 for r in (*scans, *odometry))
     for kind, records in (('laser', scans), ('ODOM', odometry)):
-        zero, backwards = out_of_time([r.stamp for r in records])
+        zero, backwards = out_of_time([r.stamp for r in records], positive)
         if kind == 'laser' and backwards.sum() > max(2.0, 0.01 * len(records)):
             first = records[int(np.flatnonzero(backwards)[0])]
             msg = (f'CARMEN log {log_path!r}: {int(backwards.sum())} of {len(records)} laser '
-                   f'lines are out of time order (first: line {first.lineno}, timestamp '
-                   f'{first.stamp!r}); import it with --stamps order to place them by their '
-                   f'order')
+                   f'lines are stamped far from the lines around them (first: line '
+                   f'{first.lineno}, timestamp {first.stamp!r}); import it with --stamps order '
+                   f'to place them by their order')
             raise LogFileError(msg)
         for mask, why in ((zero, 'stamped 0 among positive timestamps'),
-                          (backwards, 'out of time order with the lines around them')):
+                          (backwards, 'stamped far from the lines around them')):
             if mask.any():
                 first = records[int(np.flatnonzero(mask)[0])]
                 print(f'warning: CARMEN log {log_path!r}: left out {int(mask.sum())} {kind} '

@@ -15,10 +15,10 @@ at or above ``no_return_range`` become +inf (REP 117). Negative readings become 
 """
 from __future__ import annotations
 
-import bisect
 import gzip
 import math
 import os
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -159,68 +159,76 @@ def _parse_odom(parts: list[str], lineno: int, source: str) -> CarmenOdometry:
                           lineno=lineno)
 
 
-def _longest_in_order(stamps: np.ndarray) -> np.ndarray:
-    """Indexes of the longest run of records, in file order, whose stamps never decrease."""
-    tails: list[float] = []          # smallest last stamp of a kept run of each length
-    tail_at: list[int] = []
-    parent = np.full(len(stamps), -1, dtype=np.int64)
-    for i, t in enumerate(stamps):
-        k = bisect.bisect_right(tails, float(t))
-        if k > 0:
-            parent[i] = tail_at[k - 1]
-        if k == len(tails):
-            tails.append(float(t))
-            tail_at.append(i)
-        else:
-            tails[k], tail_at[k] = float(t), i
-    out = []
-    i = tail_at[-1] if tail_at else -1
-    while i >= 0:
-        out.append(i)
-        i = int(parent[i])
-    return np.asarray(out[::-1], dtype=np.int64)
-
-
 # A log whose first positive stamp is past this is in absolute time (Unix seconds), where a
 # stamp of 0 cannot be a real instant.
 _ABSOLUTE_S = 3600.0
+_AROUND = 4             # lines on each side a line's stamp is checked against
+_END_FAR_S = 60.0       # at either end of the log only one side is known: a bigger margin
 
 
-def out_of_time(stamps: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
-    """Which records of one kind, in file order, a log's clock cannot place: (zero, backwards).
+def _side_medians(t: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per record, the median stamp of the ``k`` records before it and of the ``k`` after it
+    (NaN where there are none)."""
+    n = len(t)
+    padded = np.concatenate([np.full(k, np.nan), t, np.full(k, np.nan)])
+    windows = np.lib.stride_tricks.sliding_window_view(padded, k)   # windows[i] = padded[i:i+k]
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', RuntimeWarning)            # all-NaN at the ends
+        before = np.nanmedian(windows[:n], axis=1)                 # t[i-k:i]
+        after = np.nanmedian(windows[k + 1:k + 1 + n], axis=1)     # t[i+1:i+k+1]
+    return before, after
 
-    ``zero``: stamped exactly 0 in a log whose stamps are otherwise positive (a logger glitch:
-    about half the ODOM lines of the Freiburg 079 log), after a positive stamp, or before the
-    first one when that is in absolute time. ``backwards``: records outside the longest run
-    of the rest whose stamps never decrease, and far (over a second, or ten typical steps)
-    from the stamps of the lines around them: a line stamped far back or ahead. Two
-    neighbours that merely swapped places (the Intel log has a few) are not marked; sorting
-    puts them right. Both are boolean masks over ``stamps``; negative or non-finite stamps are
-    the caller's to leave out first.
+
+def out_of_time(stamps: Sequence[float], log_has_positive: bool | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Which records of one kind, in file order, a log's clock cannot place: (zero, off).
+
+    ``zero``: stamped 0 (or a denormal such as 1.2e-71) while the log (``log_has_positive``:
+    its other lines too) has positive stamps: a logger glitch (about half the ODOM lines of the
+    Freiburg 079 log). Only the first record of a log in relative time may sit at 0. ``off``: a stamp far (over a
+    second, or ten typical steps) from the stamps of the lines before it and from those after
+    it: a line stamped far back or ahead. Neighbours that merely swapped places, and the first
+    lines after a pause in logging, are near one side and are kept. At either end of the log
+    only one side is known, and the margin is a minute. Both are boolean masks over
+    ``stamps``; negative or non-finite stamps are the caller's to leave out first.
     """
     t = np.asarray(stamps, dtype=np.float64)
     zero = np.zeros(len(t), dtype=bool)
-    positive = np.flatnonzero(t > 0)
-    if len(positive):
-        first = int(positive[0])
-        zero = t == 0
-        if t[first] <= _ABSOLUTE_S:
-            zero[:first] = False     # a log in relative time may start at 0
-    backwards = np.zeros(len(t), dtype=bool)
-    rest = np.flatnonzero(~zero)
-    if len(rest) > 2:
-        r = t[rest]
-        in_order = _longest_in_order(r)
-        off = np.ones(len(r), dtype=bool)
-        off[in_order] = False
-        step = np.diff(r[in_order])
-        typical = float(np.median(step)) if len(step) else 0.0
-        far = max(1.0, 10.0 * typical)
-        for j in np.flatnonzero(off):
-            around = np.concatenate([r[max(0, j - 2):j], r[j + 1:j + 3]])
-            if abs(r[j] - float(np.median(around))) > far:
-                backwards[rest[j]] = True
-    return zero, backwards
+    positive = np.flatnonzero(t >= 1e-6)
+    if log_has_positive is None:
+        log_has_positive = bool(len(positive))
+    if log_has_positive:
+        zero = t < 1e-6      # 0, or a denormal such as 1.2e-71 (Freiburg 079, Intel)
+        relative = not len(positive) or t[positive[0]] <= _ABSOLUTE_S
+        if relative and len(t) and t[0] == 0 and (len(t) == 1 or t[1] != 0):
+            zero[0] = False          # a log in relative time may start at 0
+    off = np.zeros(len(t), dtype=bool)
+    alive = np.flatnonzero(~zero)
+    if len(alive) <= 2:
+        return zero, off
+    steps = np.diff(np.sort(t[alive]))
+    steps = steps[steps > 0]
+    far = max(1.0, 10.0 * (float(np.median(steps)) if len(steps) else 0.0))
+    # Where glitches crowd (the Freiburg 079 log has a stretch where every other ODOM line is
+    # one), they pull the medians of good lines too: leave out the worst lines first, those
+    # further off than both neighbours, and judge the rest again without them.
+    for _ in range(100):
+        r = t[alive]
+        before, after = _side_medians(r, _AROUND)
+        with np.errstate(invalid='ignore'):
+            dev_before, dev_after = np.abs(r - before), np.abs(r - after)
+        both = ~np.isnan(before) & ~np.isnan(after)
+        dev = np.where(both, np.fmin(dev_before, dev_after),
+                       np.where(np.isnan(before), dev_after, dev_before))
+        dev = np.nan_to_num(dev, nan=0.0)
+        limit = np.where(both, far, max(far, _END_FAR_S))
+        worst = ((dev > limit) & (dev >= np.r_[-np.inf, dev[:-1]])
+                 & (dev >= np.r_[dev[1:], -np.inf]))
+        if not worst.any() or len(alive) - np.count_nonzero(worst) <= 2:
+            break
+        off[alive[worst]] = True
+        alive = alive[~worst]
+    return zero, off
 
 
 def read_carmen(path: str | os.PathLike[str],

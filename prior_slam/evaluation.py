@@ -348,12 +348,19 @@ def evaluate_map(map_path: str | os.PathLike[str], truth_path: str | os.PathLike
                'origins and resolutions)')
         msg = f'no cell of {str(truth_path)!r} was scored: {why}'
         raise MapFileError(msg)
+    what = 'wall' if positive == 'occupied' else 'free'
+    if s.tp + s.fn == 0:
+        msg = (f'{str(truth_path)!r} has no {what} cell among the scored cells: F2, precision '
+               f'and recall of the {what} class are undefined (use --positive '
+               f'{"free" if positive == "occupied" else "occupied"}?)')
+        raise MapFileError(msg)
     # a map that misses the truth's grid altogether scores F2 0 with unknown=negative: say so
     overlap = int((~resample_to(grid, truth.spec, truth.yaw).unknown & ~truth.unknown).sum())
     warnings = []
     if overlap == 0:
-        warnings.append('no known cell of the map lies on a known cell of the truth: every '
-                        'truth wall counts as missed (check both origins and resolutions)')
+        warnings.append(f'no known cell of the map lies on a known cell of the truth: every '
+                        f'truth {what} cell counts as missed (check both origins and '
+                        f'resolutions)')
     out: dict[str, Any] = {
         'kind': 'map', 'map': str(map_path), 'truth': str(truth_path),
         'threshold': threshold, 'unknown': unknown, 'positive': positive,
@@ -397,9 +404,14 @@ def evaluate_trajectory(estimate: np.ndarray, reference: np.ndarray | None = Non
                                 f'see the unaligned one')
         else:
             out['ate'] = unaligned.as_dict()
-        if unaligned.count < 0.5 * len(reference):
-            warnings.append(f'the estimate covers {unaligned.count} of the reference\'s '
-                            f'{len(reference)} poses: the ATE is of that part only')
+        # coverage in time, not in poses: a stop-and-read estimate is sparse but complete
+        ref_t0, ref_t1 = float(np.min(reference[:, 0])), float(np.max(reference[:, 0]))
+        est_t0, est_t1 = float(np.min(estimate[:, 0])), float(np.max(estimate[:, 0]))
+        span = ref_t1 - ref_t0
+        covered = max(0.0, min(ref_t1, est_t1) - max(ref_t0, est_t0))
+        if span > 0 and covered < 0.5 * span:
+            warnings.append(f'the estimate spans {covered:.1f} s of the reference\'s '
+                            f'{span:.1f} s: the ATE is of that part only')
     if relations is not None:
         rel: RelationsError = relations_error(estimate, relations, tolerance)
         out['relations'] = rel.as_dict()

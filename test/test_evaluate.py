@@ -362,6 +362,18 @@ def test_a_map_that_misses_the_truth_is_refused_or_warned_not_scored_silently(
     assert 'warning: no known cell of the map' in captured.err
 
 
+def test_a_truth_without_the_positive_class_is_refused(tmp_path, capsys) -> None:
+    nowalls = np.zeros(room_walls().shape)
+    save_map(tmp_path / 'truth.yaml', nowalls, SPEC)
+    save_map(tmp_path / 'map.yaml', nowalls, SPEC)
+    args = ['evaluate', 'map', str(tmp_path / 'map.yaml'), '--truth', str(tmp_path / 'truth.yaml')]
+    assert cli_main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'no wall cell' in err[0]
+    assert cli_main([*args, '--positive', 'free', '--json']) == 0
+    assert json.loads(capsys.readouterr().out)['f2'] == 1.0
+
+
 def test_a_trajectory_with_two_poses_at_one_stamp_is_refused_naming_the_lines(tmp_path) -> None:
     from prior_slam.io.trajectory import read_tum
 
@@ -373,8 +385,13 @@ def test_a_trajectory_with_two_poses_at_one_stamp_is_refused_naming_the_lines(tm
     moved = lines[4].split()
     moved[1] = str(float(moved[1]) + 5.0)
     (tmp_path / 'dup.tum').write_text(''.join(lines[:5] + [' '.join(moved) + '\n'] + lines[5:]))
-    with pytest.raises(TrajectoryError, match='lines 5 and 6: two different poses'):
+    with pytest.raises(TrajectoryError, match=r'lines 5 and 6: two different poses at t=\d'):
         read_tum(tmp_path / 'dup.tum')
+    flipped = lines[4].split()            # the same rotation, the quaternion's sign flipped
+    flipped[4:] = [str(-float(v)) for v in flipped[4:]]
+    (tmp_path / 'flip.tum').write_text(''.join(lines[:5] + [' '.join(flipped) + '\n']
+                                               + lines[5:]))
+    assert np.allclose(read_tum(tmp_path / 'flip.tum'), read_tum(tmp_path / 'a.tum'))
 
 
 def test_trajectory_warnings_for_a_degenerate_alignment_and_a_partial_estimate(
@@ -387,9 +404,10 @@ def test_trajectory_warnings_for_a_degenerate_alignment_and_a_partial_estimate(
     captured = capsys.readouterr()
     doc = json.loads(captured.out)
     assert doc['ate']['count'] == 1 and len(doc['warnings']) == 2
-    assert 'alignment' in captured.err and 'covers 1 of' in captured.err
-    write_tum(tmp_path / 'all.tum', traj)
-    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'all.tum'), '--reference',
+    assert 'alignment' in captured.err and 'spans 0.0 s of' in captured.err
+    # every 10th pose over the whole run (a stop-and-read estimate) covers it all
+    write_tum(tmp_path / 'sparse.tum', traj[::10])
+    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'sparse.tum'), '--reference',
                      str(tmp_path / 'ref.tum')]) == 0
     assert 'warning' not in capsys.readouterr().err
 

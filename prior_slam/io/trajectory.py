@@ -64,21 +64,23 @@ def read_tum(path: str | os.PathLike[str]) -> np.ndarray:
     a = _read_rows(path, 8, 'trajectory', quaternion_at=4, linenos=lines)
     # The same stamp twice: a repeated line is dropped; two different poses at one instant
     # leave the trajectory undefined there, and are refused.
-    order = np.argsort(a[:, 0], kind='stable')
-    same = np.flatnonzero(np.diff(a[order, 0]) == 0)
+    qx, qy, qz, qw = a[:, 4], a[:, 5], a[:, 6], a[:, 7]
+    yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    out = np.column_stack([a[:, 0], a[:, 1], a[:, 2], yaw])
+    order = np.argsort(out[:, 0], kind='stable')
+    same = np.flatnonzero(np.diff(out[order, 0]) == 0)
     if len(same):
         i, j = order[same], order[same + 1]
-        differ = np.abs(a[i, 1:] - a[j, 1:]).max(axis=1) > 1e-9
+        turn = np.abs(np.arctan2(np.sin(out[i, 3] - out[j, 3]), np.cos(out[i, 3] - out[j, 3])))
+        differ = (np.abs(out[i, 1:3] - out[j, 1:3]).max(axis=1) > 1e-9) | (turn > 1e-9)
         if differ.any():
             k = int(np.flatnonzero(differ)[0])
             first, second = sorted((lines[i[k]], lines[j[k]]))
             msg = (f'trajectory {str(path)!r} lines {first} and {second}: two different poses '
-                   f'at t={a[i[k], 0]!r} ({int(differ.sum())} stamp(s) like it)')
+                   f'at t={float(out[i[k], 0])!r} ({int(differ.sum())} stamp(s) like it)')
             raise TrajectoryError(msg)
-        a = np.delete(a, j, axis=0)
-    qx, qy, qz, qw = a[:, 4], a[:, 5], a[:, 6], a[:, 7]
-    yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return np.column_stack([a[:, 0], a[:, 1], a[:, 2], yaw])
+        out = np.delete(out, j, axis=0)
+    return out
 
 
 def write_tum(path: str | os.PathLike[str], poses: np.ndarray) -> Path:

@@ -314,7 +314,7 @@ def test_prior_cli_warns_when_the_outline_leaks_through_a_wide_opening(tmp_path)
 
 
 def _building_on_a_sheet(tmp_path: Path, frame: bool, core: float = 0.0,
-                         entrance: bool = True) -> 'PriorGrid':
+                         entrance: bool = True, filled_block: bool = False) -> 'PriorGrid':
     """A 10 m x 6 m building with two rooms and a 1 m entrance, 2 m inside a sheet frame with
     a title block (or no frame); ``core``: instead of the partition, a free-standing core
     taking that share of the floor, centred in the open plan. 1 cm per pixel, 0.05 m cells."""
@@ -330,17 +330,20 @@ def _building_on_a_sheet(tmp_path: Path, frame: bool, core: float = 0.0,
         img[400:480, 493:508] = 255                           # a door in the partition
     if frame:
         cv2.rectangle(img, (20, 20), (1380, 980), 0, 6)
-        cv2.rectangle(img, (1000, 880), (1380, 980), 0, 4)    # title block joined to it
-        cv2.line(img, (1000, 930), (1380, 930), 0, 4)
+        cv2.rectangle(img, (1000, 880), (1380, 980), 0, -1 if filled_block else 4)
+        cv2.line(img, (1000, 930), (1380, 930), 0, 4)         # title block joined to it
     cv2.imwrite(str(tmp_path / 'plan.png'), img)
     (tmp_path / 'plan.yaml').write_text('image: plan.png\nresolution: 0.01\norigin: [0, 0, 0]\n')
     return build_prior(load_plan(tmp_path / 'plan.yaml'), PriorConfig(extraction='as_is'))
 
 
-def test_a_sheet_frame_around_the_building_is_not_its_outline(tmp_path) -> None:
+@pytest.mark.parametrize('filled_block', [False, True])
+def test_a_sheet_frame_around_the_building_is_not_its_outline(tmp_path, filled_block) -> None:
     # Taken for the outline, the frame made the 2 m band between it and the building free
     # space; the band is outside the building (unknown), as it is on a sheet without a frame.
-    framed = _building_on_a_sheet(tmp_path, frame=True)
+    # A title block (or dimension lines) joined to the frame and filled solid is no wall
+    # thickness of the frame's.
+    framed = _building_on_a_sheet(tmp_path, frame=True, filled_block=filled_block)
     bare = _building_on_a_sheet(tmp_path, frame=False)
     rows, cols = np.indices(framed.spec.shape)
     band = ((cols > 2) & (cols < 37)) | ((rows > 2) & (rows < 37))   # 0.15-1.85 m margin

@@ -290,6 +290,21 @@ def cell_fractions(mask_top_first: np.ndarray, plan: FloorPlan, spec: GridSpec) 
     return _area_fractions(rot, px, px, float(lo[0]), float(lo[1]), spec)
 
 
+def _runs(mask: np.ndarray, axis: int) -> np.ndarray:
+    """Per True cell, the length of the run of True cells it lies in along ``axis`` (0:
+    down the columns, 1: along the rows); 0 elsewhere."""
+    m = mask if axis == 1 else mask.T
+    h, w = m.shape
+    d = np.diff(np.pad(m.astype(np.int8), ((0, 0), (1, 1))), axis=1)
+    r0, c0 = np.nonzero(d == 1)
+    _, c1 = np.nonzero(d == -1)          # row-major: each run's end follows its start
+    delta = np.zeros((h, w + 1), np.int64)
+    np.add.at(delta, (r0, c0), c1 - c0)
+    np.add.at(delta, (r0, c1), -(c1 - c0))
+    out = np.cumsum(delta, axis=1)[:, :w]
+    return out if axis == 1 else out.T
+
+
 def _sheet_frame(walls: np.ndarray, spec: GridSpec, max_door_width: float
                  ) -> np.ndarray | None:
     """The walls without the drawing's sheet frame, or None when there is no frame.
@@ -322,15 +337,17 @@ def _sheet_frame(walls: np.ndarray, spec: GridSpec, max_door_width: float
     if np.count_nonzero(outer) < 0.9 * w * h:
         return None                                  # not a rectangle
     # A frame is a drawn line, thinner than the walls (a building's closed outer wall round a
-    # detached core or a ring of rooms is as thick as its other walls): compare the share of
-    # cells with all four neighbours inside the piece.
-    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
-
-    def core_share(mask: np.ndarray) -> float:
-        inner = cv2.erode(mask.view(np.uint8), cross).view(bool)
-        return float(np.count_nonzero(inner)) / max(1, int(np.count_nonzero(mask)))
-
-    if core_share(frame) >= 0.5 * core_share(others):
+    # detached core or a ring of rooms is as thick as its other walls). Its thickness is read
+    # where it runs along its box's edges (what is joined to it, a title block or dimension
+    # lines filled as walls, does not count); the walls' is the cells' typical short run.
+    rows_run, cols_run = _runs(frame, 1), _runs(frame, 0)
+    edge = np.concatenate([cols_run[y, x:x + w], cols_run[y + h - 1, x:x + w],
+                           rows_run[y:y + h, x], rows_run[y:y + h, x + w - 1]])
+    edge = edge[edge > 0]
+    if not len(edge):
+        return None
+    wall_runs = np.minimum(_runs(others, 1), _runs(others, 0))[others]
+    if float(np.median(edge)) >= 0.75 * float(np.median(wall_runs)):
         return None
     enclosed = _inside_outline(others, spec, max_door_width) & ~others
     if np.count_nonzero(enclosed) < 0.3 * np.count_nonzero(outer.view(bool) & ~frame):

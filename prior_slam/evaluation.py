@@ -398,6 +398,11 @@ def evaluate_trajectory(estimate: np.ndarray, reference: np.ndarray | None = Non
         if align:
             aligned = absolute_trajectory_error(estimate, reference, True, tolerance)
             out['ate'] = aligned.as_dict()
+            extent = float(np.hypot(*np.ptp(reference[:, 1:3], axis=0)))
+            if extent < 0.2 and aligned.count >= 3:
+                warnings.append(f'the reference hardly moves ({extent:.2f} m across): the '
+                                f'SE(2) alignment\'s rotation is arbitrary; see the unaligned '
+                                f'figures')
             if aligned.count < 3:
                 warnings.append(f'only {aligned.count} pose(s) compared: the SE(2) alignment '
                                 f'fits them (nearly) exactly, so the aligned ATE says little; '

@@ -405,6 +405,13 @@ def test_trajectory_warnings_for_a_degenerate_alignment_and_a_partial_estimate(
     doc = json.loads(captured.out)
     assert doc['ate']['count'] == 1 and len(doc['warnings']) == 2
     assert 'alignment' in captured.err and 'spans 0.0 s of' in captured.err
+    # a robot turning on the spot: aligning positions fixes no rotation
+    spin = traj.copy()
+    spin[:, 1:3] = [1.0, 2.0]
+    write_tum(tmp_path / 'spin.tum', spin)
+    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'spin.tum'), '--reference',
+                     str(tmp_path / 'spin.tum')]) == 0
+    assert 'hardly moves' in capsys.readouterr().err
     # every 10th pose over the whole run (a stop-and-read estimate) covers it all
     write_tum(tmp_path / 'sparse.tum', traj[::10])
     assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'sparse.tum'), '--reference',

@@ -736,3 +736,36 @@ def test_whole_numbers_are_taken_for_double_parameters(ros_context, tmp_path) ->
         assert not bad.successful
     finally:
         slam.destroy_node()
+
+
+@pytest.mark.dds
+def test_a_resumed_run_replayed_from_its_start_writes_a_trajectory_that_reads_back(
+        ros_context, spin_until, tmp_path) -> None:
+    # The same bag played again into a resumed node: its scans are older than the saved run's
+    # last. They are a new timeline (handled as a jump back in time), not rows to append: the
+    # appended file held two poses per stamp, which evaluate and the next resume refused.
+    from prior_slam.io.trajectory import read_tum
+
+    spec, occ = _room()
+    out = tmp_path / 'out'
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    try:
+        _feed(ex, spin_until, feeder, slam, 35, spec, occ)          # 7 s
+        slam.save()
+        ex.remove_node(slam)
+        slam.destroy_node()
+        again = _slam_node(ros_context, tmp_path, resume_from=str(out), initial_pose=[0., 0., 0.])
+        ex.add_node(again)
+        assert spin_until(ex, lambda: feeder.odom.get_subscription_count() > 0)
+        for k in range(5):                                          # from the start again
+            feeder.send(spec, occ, _path(60)[k], T0 + k * DT)
+            assert spin_until(ex, lambda: len(again.trajectory) == k + 1, 10.0), f'scan {k}'
+        assert again.faults.counts.get('time_jump', 0) == 1
+        assert all(_off_path(row, k) < 0.1 for k, row in enumerate(again.trajectory))
+        again.save()
+        ex.remove_node(again)
+        again.destroy_node()
+    finally:
+        _close(ex, feeder.node)
+    rows = read_tum(out / 'trajectory.tum')
+    assert len(rows) == 5 and np.all(np.diff(rows[:, 0]) > 0)

@@ -74,3 +74,63 @@ def test_fastslam_starts_from_a_log_odds_map_as_it_is() -> None:
     assert np.allclose(m.logodds, onto(l0, spec, m.spec), atol=1e-5)   # kept as float32
     with pytest.raises(Exception, match='shape'):
         FastSlam(FastSlamConfig(particles=2), prior=StartMap(spec=spec, l0=l0[:5]))
+
+
+@pytest.mark.parametrize('damage', ['empty', 'truncated', 'random', 'npy'])
+def test_a_damaged_map_state_is_one_clear_error(tmp_path, damage) -> None:
+    import os
+
+    from prior_slam.io.mapio import load_map_state
+
+    spec = GridSpec(0.05, 50, 40, 0.0, 0.0)
+    good = save_map_state(tmp_path / 'good.npz', np.zeros(spec.shape), np.zeros(spec.shape),
+                          np.zeros(spec.shape, np.int32), spec)
+    data = good.read_bytes()
+    bad = tmp_path / 'map_state.npz'
+    if damage == 'empty':
+        bad.write_bytes(b'')
+    elif damage == 'truncated':
+        bad.write_bytes(data[:len(data) // 2])
+    elif damage == 'random':
+        bad.write_bytes(os.urandom(3000))
+    else:
+        np.save(tmp_path / 'a.npy', np.zeros(3))
+        (tmp_path / 'a.npy').rename(bad)
+    with pytest.raises(MapFileError, match='map_state.npz'):
+        load_map_state(bad)
+
+
+def test_restart_clock_starts_the_path_at_the_restart_pose_without_a_prior() -> None:
+    # per_particle, no prior: the first scan after the restart is mapped, not matched; the
+    # path must not carry the old timeline's odometry into the new one (it was ~1 m off).
+    import math
+
+    from prior_slam.core.grid import cast_rays
+    from prior_slam.core.scan import Scan
+
+    spec = GridSpec(0.05, 140, 100, -0.5, -0.5)
+    occ = np.zeros(spec.shape, bool)
+    occ[10:12, 10:132] = occ[88:90, 10:132] = occ[10:90, 10:12] = occ[10:90, 130:132] = True
+    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+
+    def scan(pose, stamp):
+        r = cast_rays(occ, spec, pose[0], pose[1], angles + pose[2], max_range=8.0)
+        return Scan(ranges=r.astype(np.float32), angle_min=-math.pi,
+                    angle_increment=2 * math.pi / 360, range_min=0.05, range_max=8.0,
+                    stamp_ns=stamp, frame_id='laser')
+
+    slam = FastSlam(FastSlamConfig(particles=4, seed=1), initial_pose=(1.0, 1.0, 0.0))
+    rows, anchors = [], []
+    for k in range(10):                       # odometry 5 m away from the map frame
+        pose = (1.0 + 0.1 * k, 1.0, 0.0)
+        odom = (6.0 + 0.1 * k, 3.0, 0.0)
+        slam.process(odom, scan(pose, 10**9 * (k + 1)))
+    slam.restart_clock(1.0, 1.0, 0.0)
+    for k in range(3):                        # the new timeline's odometry starts at 0
+        pose = (1.0 + 0.1 * k, 1.0, 0.0)
+        odom = (0.1 * k, 0.0, 0.0)
+        slam.process(odom, scan(pose, 10**9 * (k + 1)))
+        rows.append((k + 1.0, *slam.pose))
+        anchors.append(slam.anchor(odom))
+    path = slam.lineage_trajectory(np.asarray(rows), anchors)
+    assert np.hypot(path[0, 1] - 1.0, path[0, 2] - 1.0) < 0.05

@@ -296,6 +296,7 @@ class FastSlam:
         # path is read back through them (the RBPF's path posterior; see best_path)
         self._lineage: list[tuple[np.ndarray, np.ndarray | None,
                                   tuple[float, float, float]]] = []
+        self._lineage_pending = False   # restart_clock: record the pose at the next scan
         self.stats: dict[str, Any] = {'scans': 0, 'updates': 0, 'resamples': 0,
                                       'n_eff': float(n), 'gated': 0, 'no_hits': 0,
                                       'odometry_jumps': 0, 'blind_moves': 0}
@@ -395,10 +396,13 @@ class FastSlam:
         """Time went back (a replayed bag restarted or looped, a simulator reset): the robot is
         at (x, y, yaw) in the map frame, and odometry and stamps start again from there. The
         map is kept; the next usable scan is matched against it at that pose."""
+        # The old timeline's odometry must not anchor the path: reset with none, and record the
+        # restart pose with the new odometry at the next usable scan.
+        self._last_odom = None
         self.reset_pose(x, y, yaw)
         self._last_stamp = None
-        self._last_odom = None
         self._update_odom = None
+        self._lineage_pending = True
 
     def process(self, odom_pose: tuple[float, float, float], scan: Scan) -> bool:
         """Feed one scan with the odometry pose at its stamp; True if the filter updated."""
@@ -432,6 +436,9 @@ class FastSlam:
             if self._update_odom is None:   # nothing mapped yet: the start is anchored here
                 self._update_odom = odom
                 self._update_pose = self.pose
+                if self._lineage_pending:
+                    self._record_lineage(None, odom)
+                    self._lineage_pending = False
             if self.stats['updates'] > 0:
                 self._move_blind(odom)
             self.pose = self.propagate(odom)
@@ -451,11 +458,15 @@ class FastSlam:
             if self._field.has_obstacles:
                 # A prior holds walls already: match the first scan against them before it
                 # is mapped, so a slightly wrong initial pose is corrected at once.
+                self._lineage_pending = False          # _update records the pose
                 self._update(beams, odom, odom)
                 self._update_pose = self.pose
                 self.stats['updates'] += 1
                 return True
             self._integrate(beams, weights=None)
+            if self._lineage_pending:
+                self._record_lineage(None, odom)
+            self._lineage_pending = False
             self._update_pose = self.pose
             self.stats['updates'] += 1
             return True

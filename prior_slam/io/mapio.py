@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -277,11 +278,18 @@ def load_map_state(path: str | os.PathLike[str]) -> MapState:
     if not p.is_file():
         msg = f'map state {str(p)!r} does not exist'
         raise MapFileError(msg)
+    if p.stat().st_size == 0:
+        msg = f'map state {str(p)!r} is empty'
+        raise MapFileError(msg)
     try:
-        with np.load(p, allow_pickle=False) as z:
+        z = np.load(p, allow_pickle=False)
+        if not hasattr(z, 'files'):            # a plain .npy under the name
+            raise ValueError('not an .npz archive')
+        with z:
             arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as err:
-        msg = f'map state {str(p)!r} cannot be read: {err}'
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        why = 'not an .npz archive' if 'pickle' in str(err) else str(err)
+        msg = f'map state {str(p)!r} cannot be read (truncated or not a map state?): {why}'
         raise MapFileError(msg) from err
     for key in (*MAP_STATE_ARRAYS, 'resolution', 'origin_x', 'origin_y'):
         if key not in arrays:

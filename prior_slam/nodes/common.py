@@ -6,6 +6,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from prior_slam.errors import ConfigError
 from prior_slam.rosenv import ensure_localhost_discovery
 
 
@@ -98,7 +99,13 @@ def declare(node: Any, name: str, default: Any, description: str,
         elif isinstance(default, float):
             desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
                                                             to_value=float(hi), step=0.0)]
-    return node.declare_parameter(name, default, desc).value
+    value = node.declare_parameter(name, default, desc).value
+    if value is None:
+        # `-p initial_pose:=[]` gives a parameter without a value (rclpy's NOT_SET)
+        msg = (f'parameter {name!r} has no value (an empty list?); give one like '
+               f'{default!r}')
+        raise ConfigError(msg)
+    return value
 
 
 def add_choice_validator(node: Any, choices: dict[str, Sequence[str]],

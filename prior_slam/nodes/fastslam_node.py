@@ -318,6 +318,7 @@ def _make_node_class() -> type:
             self.resume: Any = None       # the saved run mapping goes on from
             self.start_map: Any = None    # its map, as the filter's starting log-odds
             self.last_raw_odom: tuple[float, float, float] | None = None
+            self.first_pass: np.ndarray | None = None   # the poses before a jump back in time
             if p['resume_from']:
                 self._load_resume()
             same_dir = (self.resume is not None
@@ -364,6 +365,14 @@ def _make_node_class() -> type:
             else:
                 self.start_odom = odom   # _start_filter adds the drive since this pose
                 carried = 'plus the drive its odometry shows since'
+            if len(self.resume.trajectory):
+                # the saved run's last scan: a new one at or before it is of an earlier
+                # timeline (the bag replayed from its start), handled like a jump back in time
+                self.last_scan_ns = int(round(float(self.resume.trajectory[-1, 0]) * 1e9))
+            if abs(self.config.resolution - state.spec.resolution) > 1e-9:
+                self.get_logger().info(
+                    f'the resumed map keeps its {state.spec.resolution:g} m cells (resolution '
+                    f'{self.config.resolution:g} is for a new map)')
             x, y, yaw = self.initial_pose
             self.get_logger().info(
                 f'resuming {str(self.resume.run_dir)!r}: {state.spec.width} x '
@@ -548,6 +557,12 @@ def _make_node_class() -> type:
             simulator was reset). The map is kept; the robot is put where the estimate had it
             at that stamp (the start, for a stamp before the run) and mapping goes on."""
             traj = self.trajectory_array()
+            # Where the robot was at that stamp: by the first pass's estimate, so a loop played
+            # again and again does not compound each pass's error into the next start.
+            if self.first_pass is None:
+                self.first_pass = traj
+            elif len(self.first_pass):
+                traj = self.first_pass
             t = stamp_ns * 1e-9
             if not len(traj):
                 pose = tuple(float(v) for v in self.slam.pose)
@@ -565,7 +580,10 @@ def _make_node_class() -> type:
                 f'or a simulator reset): the map is kept, the robot is put at x={pose[0]:.2f} '
                 f'y={pose[1]:.2f}, where the estimate had it then, and the trajectory starts '
                 f'again', 'warn')
-            self.slam.restart_clock(*pose)
+            if self.slam is not None:
+                self.slam.restart_clock(*pose)
+            else:                          # a resumed run replayed from an earlier stamp
+                self.initial_pose, self.start_odom, self.initial_cov = pose, None, None
             newest = self.odom.newest_ns
             if newest is not None and newest - stamp_ns > self.odom.span_ns:
                 self.odom.clear()          # still the old timeline's: wait for the new one
@@ -641,6 +659,16 @@ def _make_node_class() -> type:
             # one (under load a replayed bag's first scan came before its prior, and the
             # estimate started a turn behind the robot).
             start = compose(self.initial_pose, compose(inverse(self.start_odom), odom))
+            if self.resume is not None and self.resume.odom is not None \
+                    and self.start_odom == self.resume.odom:
+                saved = self.resume.odom
+                drive = math.hypot(odom[0] - saved[0], odom[1] - saved[1])
+                if math.hypot(odom[0], odom[1]) < 0.05 and drive > 0.5:
+                    self.get_logger().warning(
+                        f'the odometry is at its origin, {drive:.2f} m from where the saved '
+                        f'run left it: if the robot\'s base restarted, restart this node with '
+                        f'resume_odometry false (it now starts {drive:.2f} m from the saved '
+                        f'pose)')
             rng = np.random.default_rng(int(self.config.seed))
             start_map = self.start_map if self.start_map is not None else self.prior
             self.slam = FastSlam(self.config, rng=rng, prior=start_map,

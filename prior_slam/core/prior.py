@@ -22,7 +22,7 @@ import numpy as np
 
 from prior_slam.core.grid import GridSpec, p_occ_from_p_empty
 from prior_slam.core.walls import MODES as EXTRACTIONS
-from prior_slam.core.walls import WallConfig, extract_walls
+from prior_slam.core.walls import WallConfig, enclosing_rectangle, extract_walls
 from prior_slam.errors import ConfigError
 from prior_slam.io.plan import FloorPlan
 
@@ -317,25 +317,11 @@ def _sheet_frame(walls: np.ndarray, spec: GridSpec, max_door_width: float
     more). A building's outer wall is as thick as its other walls, and a core standing free
     inside an open-plan floor mostly encloses far less than that share.
     """
-    u8 = walls.astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(u8, connectivity=8)
-    if n <= 2:
+    found = enclosing_rectangle(walls)
+    if found is None:
         return None
-    c = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_WIDTH] * stats[1:, cv2.CC_STAT_HEIGHT]))
-    x, y = stats[c, cv2.CC_STAT_LEFT], stats[c, cv2.CC_STAT_TOP]
-    w, h = stats[c, cv2.CC_STAT_WIDTH], stats[c, cv2.CC_STAT_HEIGHT]
-    frame = labels == c
+    frame, outer, (x, y, w, h) = found
     others = walls & ~frame
-    rows, cols = np.nonzero(others)
-    if not (x < cols.min() and cols.max() < x + w - 1 and y < rows.min()
-            and rows.max() < y + h - 1):
-        return None
-    contours, _ = cv2.findContours(frame.view(np.uint8), cv2.RETR_EXTERNAL,
-                                   cv2.CHAIN_APPROX_SIMPLE)
-    outer = np.zeros(walls.shape, np.uint8)
-    cv2.drawContours(outer, contours, -1, 1, -1)
-    if np.count_nonzero(outer) < 0.9 * w * h:
-        return None                                  # not a rectangle
     # A frame is a drawn line, thinner than the walls (a building's closed outer wall round a
     # detached core or a ring of rooms is as thick as its other walls). Its thickness is read
     # where it runs along its box's edges (what is joined to it, a title block or dimension
@@ -350,7 +336,7 @@ def _sheet_frame(walls: np.ndarray, spec: GridSpec, max_door_width: float
     if float(np.median(edge)) >= 0.75 * float(np.median(wall_runs)):
         return None
     enclosed = _inside_outline(others, spec, max_door_width) & ~others
-    if np.count_nonzero(enclosed) < 0.3 * np.count_nonzero(outer.view(bool) & ~frame):
+    if np.count_nonzero(enclosed) < 0.3 * np.count_nonzero(outer & ~frame):
         return None
     near = cv2.dilate(frame.view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
     if (near & enclosed).any():

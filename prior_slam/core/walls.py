@@ -648,28 +648,42 @@ def _loose_line_length(ink: np.ndarray, walls: np.ndarray, res: float, cfg: Wall
     return float(np.count_nonzero(drawn & loose)) * sres
 
 
-def _frame_strokes(ink: np.ndarray) -> np.ndarray | None:
-    """The strokes of a sheet frame round the drawing, or None: the ink piece with the largest
-    box when that box holds all other ink and the piece is a thin rectangle (its outer
-    contour fills the box, its ink under a tenth of it; a title block joined to it counts)."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(ink.view(np.uint8), connectivity=8)
+def enclosing_rectangle(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                   tuple[int, int, int, int]] | None:
+    """A rectangle drawn round everything else in ``mask`` (a sheet frame), or None.
+
+    The piece with the largest box counts when that box holds every other True pixel strictly
+    inside and the piece's outer contour fills at least 90 % of it. Returns the piece, its
+    filled outer contour and its box (x, y, w, h).
+    """
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     if n <= 2:
         return None
     c = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_WIDTH] * stats[1:, cv2.CC_STAT_HEIGHT]))
-    x, y = stats[c, cv2.CC_STAT_LEFT], stats[c, cv2.CC_STAT_TOP]
-    w, h = stats[c, cv2.CC_STAT_WIDTH], stats[c, cv2.CC_STAT_HEIGHT]
-    if stats[c, cv2.CC_STAT_AREA] > 0.1 * w * h:
-        return None
-    frame = labels == c
-    rows, cols = np.nonzero(ink & ~frame)
+    x, y = int(stats[c, cv2.CC_STAT_LEFT]), int(stats[c, cv2.CC_STAT_TOP])
+    w, h = int(stats[c, cv2.CC_STAT_WIDTH]), int(stats[c, cv2.CC_STAT_HEIGHT])
+    piece = labels == c
+    rows, cols = np.nonzero(mask & ~piece)
     if not (x < cols.min() and cols.max() < x + w - 1 and y < rows.min()
             and rows.max() < y + h - 1):
         return None
-    contours, _ = cv2.findContours(frame.view(np.uint8), cv2.RETR_EXTERNAL,
+    contours, _ = cv2.findContours(piece.view(np.uint8), cv2.RETR_EXTERNAL,
                                    cv2.CHAIN_APPROX_SIMPLE)
-    if sum(cv2.contourArea(cnt) for cnt in contours) < 0.9 * (w - 1) * (h - 1):
+    outer = np.zeros(mask.shape, np.uint8)
+    cv2.drawContours(outer, contours, -1, 1, -1)
+    if np.count_nonzero(outer) < 0.9 * w * h:
         return None
-    return frame
+    return piece, outer.view(bool), (x, y, w, h)
+
+
+def _frame_strokes(ink: np.ndarray) -> np.ndarray | None:
+    """The strokes of a thin sheet frame round the drawing (:func:`enclosing_rectangle` whose
+    ink is under a tenth of its box; a title block joined to it counts), or None."""
+    found = enclosing_rectangle(ink)
+    if found is None:
+        return None
+    frame, _, (_, _, w, h) = found
+    return frame if np.count_nonzero(frame) <= 0.1 * w * h else None
 
 
 def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> np.ndarray:

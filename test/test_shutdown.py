@@ -104,3 +104,26 @@ def test_a_failed_take_counts_as_shutdown_only_once_the_context_has_shut_down(
     finally:
         closer.join()
     assert not ok()
+
+
+def test_a_task_half_built_when_ctrl_c_arrived_prints_nothing_at_exit() -> None:
+    # Ctrl-C inside rclpy.task.Task.__init__ leaves a task whose __del__ fails; Python then
+    # printed "Exception ignored in: Future.__del__ ... AttributeError" as a node exited.
+    import subprocess
+    import sys
+
+    code = ('import gc, sys\n'
+            'from rclpy.task import Task\n'
+            'from prior_slam.nodes.common import quiet_half_built_tasks\n'
+            'if sys.argv[1] == "quiet":\n'
+            '    quiet_half_built_tasks()\n'
+            'task = Task.__new__(Task)\n'     # as KeyboardInterrupt leaves it: no attributes
+            'del task\n'
+            'gc.collect()\n')
+    quiet = subprocess.run([sys.executable, '-c', code, 'quiet'], capture_output=True,
+                           text=True, timeout=60)
+    loud = subprocess.run([sys.executable, '-c', code, 'loud'], capture_output=True,
+                          text=True, timeout=60)
+    assert quiet.returncode == loud.returncode == 0
+    assert "no attribute '_exception'" in loud.stderr        # what it printed before
+    assert quiet.stderr == '', quiet.stderr

@@ -154,6 +154,7 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
     from prior_slam.errors import PriorSlamError
 
     ensure_localhost_discovery()
+    quiet_half_built_tasks()
     try:
         rclpy.init(args=list(sys.argv if args is None else args))
     except _rcl_error() as err:  # a missing or malformed --params-file, a bad --ros-args
@@ -203,6 +204,30 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
 
 
 SHUTDOWN_GRACE_S = 3.0
+
+
+def quiet_half_built_tasks() -> None:
+    """Keep rclpy's half-built tasks from printing a traceback at exit.
+
+    Ctrl-C raises KeyboardInterrupt wherever the main thread is; when that is inside
+    rclpy.task.Task.__init__, the half-built task's ``__del__`` later fails on a missing
+    attribute, and Python prints "Exception ignored in: Future.__del__ ... AttributeError" as
+    the node exits cleanly. Only that one case is silenced.
+    """
+    previous = sys.unraisablehook
+
+    def hook(unraisable: Any) -> None:
+        where = unraisable.object
+        if (isinstance(unraisable.exc_value, AttributeError)
+                and getattr(where, '__module__', '') == 'rclpy.task'
+                and getattr(where, '__qualname__', '').endswith('.__del__')):
+            return
+        previous(unraisable)
+
+    if getattr(previous, '_prior_slam_quiet', False):
+        return
+    hook._prior_slam_quiet = True  # type: ignore[attr-defined]
+    sys.unraisablehook = hook
 
 
 def shut_down_within(ok: Callable[[], bool], seconds: float) -> bool:

@@ -155,6 +155,7 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
 
     ensure_localhost_discovery()
     quiet_half_built_tasks()
+    interrupted = _note_sigint()
     try:
         rclpy.init(args=list(sys.argv if args is None else args))
     except _rcl_error() as err:  # a missing or malformed --params-file, a bad --ros-args
@@ -165,7 +166,8 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
     code = 0
     try:
         node = factory()
-        rclpy.spin(node)
+        if not interrupted:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
@@ -238,6 +240,25 @@ def shut_down_within(ok: Callable[[], bool], seconds: float) -> bool:
             return False
         time.sleep(0.01)
     return True
+
+
+def _note_sigint() -> list[int]:
+    """Ctrl-C recorded instead of raised: the list it returns gets the signal's number.
+
+    rclpy's own handler shuts the context down (spin then ends) and passes the signal on to
+    Python's; Python's default raised KeyboardInterrupt wherever the main thread was, inside
+    rclpy's executor too, which could leave a task half built or the node unable to stop (seen
+    in CI rehearsals). A Ctrl-C before rclpy's handler is installed is kept here and ends the
+    node before it spins.
+    """
+    import signal
+    import threading
+
+    got: list[int] = []
+    if (threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN):   # as started
+        signal.signal(signal.SIGINT, lambda signum, _frame: got.append(signum))
+    return got
 
 
 def _ignore_sigint() -> Any:

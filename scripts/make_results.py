@@ -788,8 +788,37 @@ def section_optimise(doc: dict[str, Any]) -> str:
                  'shortlist, not a single pair, is the honest answer. Over the whole square, '
                  'F2 (recall weighted four times) can reward calling unseen cells occupied, '
                  'so the admissible pairs are reported beside it.')
+    text += rules_block(doc)
     text += thesis_ism_block(doc)
     return '\n'.join(text) + '\n' + failures(doc)
+
+
+def rules_block(doc: dict[str, Any]) -> list[str]:
+    """The registered optimum under other ways of picking one pair (optimise.selection_rules)."""
+    from prior_slam.experiments.optimise import RULES
+
+    rows = {model: m['selection_rules'] for model, m in doc['models'].items()
+            if m.get('selection_rules')}
+    if not rows:
+        return []
+    models = list(rows)
+    text = ['', 'How much the registered optimum depends on the rule that picks one pair from '
+            'the Pareto set: the admissible pair each rule picks on the registered scenarios '
+            "(distance to the paper's pair in brackets; ties: the centroid of the tied pairs):",
+            '',
+            '| rule | ' + ' | '.join(f'{m} ISM' for m in models) + ' |',
+            '|---|' + '---|' * len(models)]
+    for rule, what in RULES.items():
+        cells = []
+        for model in models:
+            r = rows[model].get(rule)
+            cells.append('n/a' if r is None else f"{r['best'][0]:.2f} / {r['best'][1]:.2f} "
+                         f"({r['distance_to_paper']:.2f})")
+        text.append(f'| {what} | ' + ' | '.join(cells) + ' |')
+    near = {m: min(r['distance_to_paper'] for r in v.values()) for m, v in rows.items()}
+    text += ['', 'Closest to the paper under any of these rules: ' + '; '.join(
+        f'{m} ISM {d:.2f}' for m, d in near.items()) + ' (the target is 0.1).']
+    return text
 
 
 def seed_check(doc: dict[str, Any]) -> str:

@@ -306,6 +306,39 @@ def test_by_seed_finds_each_seeds_optimum_and_the_paired_gap_to_the_paper() -> N
     assert np.isclose(out['se_difference'], np.std([-0.35, -0.35, -0.05], ddof=1) / np.sqrt(3))
 
 
+def test_selection_rules_pick_the_pair_each_rule_means() -> None:
+    from prior_slam.experiments.optimise import GRID, selection_rules
+
+    pw, ps = np.meshgrid(GRID, GRID, indexing='ij')
+
+    def bowl(w: float, s: float, depth: float = 1.0) -> np.ndarray:
+        return depth * (1.0 - np.abs(pw - w) - np.abs(ps - s))
+
+    # scenario 0 (1 reading): final F2 peaks steeply at 0.1 / 0.75, time-averaged at 0.2 / 0.6;
+    # scenario 1 (3 readings): both peak, shallowly, at 0.3 / 0.95
+    final = np.stack([bowl(0.1, 0.75, 2.0), bowl(0.3, 0.95, 0.5)])
+    mean = np.stack([bowl(0.2, 0.6), bowl(0.3, 0.95, 0.5)])
+    out = selection_rules(final, mean, (0.2, 1.0), [1, 3])
+    assert out['readings_3']['best'] == [0.3, 0.95]
+    assert out['time_averaged']['best'] == [0.2, 0.6]
+    assert out['final']['best'] == [0.1, 0.75]          # the steep bowl wins the sum
+    assert np.isclose(out['final']['distance_to_paper'], np.hypot(0.1, 0.25))
+    # the worst objective is highest where no bowl is far down: never at an outer corner
+    w = out['worst_case']['best']
+    assert 0.1 <= w[0] <= 0.3 and 0.6 <= w[1] <= 0.95
+    assert out['readings_1']['best'] == [0.1, 0.75]
+    for rule in out.values():
+        assert rule['best'][0] < 0.5 < rule['best'][1]    # admissible pairs only
+    # a scenario no pair changes is everyone's worst: the second worst decides (leximin)
+    lex = selection_rules(np.stack([np.zeros((21, 21)), bowl(0.3, 0.6) + 5.0]),
+                          np.stack([np.zeros((21, 21)), bowl(0.3, 0.6) + 5.0]), (0.2, 1.0),
+                          [1, 3])
+    assert lex['worst_case']['best'] == [0.3, 0.6] and lex['worst_case']['tied'] == 1
+    # a flat objective ties everywhere: the centroid of the admissible quadrant
+    flat = selection_rules(np.zeros((1, 21, 21)), np.zeros((1, 21, 21)), (0.2, 1.0), [1])
+    assert flat['mean']['best'] == [0.225, 0.775] and flat['mean']['tied'] == 100
+
+
 @pytest.mark.parametrize('sensor_model', ['accurate', 'weak'])
 def test_overturn_counts_the_readings_the_map_update_needs(sensor_model) -> None:
     from prior_slam.core.grid import expit, logit

@@ -183,6 +183,10 @@ def summarise(report: Any, model: str) -> dict[str, Any] | None:
                                              ('best', 'best_score', 'tied_region')}
             sl['by_placement'][placement]['seeds'] = by_seed(
                 scen, [keys[i] for i in sel], one['best'], (pw, ps))
+    reg = [i for i, k in enumerate(keys) if k[2] == 'registered']
+    if reg:
+        sl['selection_rules'] = selection_rules(final[reg], mean[reg], (pw, ps),
+                                                [keys[i][1] for i in reg])
     sl['overturn'] = {'paper': overturn(pw, ps, model, CLAMP_RANGE),
                       'optimum': overturn(*adm['best'], model),
                       **{f'optimum_{k}': overturn(*v['best'], model)
@@ -195,6 +199,57 @@ def summarise(report: Any, model: str) -> dict[str, Any] | None:
     sl['precompute_s'] = float(np.mean([x['precompute_s'] for v in scen.values()
                                         for x in v]))
     return sl
+
+
+RULES = {
+    'mean': 'highest mean of all objectives (the reported optimum)',
+    'final': 'highest mean final F2',
+    'time_averaged': 'highest mean time-averaged F2',
+    'worst_case': 'highest worst objective, then second worst, ... (leximin)',
+    'minimax_regret': 'smallest largest shortfall from each objective\'s best (minimax regret)',
+    'readings_1': 'highest mean objective, 1 reading per pose only',
+    'readings_3': 'highest mean objective, 3 readings per pose only',
+}
+
+
+def selection_rules(final: np.ndarray, mean: np.ndarray, paper: tuple[float, float],
+                    readings: list[int]) -> dict[str, dict[str, Any]]:
+    """The admissible pair each rule of RULES picks from (scenarios, 21, 21) final and mean F2
+    arrays (``readings``: each scenario's readings per pose), with its distance to ``paper``:
+    whether the optimum depends on how one pair is chosen from the Pareto set."""
+    allowed = admissible_pairs()
+    both = np.concatenate([final, mean])
+    best_each = np.where(allowed, both, -np.inf).max(axis=(1, 2), keepdims=True)
+    per = np.array(readings + readings)
+    scores = {'mean': both.mean(axis=0), 'final': final.mean(axis=0),
+              'time_averaged': mean.mean(axis=0), 'worst_case': both.min(axis=0),
+              'minimax_regret': -(best_each - both).max(axis=0)}
+    for n in (1, 3):
+        if (per == n).any():
+            scores[f'readings_{n}'] = both[per == n].mean(axis=0)
+    out = {}
+    for rule, score in scores.items():
+        s = np.where(allowed, score, -np.inf)
+        tied = s >= s.max() - 1e-9
+        if rule == 'worst_case':
+            tied = _leximin(both, tied)
+        ti, tj = np.nonzero(tied)     # ties: the centroid, as shortlist()
+        pw, ps = float(np.round(GRID[ti].mean(), 3)), float(np.round(GRID[tj].mean(), 3))
+        out[rule] = {'best': [pw, ps], 'tied': len(ti),
+                     'distance_to_paper': float(np.hypot(pw - paper[0], ps - paper[1]))}
+    return out
+
+
+def _leximin(objectives: np.ndarray, tied: np.ndarray) -> np.ndarray:
+    """Among the ``tied`` pairs of a max-min choice, those best on the second-worst objective,
+    then the third, ... (leximin): a flat worst objective (a scenario no pair changes) would
+    otherwise tie half the square."""
+    ranked = np.sort(objectives.reshape(len(objectives), -1), axis=0)     # worst first
+    keep = tied.ravel().copy()
+    for row in ranked:
+        top = row[keep].max()
+        keep &= row >= top - 1e-9
+    return keep.reshape(tied.shape)
 
 
 def overturn(p_wall: float, p_space: float, model: str,

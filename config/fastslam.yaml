@@ -18,7 +18,8 @@ fastslam_node:
     minimum_travel_heading: 0.5        # rad (at most; see travel_gate_fov_fraction)
     travel_gate_range_fraction: 0.07  # distance gate <= this x usable range (0 = off)
     travel_gate_fov_fraction: 0.16    # heading gate <= this x field of view (0 = off)
-    max_odometry_jump: 2.0
+    max_odometry_jump: 2.0            # m, plus max_odometry_speed x the time between scans
+    max_odometry_speed: 2.0           # m/s
     # Measurement model
     measurement_model: 'likelihood_field'
     beams: 60
@@ -60,6 +61,7 @@ fastslam_node:
     odom_buffer_duration: 5.0         # s of odometry kept to interpolate scans
     transform_timeout: 0.5            # s a scan may lead the newest odometry before it is dropped
     odom_max_jump: 1.0                # m between consecutive odometry messages read as a jump
+    odom_max_speed: 2.0               # m/s driven between two messages is not a jump
     # Robot and start
     sensor_pose: [0.0, 0.0, 0.0]      # scan frame in base_frame [x, y, yaw] (tf2 wins if present)
     initial_pose: [0.0, 0.0, 0.0]     # robot in the map frame at the first scan [x, y, yaw]

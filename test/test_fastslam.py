@@ -168,6 +168,26 @@ def test_a_blind_turn_spreads_the_particles_as_gated_updates_do() -> None:
     assert blind == pytest.approx(seen, rel=0.35)
 
 
+def test_a_pause_in_the_scans_is_driven_through_and_a_teleport_is_not() -> None:
+    # The camera stops for 7 s while the odometry goes on (0.35 m/s): the 2.45 m between the
+    # scans on either side are driven, not a jump; the same 2.45 m in 0.1 s is one.
+    occ = world()
+    s = 10 ** 8                                           # 0.1 s in ns
+    for gap_ns, jumps in ((70 * s, 0), (s, 1)):
+        slam = FastSlam(FastSlamConfig(particles=8), np.random.default_rng(0),
+                        initial_pose=(-1.5, -0.5, 0.0))
+        slam.process((0.0, 0.0, 0.0), scan_at(occ, np.array([-1.5, -0.5, 0.0]), s))
+        there = np.array([-1.5 + 2.45, -0.5, 0.0])
+        if jumps:
+            with pytest.raises(PoseError, match=r'jumped 2\.450 m in 0\.10 s'):
+                slam.process((2.45, 0.0, 0.0), scan_at(occ, there, s + gap_ns))
+            assert slam.pose[0] == pytest.approx(-1.5, abs=0.05)     # stays where it was
+        else:
+            assert slam.process((2.45, 0.0, 0.0), scan_at(occ, there, s + gap_ns)) is True
+            assert np.hypot(*(np.asarray(slam.pose[:2]) - there[:2])) < 0.1
+        assert slam.stats['odometry_jumps'] == jumps
+
+
 def test_odometry_is_followed_through_scans_that_hold_nothing() -> None:
     # A depth camera crossing open space beyond its range sees nothing for metres; the filter
     # refuses those scans but follows their odometry, so the next usable scan is neither taken

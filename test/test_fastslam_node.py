@@ -186,6 +186,22 @@ def test_odom_buffer_absorbs_an_odometry_jump() -> None:
     assert corrected == pytest.approx((0.2, 0.0, 0.0), abs=1e-9)
 
 
+def test_odom_buffer_takes_a_pause_in_the_odometry_for_driving_not_a_jump() -> None:
+    # A base driver that stops publishing for 4 s while the robot drives 0.35 m/s and turns:
+    # 1.4 m and 90 deg since the last message are motion, kept; the same in 20 ms is a jump.
+    s = 1_000_000_000
+    for gap_ns, jumped in ((4 * s, False), (s // 50, True)):
+        buf = OdomBuffer(max_jump=1.0)
+        buf.add(0, (0.0, 0.0, 0.0))
+        if jumped:
+            with pytest.raises(PoseError, match=r'jumped 1\.40 m / 90 deg in 0\.02 s'):
+                buf.add(gap_ns, (1.4, 0.0, math.pi / 2))
+            assert buf.lookup(gap_ns)[1] == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+        else:
+            buf.add(gap_ns, (1.4, 0.0, math.pi / 2))
+            assert buf.lookup(gap_ns)[1] == pytest.approx((1.4, 0.0, math.pi / 2))
+
+
 def test_odom_buffer_keeps_only_its_span() -> None:
     buf = OdomBuffer(span_s=1.0)
     for k in range(50):
@@ -193,6 +209,23 @@ def test_odom_buffer_keeps_only_its_span() -> None:
     assert buf.oldest_ns >= buf.newest_ns - 1_100_000_000
     with pytest.raises(PoseError):
         buf.lookup(0)
+
+
+def test_path_msg_thins_a_long_path_evenly_along_it_and_keeps_both_ends() -> None:
+    from prior_slam.conversions.slam_msgs import path_msg
+
+    # 20 000 poses: a 10 s stop at the start (300 poses in one place), then 100 m straight
+    t = np.arange(20_000) / 30.0
+    x = np.concatenate([np.zeros(300), np.linspace(0.0, 100.0, 19_700)])
+    rows = np.column_stack([t, x, np.zeros_like(x), np.zeros_like(x)])
+    msg = path_msg(rows, 'map', 5, max_poses=1000)
+    xs = np.array([p.pose.position.x for p in msg.poses])
+    assert 900 <= len(xs) <= 1000
+    assert xs[0] == 0.0 and xs[-1] == 100.0
+    assert msg.poses[-1].header.stamp.sec == int(t[-1])
+    assert np.all(np.diff(xs) > 0.05) and np.diff(xs).max() < 0.15    # even, no pile at the stop
+    short = path_msg(rows[:50], 'map', 5, max_poses=1000)
+    assert len(short.poses) == 50                                   # short paths whole
 
 
 def test_slam_msgs_map_to_odom_makes_map_odom_base_equal_the_estimate() -> None:
@@ -693,6 +726,31 @@ def test_fastslam_node_waits_for_late_odometry_without_losing_scans(
                               == T0 + k * DT), f'odometry {k} not received'
         assert len(slam.trajectory) == 30 and not slam.pending
         assert slam.faults.counts.get('scan_queue', 0) == 0
+    finally:
+        _close(ex, slam, feeder.node)
+
+
+@pytest.mark.dds
+def test_fastslam_node_judges_a_scan_ahead_of_odometry_only_after_it_has_waited(
+        ros_context, spin_until, tmp_path) -> None:
+    # After a pause in the executor (a long map publication), scans are taken before the
+    # odometry that came with them: a scan stamped far ahead of the newest odometry it has
+    # seen is kept until it has waited transform_timeout, so the odometry behind it covers it.
+    # (It was dropped at once as "ahead of the newest odometry" though odometry was on time.)
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path, transform_timeout=5.0)
+    try:
+        feeder.odom.publish(_odom_msg(_path(60)[0], T0))
+        assert spin_until(ex, lambda: len(slam.odom) == 1)
+        # stamps 6.0 .. 7.8 s after the newest odometry: far beyond the 5 s timeout
+        late = [30 + k for k in range(10)]
+        for i, k in enumerate(late):
+            feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], T0 + k * DT)))
+            assert spin_until(ex, lambda: len(slam.pending) == i + 1), f'scan {k} not kept'
+        for k in range(1, late[-1] + 1):
+            feeder.odom.publish(_odom_msg(_path(60)[k], T0 + k * DT))
+        assert spin_until(ex, lambda: not slam.pending and len(slam.trajectory) == len(late))
+        assert slam.faults.counts.get('scan_future', 0) == 0
     finally:
         _close(ex, slam, feeder.node)
 

@@ -87,9 +87,24 @@ def pose_stamped_msg(pose: Sequence[float], frame_id: str, stamp_ns: int,
                       pose=fill_pose(family.new('geometry_msgs/msg/Pose'), *pose))
 
 
-def path_msg(poses: np.ndarray, frame_id: str, stamp_ns: int, family: Family = RCLPY) -> Any:
-    """nav_msgs/Path of (N, 4) rows t [s], x, y, yaw."""
+def thin_path(rows: np.ndarray, max_poses: int) -> np.ndarray:
+    """At most ``max_poses`` of (N, 4) rows t, x, y, yaw, spread evenly along the distance
+    travelled, the first and the last always kept (a path to draw, not to measure)."""
+    n = len(rows)
+    if n <= max_poses:
+        return rows
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(rows[:, 1]), np.diff(rows[:, 2])))])
+    idx = np.searchsorted(s, np.linspace(0.0, s[-1], max(max_poses - 1, 1)))
+    idx = np.unique(np.concatenate([[0], np.minimum(idx, n - 1), [n - 1]]))
+    return rows[idx]
+
+
+def path_msg(poses: np.ndarray, frame_id: str, stamp_ns: int, family: Family = RCLPY,
+             max_poses: int | None = None) -> Any:
+    """nav_msgs/Path of (N, 4) rows t [s], x, y, yaw (thinned to ``max_poses``, thin_path)."""
     rows = np.asarray(poses, dtype=np.float64).reshape(-1, 4)
+    if max_poses is not None:
+        rows = thin_path(rows, max_poses)
     out = [pose_stamped_msg((x, y, yaw), frame_id, int(round(t * 1e9)), family)
            for t, x, y, yaw in rows]
     return family.new('nav_msgs/msg/Path', header=header(family, stamp_ns, frame_id), poses=out)

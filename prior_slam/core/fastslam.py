@@ -130,6 +130,9 @@ class FastSlamConfig:
     initial_map_size: float = 20.0        # m, side of the first map when there is no prior
     patch_size: int = 32                  # cells, per-particle map patch side
     max_odometry_jump: float = 2.0        # m between two consecutive odometry poses
+    # m/s: a robot this fast may also have driven the time between two scans (a camera that
+    # paused while the odometry went on); only what is beyond both is a jump
+    max_odometry_speed: float = 2.0
     log_odds_clamp: float = LOG_ODDS_CLAMP
 
     _INT = ('particles', 'beams', 'scanmatch_beams', 'seed', 'scanmatch_levels',
@@ -157,7 +160,8 @@ class FastSlamConfig:
                'scanmatch_angular_step': (1e-4, 3.2), 'scanmatch_levels': (0, 20),
                'scanmatch_iterations': (1, 100), 'estimate_fraction': (0.0, 1.0),
                'initial_map_size': (0.1, 10000.0), 'patch_size': (4, 1024),
-               'max_odometry_jump': (0.0, 1e6), 'log_odds_clamp': (0.1, 100.0)}
+               'max_odometry_jump': (0.0, 1e6), 'max_odometry_speed': (0.0, 1e3),
+               'log_odds_clamp': (0.1, 100.0)}
 
     def __post_init__(self) -> None:
         self.validate()
@@ -287,6 +291,7 @@ class FastSlam:
         self.covariance = np.zeros((3, 3))
         self._best = 0
         self._last_odom: tuple[float, float, float] | None = None    # last process() call
+        self._last_odom_ns = 0                                       # ... and its scan's stamp
         self._update_odom: tuple[float, float, float] | None = None  # last update
         self._update_pose: tuple[float, float, float] = self.pose
         self._last_stamp: int | None = None
@@ -399,6 +404,7 @@ class FastSlam:
         # The old timeline's odometry must not anchor the path: reset with none, and record the
         # restart pose with the new odometry at the next usable scan.
         self._last_odom = None
+        self._last_odom_ns = 0
         self.reset_pose(x, y, yaw)
         self._last_stamp = None
         self._update_odom = None
@@ -416,15 +422,22 @@ class FastSlam:
             raise ScanError(msg)
         if self._last_odom is not None:
             jump = math.hypot(odom[0] - self._last_odom[0], odom[1] - self._last_odom[1])
-            if self.config.max_odometry_jump > 0 and jump > self.config.max_odometry_jump:
+            dt = ((scan.stamp_ns - self._last_odom_ns) * 1e-9
+                  if scan.stamp_ns and self._last_odom_ns else 0.0)
+            allowed = self.config.max_odometry_jump + self.config.max_odometry_speed * dt
+            if self.config.max_odometry_jump > 0 and jump > allowed:
                 # Re-anchor: later scans continue from the current estimate.
                 self.stats['odometry_jumps'] += 1
                 self._last_odom = odom
+                self._last_odom_ns = scan.stamp_ns
                 self._update_odom = odom
                 self._update_pose = self.pose
                 self._record_lineage(None, odom)
-                msg = (f'odometry pose jumped {jump:.3f} m since the previous scan (more than '
-                       f'max_odometry_jump {self.config.max_odometry_jump} m); scan dropped')
+                msg = (f'odometry pose jumped {jump:.3f} m in {dt:.2f} s since the previous '
+                       f'scan (more than max_odometry_jump {self.config.max_odometry_jump} m '
+                       f'+ max_odometry_speed {self.config.max_odometry_speed} m/s x the time); '
+                       f'the estimate stays where it was and mapping goes on from it; scan '
+                       f'dropped')
                 raise PoseError(msg)
         try:
             beams = self._prepare(scan)
@@ -433,6 +446,7 @@ class FastSlam:
             # its odometry is good: keep following it, so the estimate moves on and the next
             # usable scan is not taken for an odometry jump.
             self._last_odom = odom
+            self._last_odom_ns = scan.stamp_ns
             if self._update_odom is None:   # nothing mapped yet: the start is anchored here
                 self._update_odom = odom
                 self._update_pose = self.pose
@@ -448,6 +462,7 @@ class FastSlam:
             self._last_stamp = scan.stamp_ns
         self.stats['scans'] += 1
         self._last_odom = odom
+        self._last_odom_ns = scan.stamp_ns
         if self.stats['updates'] == 0 or self._update_odom is None:
             # first usable scan (or the first after restart_clock): map it where the robot is
             if self._update_odom is not None and self._update_odom != odom:

@@ -36,6 +36,12 @@ except ImportError:  # pragma: no cover - depends on the install
 NAME = 'fastslam_node'
 MAX_PENDING = 1000   # scans that may wait for odometry (over 15 s of a 60 Hz sensor)
 
+# The trajectory topic is for drawing: at most this many poses, spread along the path. Each
+# one is a Python message, so the whole path of an hour at 30 scans/s (108 000 poses) took 16 s
+# to build every map_update_interval, and the node fell behind its scans; trajectory.tum keeps
+# every pose.
+PATH_MAX_POSES = 1000
+
 # Descriptions of the filter's parameters (FastSlamConfig fields); their ranges and choices are
 # FastSlamConfig's own. Fields not listed are declared too, described by name.
 CORE_DESCRIPTIONS: dict[str, str] = {
@@ -90,16 +96,21 @@ class OdomBuffer:
     A message older than the newest one is refused (PoseError, time going backwards), unless
     time jumped back by more than the buffer's span (a replayed bag restarted): then the buffer
     starts again. A jump of more than ``max_jump`` metres (or ``max_jump_yaw`` rad) between
-    consecutive messages is reported and absorbed: the buffer keeps an offset so the poses it
-    hands out move continuously (a reset odometry does not teleport the robot); ``raw`` poses
-    (for map -> odom) are unaffected.
+    consecutive messages, beyond what a robot at ``max_speed`` (m/s) and ``max_turn_rate``
+    (rad/s) covers in the time between them (a base driver that paused for seconds while the
+    robot moved is not a jump), is reported and absorbed: the buffer keeps an offset so the
+    poses it hands out move continuously (a reset odometry does not teleport the robot);
+    ``raw`` poses (for map -> odom) are unaffected.
     """
 
     def __init__(self, span_s: float = 5.0, max_jump: float = 1.0,
-                 max_jump_yaw: float = 1.5) -> None:
+                 max_jump_yaw: float = 1.5, max_speed: float = 2.0,
+                 max_turn_rate: float = 4.0) -> None:
         self.span_ns = int(span_s * 1e9)
         self.max_jump = max_jump
         self.max_jump_yaw = max_jump_yaw
+        self.max_speed = max_speed
+        self.max_turn_rate = max_turn_rate
         self._t: deque[int] = deque()
         self._raw: deque[tuple[float, float, float]] = deque()
         self._offset = (0.0, 0.0, 0.0)   # corrected = offset (+) raw
@@ -133,7 +144,9 @@ class OdomBuffer:
             else:
                 step = math.hypot(raw[0] - last[0], raw[1] - last[1])
                 turn = abs(math.atan2(math.sin(raw[2] - last[2]), math.cos(raw[2] - last[2])))
-                if step > self.max_jump or turn > self.max_jump_yaw:
+                dt = (stamp_ns - last_t) * 1e-9
+                if (step > self.max_jump + self.max_speed * dt
+                        or turn > self.max_jump_yaw + self.max_turn_rate * dt):
                     # Absorb the jump: the corrected pose stays where it was.
                     corrected_last = compose(self._offset, last)
                     self._offset = compose(corrected_last, inverse(raw))
@@ -141,8 +154,10 @@ class OdomBuffer:
                     self._raw.clear()
                     self._t.append(stamp_ns)
                     self._raw.append(raw)
-                    msg = (f'odometry jumped {step:.2f} m / {math.degrees(turn):.0f} deg between '
-                           f'two messages; the jump is ignored')
+                    msg = (f'odometry jumped {step:.2f} m / {math.degrees(turn):.0f} deg in '
+                           f'{dt:.2f} s between two messages (more than odom_max_jump '
+                           f'{self.max_jump} m + odom_max_speed {self.max_speed} m/s x the time); '
+                           f'the jump is ignored')
                     raise PoseError(msg)
         self._t.append(stamp_ns)
         self._raw.append(raw)
@@ -217,7 +232,12 @@ def _make_node_class() -> type:
                 'before it is dropped (it waits for odometry meanwhile)', 0.0, 60.0)
             p['odom_max_jump'] = d(
                 self, 'odom_max_jump', 1.0, 'm between consecutive odometry messages read as '
-                'a jump (reported and ignored)', 0.01, 1000.0, read_only=True)
+                'a jump (reported and ignored), beyond what odom_max_speed covers in the time '
+                'between them', 0.01, 1000.0, read_only=True)
+            p['odom_max_speed'] = d(
+                self, 'odom_max_speed', 2.0, 'm/s the robot may have driven between two '
+                'odometry messages (a paused driver is not a jump)', 0.0, 1000.0,
+                read_only=True)
             p['sensor_pose'] = d(
                 self, 'sensor_pose', [0.0, 0.0, 0.0], '[x, y, yaw] of the scan frame in '
                 'base_frame (used when tf2 is unavailable)', read_only=True)
@@ -296,12 +316,13 @@ def _make_node_class() -> type:
         def _build_static(self) -> None:
             p = self.params
             self.faults = FaultLog(self.get_logger())
-            self.odom = OdomBuffer(p['odom_buffer_duration'], p['odom_max_jump'])
+            self.odom = OdomBuffer(p['odom_buffer_duration'], p['odom_max_jump'],
+                                   max_speed=p['odom_max_speed'])
             self.slam: Any = None
             self.prior: Any = None
             # scans waiting for the odometry to cover their stamps (a laggy base or EKF);
             # bounded, and a scan pushed out is reported (see _on_scan)
-            self.pending: deque[Any] = deque()
+            self.pending: deque[tuple[Any, int]] = deque()    # (scan, node time it came)
             self.trajectory: list[tuple[float, float, float, float]] = []
             self.anchors: list[tuple[int, tuple[float, ...]]] = []   # see FastSlam.anchor
             self.last_scan_ns: int | None = None
@@ -544,12 +565,12 @@ def _make_node_class() -> type:
                                        f'previous scan\'s (time going backwards){zero}', 'warn')
                     return
             if len(self.pending) >= MAX_PENDING:
-                old = self.pending.popleft()
+                old = self.pending.popleft()[0]
                 self.faults.report('scan_queue', f'scan dropped: {MAX_PENDING} scans wait for '
                                    f'odometry to reach their stamps (the oldest, '
                                    f'{old.stamp_ns * 1e-9:.3f} s, is pushed out); is odometry '
                                    f'late or missing?', 'warn')
-            self.pending.append(scan)
+            self.pending.append((scan, self._now_ns()))
             self._drain_pending()
 
         def _time_jumped_back(self, stamp_ns: int) -> None:
@@ -598,7 +619,7 @@ def _make_node_class() -> type:
         def _drain_pending(self) -> None:
             timeout_ns = int(float(self.params['transform_timeout']) * 1e9)
             while self.pending:
-                scan = self.pending[0]
+                scan, came_ns = self.pending[0]
                 try:
                     odom = self.odom.lookup(scan.stamp_ns)
                 except PoseError as err:
@@ -607,7 +628,13 @@ def _make_node_class() -> type:
                     continue
                 if odom is None:
                     newest = self.odom.newest_ns
-                    if newest is not None and scan.stamp_ns - newest > timeout_ns:
+                    # Ahead by more than the timeout, and waited that long (node time) since
+                    # it came: after a pause in the executor, a scan is taken before the
+                    # odometry that came with it, and must not be judged before that has run.
+                    # Beyond the timeout and the buffer's span too, the stamp is wrong: at once.
+                    ahead = scan.stamp_ns - newest if newest is not None else 0
+                    if ahead > timeout_ns and (ahead > timeout_ns + self.odom.span_ns
+                                               or self._now_ns() - came_ns > timeout_ns):
                         self.pending.popleft()
                         self.faults.report(
                             'scan_future', f'scan dropped: stamp {scan.stamp_ns * 1e-9:.3f} s '
@@ -754,7 +781,8 @@ def _make_node_class() -> type:
             stamp = self.last_scan_ns or self._now_ns()
             if len(self.trajectory) != self.trajectory_published:
                 self.trajectory_published = len(self.trajectory)
-                self.pub_traj.publish(path_msg(self.trajectory_array(), frame, stamp))
+                self.pub_traj.publish(path_msg(self.trajectory_array(), frame, stamp,
+                                               max_poses=PATH_MAX_POSES))
             grid = self.full_map()
             version = getattr(grid, 'version', len(self.trajectory))
             if version == self.map_version_published:

@@ -152,8 +152,43 @@ def test_scans_of_another_building_are_refused() -> None:
     other = [(1.0, 1.0, 3.0, 1.3), (1.0, 1.0, 1.3, 5.5), (3.5, 2.0, 7.5, 2.4), (6.0, 3.0, 6.4, 6.0)]
     scans = scans_of_moved_building((0.0, 0.0, 0.0), POSES, boxes=other)
     prior = drawing_prior(BOXES[6:])          # only the two pillars
-    with pytest.raises(RegistrationError, match='inlier fraction 0.[0-4][0-9] after'):
+    with pytest.raises(RegistrationError, match='inlier fraction 0.[0-4][0-9]{2} after'):
         register_prior(prior, scans, POSES)
+
+
+@pytest.mark.parametrize('scale', [1.1, 0.9])
+def test_a_drawing_at_the_wrong_scale_is_refused_naming_the_scale(scale: float) -> None:
+    # The plan's resolution misread by 10%: no rigid correction fits it, but a rigid fit still
+    # puts many end points on walls near the robot; the drawing at the right scale fits far
+    # better, and is named, instead of a correction fitted to the wrong drawing.
+    cx, cy = 4.5, 3.5
+    building = [(cx + scale * (x0 - cx), cy + scale * (y0 - cy), cx + scale * (x1 - cx),
+                 cy + scale * (y1 - cy)) for x0, y0, x1, y1 in BOXES]
+    poses = POSES[:2]
+    scans = scans_of_moved_building((0.0, 0.0, 0.0), poses, boxes=building)
+    with pytest.raises(RegistrationError, match=rf'better at {scale:g} times its scale'):
+        register_prior(drawing_prior(), scans, poses)
+    # with the check off the drawing is registered as it is (the user's call)
+    as_drawn = RegistrationConfig(alternatives=False, min_inlier_fraction=0.0, max_shift=10.0,
+                                  max_sd_shift=10.0, max_sd_yaw=90.0, max_sd_walls=10.0)
+    register_prior(drawing_prior(), scans, poses, as_drawn)
+
+
+def test_a_mirrored_drawing_is_refused_as_mirrored() -> None:
+    # an asymmetric building, and the drawing of it flipped left to right about its middle
+    # (the outer walls still match, the inner ones do not); the drawing unflipped fits
+    drawn = [(0.5, 0.5, 8.5, 0.7), (0.5, 6.3, 8.5, 6.5), (0.5, 0.5, 0.7, 6.5),
+             (8.3, 0.5, 8.5, 6.5), (2.4, 0.7, 2.6, 4.0), (5.5, 4.4, 8.3, 4.6),
+             (6.3, 1.5, 6.9, 2.1)]
+    building = [(9.0 - x1, y0, 9.0 - x0, y1) for x0, y0, x1, y1 in drawn]
+    poses = [(4.0, 3.0, 0.3), (4.5, 5.5, 1.8)]
+    scans = scans_of_moved_building((0.0, 0.0, 0.0), poses, boxes=building)
+    with pytest.raises(RegistrationError, match=r'better mirrored \(100% .* against 7\d% as '
+                                                r'placed\); the drawing looks flipped'):
+        register_prior(drawing_prior(drawn), scans, poses)
+    right = scans_of_moved_building((0.0, 0.0, 0.0), poses, boxes=drawn)
+    assert register_prior(drawing_prior(drawn), right, poses).diagnostics[
+        'inlier_fraction_after'] > 0.99
 
 
 def test_one_long_wall_does_not_fix_the_position_and_is_refused() -> None:
@@ -215,6 +250,11 @@ def test_cli_writes_the_registered_prior_and_refuses_to_overwrite(
     assert len(err) == 1 and 'exists' in err[0] and '--force' in err[0]
     assert out.stat().st_mtime_ns == stamp
     assert main([*argv, '--force']) == 0
+    # the limits on the correction are the user's: 0.1 m off is too far for --max-shift 0.05
+    capsys.readouterr()
+    assert main([*argv, '--force', '--max-shift', '0.05']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'max_shift 0.05 m' in err[0]
 
 
 def test_cli_fits_a_finer_prior_of_the_same_drawing_and_moves_the_given_one(

@@ -49,6 +49,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--min-inlier-fraction', type=float, default=d.min_inlier_fraction,
                         help='refuse the result when fewer end points end on a prior wall '
                              f'(default {d.min_inlier_fraction})')
+    parser.add_argument('--max-shift', type=float, default=d.max_shift, metavar='M',
+                        help='refuse a correction that moves the walls seen by more than this '
+                             f'(default {d.max_shift} m; a drawing turned about a far corner '
+                             'moves them further than its error near the robot)')
+    parser.add_argument('--max-yaw', type=float, default=d.max_yaw, metavar='DEG',
+                        help=f'refuse a larger turn (default {d.max_yaw} deg)')
+    parser.add_argument('--as-drawn', action='store_true',
+                        help='do not try the drawing at other scales, mirrored or turned (by '
+                             'default a reading that fits clearly better refuses the result '
+                             'and is named)')
     parser.add_argument('--rigid', action='store_true',
                         help="keep the scans at their odometry poses (do not refine them)")
     parser.add_argument('--force', action='store_true', help='overwrite existing outputs')
@@ -123,7 +133,8 @@ def run(args: argparse.Namespace) -> int:
         msg = f'--initial-pose must be finite, got {pose!r}'
         raise ConfigError(msg)
     cfg = RegistrationConfig(scans=args.scans, min_inlier_fraction=args.min_inlier_fraction,
-                             refine_poses=not args.rigid)
+                             refine_poses=not args.rigid, max_shift=args.max_shift,
+                             max_yaw=args.max_yaw, alternatives=not args.as_drawn)
     cfg.validate()
     paths = prior_paths(args.output)
     plan = None

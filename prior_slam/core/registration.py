@@ -50,6 +50,15 @@ from prior_slam.errors import ConfigError, PriorSlamError
 FACING_TOLERANCE = 0.25
 
 
+# Readings of a drawing that no rigid correction reaches, tried after the fit: the plan's scale
+# misread (its resolution off by these factors), the drawing mirrored (scanned or exported
+# flipped), or turned by a quarter turn or more. One that puts clearly more end points on a wall
+# than the drawing as placed (ALTERNATIVE_MARGIN more of them) refuses the registration and is
+# named, instead of a rigid correction fitted to the wrong drawing.
+ALTERNATIVE_SCALES = (0.8, 0.85, 0.9, 0.94, 0.97, 1.03, 1.06, 1.1, 1.15, 1.2)
+ALTERNATIVE_MARGIN = 0.15
+
+
 class RegistrationError(PriorSlamError):
     """The prior cannot be registered to the scans, or the result is not trustworthy."""
 
@@ -91,6 +100,9 @@ class RegistrationConfig:
     # bounding box): a yaw fixed by a few walls near the start swings walls 30 m away by
     # decimetres; such a registration is refused (use scans spread over more of the building)
     max_sd_walls: float = 0.2
+    # try the drawing at other scales, mirrored and turned (ALTERNATIVE_SCALES), and refuse
+    # when one of them fits clearly better than the drawing as placed
+    alternatives: bool = True
 
     def validate(self) -> None:
         for name in ('scans', 'max_points', 'coarse_points', 'min_points', 'max_iterations'):
@@ -665,6 +677,17 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
     frac0, rms0, _i0, _g0 = stats(poses0, np.zeros(3))
     frac_r, rms_r, _ir, _gr = stats(poses0, rigid)
     frac1, rms1, inl, grad = stats(poses, p)
+    # (when no other reading could fit clearly better, there is nothing to try)
+    if cfg.alternatives and max(frac_r, frac1) + ALTERNATIVE_MARGIN <= 1.0:
+        # from the unshifted starts only (the coarse level's wide basin does the rest)
+        alt = _best_alternative(fine, levels, scales, spec, pts0, ctr,
+                                [st for st in starts if not st[0] and not st[1]], cfg,
+                                _rays(pts0, poses0, idx) if use_rays else None)
+        if alt is not None and alt[1] >= max(frac_r, frac1) + ALTERNATIVE_MARGIN:
+            msg = (f'registration refused: the drawing fits the scans better {alt[0]} '
+                   f'({alt[1]:.0%} of the end points within {cfg.inlier_distance} m of a wall, '
+                   f'against {max(frac_r, frac1):.0%} as placed); {alt[2]}')
+            raise RegistrationError(msg)
     # how well the inliers' wall normals fix the translation in every direction
     if inl.any():
         g = grad[inl]
@@ -691,7 +714,8 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
             'pose_refinement_max_deg': float(np.degrees(np.max(np.abs(moves[:, 2]))))}
     reg = Registration(dx, dy, dyaw, centre, diag)
     if frac1 < cfg.min_inlier_fraction:
-        msg = (f'registration not trustworthy: inlier fraction {frac1:.2f} after registration '
+        shown = math.floor(frac1 * 1000) / 1000     # never rounded up to the bound
+        msg = (f'registration not trustworthy: inlier fraction {shown:.3f} after registration '
                f'is below min_inlier_fraction {cfg.min_inlier_fraction} (end points within '
                f'{cfg.inlier_distance} m of a prior wall)')
         raise RegistrationError(msg)
@@ -720,6 +744,55 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
                f'max_yaw {cfg.max_yaw} deg)')
         raise RegistrationError(msg)
     return reg
+
+
+def _alternatives() -> list[tuple[str, np.ndarray, str]]:
+    """(description, linear map applied to the scan points about their centroid, advice)
+    for each reading of the drawing in ALTERNATIVE_SCALES, mirrored and turned."""
+    out = []
+    for f in ALTERNATIVE_SCALES:
+        # the drawing at f times its scale is the points at 1/f times theirs
+        out.append((f'at {f:g} times its scale', np.eye(2) / f,
+                    f'check the plan\'s resolution or scale bar (it looks {f:g} times the '
+                    f'one given)'))
+    for k in range(4):
+        c, s = round(math.cos(k * math.pi / 2)), round(math.sin(k * math.pi / 2))
+        turn = np.array([[c, -s], [s, c]], dtype=np.float64)
+        if k:
+            out.append((f'turned by {90 * k} deg', turn,
+                        'check the yaw of the plan\'s origin'))
+        out.append(('mirrored' + (f' and turned by {90 * k} deg' if k else ''),
+                    turn @ np.diag([-1.0, 1.0]),
+                    'the drawing looks flipped: mirror the image'))
+    return out
+
+
+def _best_alternative(fine: np.ndarray, levels: list[np.ndarray], scales: list[float],
+                      spec: GridSpec, pts: np.ndarray, ctr: np.ndarray,
+                      starts: list[np.ndarray], cfg: RegistrationConfig,
+                      rays: np.ndarray | None) -> tuple[str, float, str] | None:
+    """The alternative reading of the drawing (``_alternatives``) whose rigid fit puts most
+    end points within ``inlier_distance`` of a wall face: (description, that fraction,
+    advice), or None when there are no points."""
+    if not len(pts):
+        return None
+    best: tuple[str, float, str] | None = None
+    for what, lin, advice in _alternatives():
+        q = (pts - ctr) @ lin.T + ctr
+        r = None
+        if rays is not None:
+            r = rays @ lin.T
+            r /= np.maximum(np.hypot(r[:, 0], r[:, 1]), 1e-12)[:, None]
+        p, _it, _tot, _k = _fit(levels, scales, spec, q, ctr, starts, cfg.max_iterations,
+                                cfg.coarse_points, r)
+        moved, _dq = _moved(q, ctr, p)
+        val, gx, gy, inside = sample(fine, spec, moved[:, 0], moved[:, 1])
+        if r is not None:
+            inside = inside & facing(gx, gy, r, float(p[2]))
+        frac = float(np.count_nonzero(inside & (np.abs(val) <= cfg.inlier_distance))) / len(q)
+        if best is None or frac > best[1]:
+            best = (what, frac, advice)
+    return best
 
 
 def register_points(prior: PriorGrid, points: np.ndarray,

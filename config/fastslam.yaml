@@ -64,6 +64,7 @@ fastslam_node:
     odom_max_speed: 2.0               # m/s driven between two messages is not a jump
     # Robot and start
     sensor_pose: [0.0, 0.0, 0.0]      # scan frame in base_frame [x, y, yaw] (tf2 wins if present)
+    sensor_upside_down: false         # scanner mounted upside down (tf2 wins if present)
     initial_pose: [0.0, 0.0, 0.0]     # robot in the map frame at the first scan [x, y, yaw]
     # Prior
     prior_file: ''                    # a prior YAML from `prior-slam prior`; '' = prior_map topic

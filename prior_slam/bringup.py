@@ -165,15 +165,16 @@ def load_bringup_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
 
 def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
                  bag_topics: Sequence[str] | None = None,
-                 mounting: Callable[[Sequence[str]], tuple[str, tuple[float, float, float]]
-                                    | None] | None = None) -> tuple[list[ProcessSpec], dict]:
+                 mounting: Callable[[Sequence[str]], tuple[Any, ...] | None] | None = None
+                 ) -> tuple[list[ProcessSpec], dict]:
     """The processes to start (nodes first, the player last) and the supervisor settings.
 
     ``bag_topics`` (the bag's topics) lets the player skip topics a started node publishes
     itself (a bag's /scan when depth_to_scan_node makes one) and wait for the nodes' inputs.
-    ``mounting(topics)`` gives (frame, [x, y, yaw] in the base frame) of the first of these
-    bag topics whose frame the bag's /tf_static places: fastslam_node's ``sensor_pose``
-    then comes from the bag (tf2 is not installed to look it up live; ``--set`` still wins).
+    ``mounting(topics)`` gives (frame, [x, y, yaw] in the base frame[, upside down]) of the
+    first of these bag topics whose frame the bag's transforms place: fastslam_node's
+    ``sensor_pose`` (and ``sensor_upside_down``) then come from the bag (tf2 is not installed
+    to look it up live; ``--set`` still wins).
     """
     cfg_path = Path(config_path)
     cfg = load_bringup_yaml(cfg_path)
@@ -269,6 +270,8 @@ def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
                                              if t not in depth_inputs])
             if found is not None:
                 specs[SLAM_NODE].parameters['sensor_pose'] = [float(v) for v in found[1]]
+                if len(found) > 2 and found[2]:
+                    specs[SLAM_NODE].parameters['sensor_upside_down'] = True
     for item in choices.sets:
         node, param, value = parse_set(item)
         if player is not None and node in (PLAYER, 'player'):
@@ -451,11 +454,12 @@ def bag_topics(bag: str) -> list[str]:
 
 
 def bag_mounting(bag: str, topics: Sequence[str]
-                 ) -> tuple[str, tuple[float, float, float]] | None:
-    """(frame, planar pose in the base frame) of the first of ``topics`` in ``bag`` whose
-    first message's frame the bag's /tf_static places; None if none."""
+                 ) -> tuple[str, tuple[float, float, float], bool] | None:
+    """(frame, planar pose in the base frame, whether it is upside down) of the first of
+    ``topics`` in ``bag`` whose first message's frame the bag's transforms place; None if
+    none."""
     from prior_slam.io.bag import BagReader
-    from prior_slam.offline import sensor_pose_from_tf, static_transforms
+    from prior_slam.offline import mount_chain, static_transforms
 
     with BagReader(bag) as reader:
         static = static_transforms(reader)
@@ -466,9 +470,9 @@ def bag_mounting(bag: str, topics: Sequence[str]
                 continue
             for _, _, msg in reader.messages([topic]):
                 frame = str(getattr(getattr(msg, 'header', None), 'frame_id', '') or '')
-                pose = sensor_pose_from_tf(static, frame) if frame else None
-                if pose is not None:
-                    return frame, pose
+                found = mount_chain(static, frame) if frame else None
+                if found is not None:
+                    return frame, found[1], found[2]
                 break
     return None
 

@@ -20,7 +20,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from prior_slam.conversions.pose import BASE_FRAMES, pose2d_from_pose, yaw_from_quaternion
+from prior_slam.conversions.pose import (is_base_frame, pose2d_from_pose, yaw_from_quaternion,
+                                         z_axis_down)
 from prior_slam.conversions.scan import scan_from_msg
 from prior_slam.conversions.time import stamp_to_ns
 from prior_slam.core.fastslam import FastSlam, FastSlamConfig, compose
@@ -88,21 +89,52 @@ def _pose_of(msg: Any) -> tuple[float, float, float]:
     return pose2d_from_pose(pose)
 
 
-def static_transforms(reader: BagReader) -> dict[str, tuple[str, tuple[float, float, float]]]:
-    """child frame -> (parent frame, planar transform) from /tf_static."""
-    out: dict[str, tuple[str, tuple[float, float, float]]] = {}
-    if '/tf_static' not in reader.topics:
-        return out
-    for _, _, msg in reader.messages(['/tf_static']):
-        for tf in msg.transforms:
-            tr = tf.transform.translation
-            try:
-                yaw = yaw_from_quaternion(tf.transform.rotation)
-            except PoseError:
-                continue
-            yaw = _forward_yaw(tf.transform.rotation, yaw)
-            out[str(tf.child_frame_id).lstrip('/')] = (
-                str(tf.header.frame_id).lstrip('/'), (float(tr.x), float(tr.y), yaw))
+class StaticTransforms(dict):
+    """child frame -> (parent frame, planar transform x, y, yaw), and in ``down`` the child
+    frames whose z axis points down in their parent (mounted upside down)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.down: set[str] = set()
+
+
+# /tf messages read for a mounting /tf_static lacks (a ROS 1 static_transform_publisher sends
+# it on /tf, again and again): the first ones are enough.
+TF_FALLBACK_MESSAGES = 200
+
+
+def static_transforms(reader: BagReader) -> StaticTransforms:
+    """child frame -> (parent frame, planar transform) from the bag's /tf_static topics (also
+    namespaced ones, ``/robot1/tf_static``), then for frames they lack, from the first
+    messages of its /tf topics (a ROS 1 static_transform_publisher, or a driver that sends
+    its mounting on /tf)."""
+    out = StaticTransforms()
+    topics = list(reader.topics)
+    statics = [t for t in topics if t == '/tf_static' or t.endswith('/tf_static')]
+    dynamic = [t for t in topics if t == '/tf' or t.endswith('/tf')]
+    for group, limit in ((statics, None), (dynamic, TF_FALLBACK_MESSAGES)):
+        if not group:
+            continue
+        seen = set(out)
+        for n, (_, _, msg) in enumerate(reader.messages(group)):
+            if limit is not None and n >= limit:
+                break
+            for tf in getattr(msg, 'transforms', ()):
+                child = str(tf.child_frame_id).lstrip('/')
+                if child in seen or (limit is not None and child in out):
+                    continue
+                tr = tf.transform.translation
+                try:
+                    yaw = yaw_from_quaternion(tf.transform.rotation)
+                except PoseError:
+                    continue
+                yaw = _forward_yaw(tf.transform.rotation, yaw)
+                out[child] = (str(tf.header.frame_id).lstrip('/'),
+                              (float(tr.x), float(tr.y), yaw))
+                if z_axis_down(tf.transform.rotation):
+                    out.down.add(child)
+                else:
+                    out.down.discard(child)
     return out
 
 
@@ -133,21 +165,34 @@ def sensor_pose_from_tf(static: dict[str, tuple[str, tuple[float, float, float]]
 def mounting_from_tf(static: dict[str, tuple[str, tuple[float, float, float]]], frame: str
                      ) -> tuple[str, tuple[float, float, float]] | None:
     """(the base frame, planar pose of ``frame`` in it) by chaining static transforms."""
+    found = mount_chain(static, frame)
+    return None if found is None else (found[0], found[1])
+
+
+def mount_chain(static: dict[str, tuple[str, tuple[float, float, float]]], frame: str
+                ) -> tuple[str, tuple[float, float, float], bool] | None:
+    """(the base frame, planar pose of ``frame`` in it, whether ``frame`` is upside down in
+    it) by chaining static transforms up to a body frame (``is_base_frame``); a link of a
+    StaticTransforms' ``down`` set turns what is below it over."""
     frame = frame.lstrip('/')
-    if frame in BASE_FRAMES:
-        return frame, (0.0, 0.0, 0.0)
+    if is_base_frame(frame):
+        return frame, (0.0, 0.0, 0.0), False
+    down = getattr(static, 'down', set())
     chain = []
     cur = frame
     for _ in range(32):
         if cur not in static:
             return None
         parent, tf = static[cur]
-        chain.append(tf)
-        if parent in BASE_FRAMES:
-            pose = (0.0, 0.0, 0.0)
-            for t in reversed(chain):
-                pose = compose(pose, t)
-            return parent, pose
+        chain.append((tf, cur in down))
+        if is_base_frame(parent):
+            pose, flip = (0.0, 0.0, 0.0), 1.0
+            for (x, y, yaw), turned in reversed(chain):
+                # below a frame that is turned over, y and yaw run the other way
+                pose = compose(pose, (x, flip * y, flip * yaw))
+                if turned:
+                    flip = -flip
+            return parent, pose, flip < 0
         cur = parent
     return None
 
@@ -300,6 +345,8 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
             from tqdm import tqdm
             bar = tqdm(total=total, unit='scan', desc='slam', leave=False)
         sensor_source = 'argument' if sensor_pose is not None else 'none'
+        mirrored = False                     # the scanner is mounted upside down
+        warnings: list[str] = []
         t_core = 0.0
         for t_bag, item in source:
             if bar is not None:
@@ -311,6 +358,8 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                 skipped[kind] = skipped.get(kind, 0) + 1
                 reasons.setdefault(kind, f'{err} (bag time {t_bag})')
                 continue
+            if mirrored:
+                scan = scan.mirrored()
             stamp = scan.stamp_ns or t_bag
             pose = interpolate_odometry(odom, stamp)
             if pose is None:
@@ -319,8 +368,20 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
             if slam is None:
                 sp = sensor_pose
                 if sp is None:
-                    sp = sensor_pose_from_tf(static, scan.frame_id) if scan.frame_id else None
-                    sensor_source = 'tf_static' if sp is not None else 'none'
+                    found = mount_chain(static, scan.frame_id) if scan.frame_id else None
+                    sp = None if found is None else found[1]
+                    mirrored = found is not None and found[2]
+                    sensor_source = ('none' if sp is None else 'base frame'
+                                     if is_base_frame(scan.frame_id) else 'tf')
+                    if found is None and scan.frame_id and not is_base_frame(scan.frame_id):
+                        warnings.append(
+                            f'scans are in frame {scan.frame_id!r} and the bag\'s transforms '
+                            f'do not place it on the robot\'s base: mapping with the scanner '
+                            f'at the base, facing forward; pass --sensor-pose X Y YAW if it '
+                            f'is not there')
+                    if mirrored:
+                        warnings.append(f'scanner frame {scan.frame_id!r} is mounted upside '
+                                        f'down: its scans are turned over')
                 slam = FastSlam(config, np.random.default_rng(config.seed), prior=prior,
                                 initial_pose=initial_pose, sensor_pose=sp or (0.0, 0.0, 0.0))
             c0 = time.perf_counter()
@@ -375,6 +436,7 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
         'skip_reasons': reasons,
         'blind_moves': int(slam.stats['blind_moves']),
         'sensor_pose': list(slam.sensor_pose), 'sensor_pose_source': sensor_source,
+        'sensor_upside_down': mirrored, 'warnings': warnings,
         'map_size_cells': [m.spec.width, m.spec.height], 'resolution': m.spec.resolution,
         'core_seconds': round(t_core, 3),
         'ms_per_update': round(1000.0 * t_core / max(1, slam.stats['updates']), 3),

@@ -217,8 +217,8 @@ def test_plan_bringup_takes_the_scanners_mounting_from_the_bags_tf_static(tmp_pa
         w.write('/scan', 2, ROSBAGS.new('sensor_msgs/msg/LaserScan',
                                         header=header(ROSBAGS, 2, 'rplidar_link'),
                                         ranges=np.ones(4, np.float32)))
-    frame, pose = bag_mounting(str(bag), ['/camera/depth/image_raw', '/scan'])
-    assert frame == 'rplidar_link'
+    frame, pose, upside_down = bag_mounting(str(bag), ['/camera/depth/image_raw', '/scan'])
+    assert frame == 'rplidar_link' and not upside_down
     assert pose == pytest.approx((0.05, -0.01, math.pi / 2))
     cfg = REPO / 'config' / 'bringup.yaml'
     for sets, want in (([], [0.05, -0.01, math.pi / 2]),
@@ -228,3 +228,31 @@ def test_plan_bringup_takes_the_scanners_mounting_from_the_bags_tf_static(tmp_pa
                                 mounting=lambda t: bag_mounting(str(bag), t))
         slam = {s.name: s for s in specs}['fastslam_node']
         assert slam.parameters['sensor_pose'] == pytest.approx(want)
+    assert 'sensor_upside_down' not in slam.parameters
+
+
+def test_plan_bringup_tells_fastslam_node_of_an_upside_down_scanner(tmp_path):
+    import numpy as np
+
+    from prior_slam.bringup import bag_mounting
+    from prior_slam.conversions.family import ROSBAGS, header
+    from prior_slam.conversions.pose import transform_stamped_msg
+    from prior_slam.io.bag import BagWriter
+
+    bag = tmp_path / 'under'
+    with BagWriter(bag) as w:
+        w.add_topic('/tf_static', 'tf2_msgs/msg/TFMessage')
+        w.add_topic('/scan', 'sensor_msgs/msg/LaserScan')
+        tf = transform_stamped_msg((0.1, 0.0, 0.05), (1.0, 0.0, 0.0, 0.0),    # roll pi
+                                   'base_link', 'laser', 1, ROSBAGS)
+        w.write('/tf_static', 1, ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
+        w.write('/scan', 2, ROSBAGS.new('sensor_msgs/msg/LaserScan',
+                                        header=header(ROSBAGS, 2, 'laser'),
+                                        ranges=np.ones(4, np.float32)))
+    assert bag_mounting(str(bag), ['/scan'])[2] is True
+    specs, _ = plan_bringup(REPO / 'config' / 'bringup.yaml',
+                            BringupChoices(bag=str(bag), no_depth=True), ['/scan', '/tf_static'],
+                            mounting=lambda t: bag_mounting(str(bag), t))
+    slam = {s.name: s for s in specs}['fastslam_node']
+    assert slam.parameters['sensor_upside_down'] is True
+    assert slam.parameters['sensor_pose'] == pytest.approx([0.1, 0.0, 0.0])

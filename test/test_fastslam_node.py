@@ -756,6 +756,33 @@ def test_fastslam_node_judges_a_scan_ahead_of_odometry_only_after_it_has_waited(
 
 
 @pytest.mark.dds
+def test_fastslam_node_turns_over_the_scans_of_an_upside_down_scanner(
+        ros_context, spin_until, tmp_path) -> None:
+    # A lidar mounted upside down sees the room clockwise: with sensor_upside_down its scans
+    # are turned over and the room is mapped where it is (tf2, when installed, says so itself).
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path, sensor_upside_down=True)
+    try:
+        for k in range(26):                   # straight on, then turning left
+            pose = _path(60)[k]
+            # the beam at angle a of the turned-over scanner looks along yaw - a
+            flipped = _scan(spec, occ, pose, T0 + k * DT)
+            flipped = Scan(flipped.ranges[::-1].copy(), flipped.angle_min + flipped.angle_increment,
+                           flipped.angle_increment, flipped.range_min, flipped.range_max,
+                           flipped.stamp_ns, flipped.frame_id)
+            feeder.odom.publish(_odom_msg(pose, T0 + k * DT))
+            feeder.scan.publish(scan_to_msg(flipped))
+            assert spin_until(ex, lambda: len(slam.trajectory) == k + 1, 10.0), f'scan {k}'
+        assert all(_off_path(row, k) < 0.05 for k, row in enumerate(slam.trajectory))
+        grid = slam.full_map()
+        r, c = grid.spec.world_to_cell(np.array([0.05, 3.0]), np.array([1.0, 1.0]))
+        p = grid.probability()
+        assert p[r[0], c[0]] > 0.5 and p[r[1], c[1]] < 0.5     # the west wall; the floor
+    finally:
+        _close(ex, slam, feeder.node)
+
+
+@pytest.mark.dds
 def test_fastslam_node_maps_with_the_newest_prior_that_came_before_mapping(
         ros_context, spin_until, tmp_path) -> None:
     from nav_msgs.msg import OccupancyGrid

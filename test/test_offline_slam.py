@@ -131,6 +131,84 @@ def test_sensor_pose_of_an_optical_frame_looks_along_its_z_axis() -> None:
         (0.1, 0.0, 0.25))
 
 
+def _mounted_bag(path, rotation, parent='base_link', tf_topic='/tf_static',
+                 turn: float = 0.0, flip: bool = False) -> None:
+    """write_bag's room and drive, the scanner in frame 'laser' mounted by ``rotation`` (a
+    quaternion x, y, z, w) under ``parent`` on ``tf_topic`` (None: no transform); its beams
+    are where such a scanner sees: turned by ``turn`` and, when ``flip``, clockwise."""
+    from prior_slam.conversions.pose import transform_stamped_msg
+
+    occ = np.zeros(WORLD.shape, dtype=bool)
+    occ[:2, :] = occ[-2:, :] = occ[:, :2] = occ[:, -2:] = True
+    occ[80:100, 100:110] = True
+    angles = np.radians(np.arange(-90, 90, 2.0))
+    with BagWriter(path, compress=False) as bag:
+        bag.add_topic('/scan', 'sensor_msgs/msg/LaserScan')
+        bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        if tf_topic:
+            bag.add_topic(tf_topic, 'tf2_msgs/msg/TFMessage')
+            tf = transform_stamped_msg((0.0, 0.0, 0.2), rotation, parent, 'laser', 1, ROSBAGS)
+            bag.write(tf_topic, 1, ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
+        for k in range(16):
+            t = 1_000_000_000 + k * 200_000_000
+            x, y, yaw = -1.5 + 0.2 * k, 0.1 * math.sin(k / 3), 0.02 * k
+            seen = turn + (-angles if flip else angles)
+            r = cast_rays(occ, WORLD, x, y, yaw + seen, 6.0).astype(np.float32)
+            scan = ROSBAGS.new('sensor_msgs/msg/LaserScan', header=header(ROSBAGS, t, 'laser'),
+                               angle_min=float(angles[0]), angle_max=float(angles[-1]),
+                               angle_increment=math.radians(2.0), range_min=0.05,
+                               range_max=6.0, ranges=r)
+            od = ROSBAGS.new('nav_msgs/msg/Odometry', header=header(ROSBAGS, t - 1000, 'odom'))
+            fill_pose(od.pose.pose, x, y, yaw)
+            bag.write('/odom', t - 1000, od)
+            bag.write('/scan', t, scan)
+    return occ
+
+
+@pytest.mark.parametrize('case', ['upright', 'upside_down', 'namespaced', 'on_tf', 'unplaced'])
+def test_slam_takes_the_scanners_mount_from_wherever_the_bag_has_it(tmp_path, capsys,
+                                                                     case) -> None:
+    # An upside-down lidar (roll pi), a TurtleBot 4's namespaced /robot1/tf_static with a
+    # lidar turned 90 deg under robot1/base_link, and a mount sent on /tf (ROS 1's
+    # static_transform_publisher) all map the room where it is; a mount the bag does not
+    # have is mapped at the base, with a warning.
+    half = math.sqrt(0.5)
+    bag = tmp_path / case
+    kwargs = {'upright': dict(rotation=(0.0, 0.0, 0.0, 1.0)),
+              'upside_down': dict(rotation=(1.0, 0.0, 0.0, 0.0), flip=True),
+              'namespaced': dict(rotation=(0.0, 0.0, half, half), turn=math.pi / 2,
+                                 parent='robot1/base_link', tf_topic='/robot1/tf_static'),
+              'on_tf': dict(rotation=(0.0, 0.0, half, half), turn=math.pi / 2, tf_topic='/tf'),
+              'unplaced': dict(rotation=(0.0, 0.0, 0.0, 1.0), tf_topic=None)}[case]
+    occ = _mounted_bag(bag, **kwargs)
+    out = tmp_path / 'out'
+    assert cli_main(['slam', str(bag), '-o', str(out), '--no-progress']) == 0
+    err = capsys.readouterr().err
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['sensor_upside_down'] is (case == 'upside_down')
+    m = load_map(out / 'map.yaml')
+    walls = np.argwhere(m.data > 50)
+    # the map frame is the robot's start, (-1.5, 0, 0) in the room
+    xs = m.spec.origin_x + (walls[:, 1] + 0.5) * m.spec.resolution - 1.5
+    ys = m.spec.origin_y + (walls[:, 0] + 0.5) * m.spec.resolution
+    r, c = WORLD.world_to_cell(xs, ys)
+    ok = (r >= 0) & (r < WORLD.height) & (c >= 0) & (c < WORLD.width)
+    near = np.zeros(len(xs), bool)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            rr = np.clip(r + dr, 0, WORLD.height - 1)
+            cc = np.clip(c + dc, 0, WORLD.width - 1)
+            near |= ok & occ[rr, cc]
+    assert len(walls) > 100
+    if case == 'unplaced':
+        assert "frame 'laser'" in err and '--sensor-pose' in err
+        assert metrics['warnings'] and metrics['sensor_pose_source'] == 'none'
+    else:
+        assert near.mean() > 0.9, (case, near.mean())
+        assert metrics['sensor_pose_source'] == 'tf'
+        assert 'do not place it' not in err
+
+
 def test_slam_cli_warns_when_a_prior_comes_without_a_start_pose(small_bag, tmp_path,
                                                                 capsys) -> None:
     # A prior fixes the map frame: a run that starts the robot at its origin by default maps

@@ -78,8 +78,7 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
     from prior_slam.core.ism import usable_beams
     from prior_slam.core.scan import Scan
     from prior_slam.io.bag import BagReader
-    from prior_slam.offline import (as_scan, interpolate_odometry, open_scans,
-                                    sensor_pose_from_tf)
+    from prior_slam.offline import as_scan, interpolate_odometry, mount_chain, open_scans
 
     if not Path(bag).exists():
         msg = f'bag {bag!r} does not exist'
@@ -92,6 +91,7 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
         poses: list[tuple[float, float, float]] = []
         first_odom = None
         mount = sensor_pose
+        upside_down = False
         for t_bag, item in source:
             try:
                 scan = as_scan(item)
@@ -103,8 +103,11 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
             if first_odom is None:
                 first_odom = pose
                 if mount is None:
-                    mount = (sensor_pose_from_tf(static, scan.frame_id) if scan.frame_id
-                             else None) or (0.0, 0.0, 0.0)
+                    found = mount_chain(static, scan.frame_id) if scan.frame_id else None
+                    mount = (0.0, 0.0, 0.0) if found is None else found[1]
+                    upside_down = found is not None and found[2]
+            if upside_down:
+                scan = scan.mirrored()
             base = compose(initial_pose, compose(inverse(first_odom), pose))
             if not usable_beams(scan, scan.range_max)[2].any():
                 continue        # sees nothing: registration passes it over

@@ -104,4 +104,6 @@ def run(args: argparse.Namespace) -> int:
     print(line)
     if m.get('skipped'):
         print('skipped: ' + json.dumps(m['skipped']), file=sys.stderr)
+    for warning in m.get('warnings', []):
+        print(f'warning: {warning}', file=sys.stderr)
     return 0

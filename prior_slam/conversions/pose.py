@@ -10,6 +10,23 @@ from prior_slam.errors import PoseError
 BASE_FRAMES = ('base_link', 'base_footprint')
 
 
+def is_base_frame(frame: str) -> bool:
+    """Whether ``frame`` is a body frame of BASE_FRAMES, namespaced or not
+    (``robot1/base_link`` as a multi-robot or TurtleBot 4 namespace gives it)."""
+    return frame.strip('/').rsplit('/', 1)[-1] in BASE_FRAMES
+
+
+def z_axis_down(q: Any) -> bool:
+    """Whether a frame with rotation ``q`` (a quaternion message) has its z axis pointing
+    down in its parent (a 2-D scanner mounted upside down: its scans turn clockwise)."""
+    x, y, w = float(q.x), float(q.y), float(q.w)
+    z = float(q.z)
+    n = x * x + y * y + z * z + w * w
+    if not math.isfinite(n) or n == 0.0:
+        return False
+    return 1.0 - 2.0 * (x * x + y * y) / n < -0.5
+
+
 def yaw_from_quaternion(q: Any, tolerance: float = 0.05) -> float:
     """Yaw of a quaternion message; raises PoseError if it is NaN or far from unit length.
 

@@ -5,7 +5,7 @@ Ranges follow REP 117: NaN = no data, +inf = no return within range_max, -inf = 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -16,7 +16,7 @@ from prior_slam.errors import ScanError
 class Scan:
     ranges: np.ndarray          # float32/64 (n,), metres, REP 117 specials allowed
     angle_min: float            # rad, angle of ranges[0] in the sensor frame
-    angle_increment: float      # rad, > 0 (counter-clockwise)
+    angle_increment: float      # rad, > 0 counter-clockwise (< 0: the beams turn clockwise)
     range_min: float
     range_max: float
     stamp_ns: int = 0
@@ -39,6 +39,11 @@ class Scan:
             msg = (f'scan range limits must satisfy 0 <= range_min < range_max, got '
                    f'{self.range_min!r}, {self.range_max!r}')
             raise ScanError(msg)
+
+    def mirrored(self) -> Scan:
+        """The same beams seen from the frame turned over (a scanner mounted upside down,
+        z axis down: a beam at angle a in its frame is at -a in the upright one)."""
+        return replace(self, angle_min=-self.angle_min, angle_increment=-self.angle_increment)
 
     @property
     def angles(self) -> np.ndarray:

@@ -241,6 +241,10 @@ def _make_node_class() -> type:
             p['sensor_pose'] = d(
                 self, 'sensor_pose', [0.0, 0.0, 0.0], '[x, y, yaw] of the scan frame in '
                 'base_frame (used when tf2 is unavailable)', read_only=True)
+            p['sensor_upside_down'] = d(
+                self, 'sensor_upside_down', False, 'the scanner is mounted upside down (z axis '
+                'down: its scans turn clockwise); with tf2 the transform says so itself',
+                read_only=True)
             p['initial_pose'] = d(
                 self, 'initial_pose', [0.0, 0.0, 0.0], '[x, y, yaw] of the robot in the map '
                 'frame at the first scan (e.g. a saved last_pose.yaml)', read_only=True)
@@ -335,6 +339,7 @@ def _make_node_class() -> type:
             self.start_odom: tuple[float, float, float] | None = None
             self.initial_cov: np.ndarray | None = None
             self.sensor_pose: tuple[float, float, float] | None = None
+            self.sensor_upside_down = False
             self.output_dir = Path(os.path.expanduser(p['output_dir']))
             self.resume: Any = None       # the saved run mapping goes on from
             self.start_map: Any = None    # its map, as the filter's starting log-odds
@@ -654,6 +659,8 @@ def _make_node_class() -> type:
 
             if self.slam is None and not self._start_filter(scan, odom):
                 return
+            if self.sensor_upside_down:
+                scan = scan.mirrored()
             try:
                 self.slam.process(odom, scan)
             except PriorSlamError as err:
@@ -726,11 +733,15 @@ def _make_node_class() -> type:
                                        f'{self.params["base_frame"]} -> {frame_id}: {err}',
                                        'warn')
                     return None
+                from prior_slam.conversions.pose import z_axis_down
+
                 tr = t.transform
                 self.sensor_pose = (tr.translation.x, tr.translation.y,
                                     yaw_from_quaternion(tr.rotation))
+                self.sensor_upside_down = z_axis_down(tr.rotation)
                 return self.sensor_pose
             self.sensor_pose = tuple(float(v) for v in self.params['sensor_pose'])
+            self.sensor_upside_down = bool(self.params['sensor_upside_down'])
             base = self.params['base_frame']
             frame = frame_id.lstrip('/')
             if frame and frame not in (base, *BASE_FRAMES) and not any(self.sensor_pose):

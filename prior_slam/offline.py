@@ -81,6 +81,12 @@ def interpolate_odometry(odom: np.ndarray, t_ns: int, tolerance_ns: int = 200_00
             math.atan2(math.sin(yaw), math.cos(yaw)))
 
 
+# the messages odometry may come as (an Odometry, or a pose stream such as a motion-capture
+# or localisation output)
+ODOM_TYPES = ('nav_msgs/msg/Odometry', 'geometry_msgs/msg/PoseStamped',
+              'geometry_msgs/msg/PoseWithCovarianceStamped')
+
+
 def _pose_of(msg: Any) -> tuple[float, float, float]:
     """(x, y, yaw) of an Odometry, PoseStamped or PoseWithCovarianceStamped message."""
     pose = msg.pose
@@ -266,6 +272,14 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
     use_depth = scan_topic not in topics and depth_topic in topics \
         and camera_info_topic in topics
     reader.require_topics([odom_topic] + ([] if use_depth else [scan_topic]))
+    wanted = [(odom_topic, ODOM_TYPES, '--odom-topic')]
+    if not use_depth:
+        wanted.append((scan_topic, ('sensor_msgs/msg/LaserScan',), '--scan-topic'))
+    for topic, types, option in wanted:
+        if topics[topic] not in types:
+            msg = (f'bag {str(bag)!r}: topic {topic!r} holds {topics[topic]}, not '
+                   f'{" or ".join(types)} (choose another with {option})')
+            raise BagError(msg)
     rows = []
     backwards = unusable = 0
     first_refusal = ''

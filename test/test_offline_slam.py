@@ -114,6 +114,16 @@ def test_slam_cli_exits_2_with_one_line_on_an_unreadable_bag(tmp_path, capsys) -
     assert len(err) == 1 and 'bad.bag' in err[0]
 
 
+def test_slam_cli_names_a_topic_of_the_wrong_type_in_one_line(small_bag, tmp_path,
+                                                               capsys) -> None:
+    for option in (['--scan-topic', '/odom'], ['--odom-topic', '/scan']):
+        assert cli_main(['slam', str(small_bag), '-o', str(tmp_path / 'o'), '--no-progress',
+                         *option]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"topic {option[1]!r} holds" in err[0], err
+        assert option[0] in err[0]
+
+
 def test_sensor_pose_of_an_optical_frame_looks_along_its_z_axis() -> None:
     """A depth camera's optical frame (z forward, x right, y down) under base_link, as
     /tf_static carries it: its scan looks along z, so the planar heading is 0, not -90 deg."""

@@ -235,6 +235,9 @@ class BagPlayer:
         self._thread: threading.Thread | None = None
         self._reader = BagReader(config.bag).__enter__()
         try:
+            if not any(self._reader.counts.values()):
+                msg = f'bag {str(config.bag)!r} holds no messages'
+                raise ConfigError(msg)
             length = (self._reader.end_time - self._reader.start_time) * 1e-9
             if config.start_offset > length:
                 msg = (f"parameter 'start_offset' ({config.start_offset!r} s) is past the end of "
@@ -254,6 +257,14 @@ class BagPlayer:
                 Clock, '/clock', QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.start_ns = self._reader.start_time + int(round(config.start_offset * 1e9))
         self.end_ns = self._reader.end_time
+        # A bag whose first message is on a topic not played (one /tf_static recorded at
+        # time 1 s by a sim-time recording, the rest at wall-clock stamps) would otherwise
+        # idle until the played topics begin: start from the first message played.
+        played = sorted({tr.topic for tr in self.tracks.values()})
+        first = next((t for conn, t, _raw in self._reader.raw(played, start=self.start_ns)
+                      if conn.id in self.tracks), None) if played else None
+        if first is not None and first > self.start_ns:
+            self.start_ns = first
 
     # -- set-up --------------------------------------------------------------------------------
 

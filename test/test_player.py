@@ -214,6 +214,18 @@ def test_player_selects_and_remaps_topics(tmp_path, ros_context, executor, spin_
     assert 'from /odom' in player.player.summary()
 
 
+def test_player_starts_at_the_first_message_it_plays(tmp_path, ros_context, executor,
+                                                     spin_until):
+    # One scan recorded an hour before the odometry (a sim-time stamp among wall-clock ones):
+    # playing only /odom must not idle for that hour first.
+    odom_t = [T0 + k * 10_000_000 for k in range(5)]
+    bag = write_bag(tmp_path / 'bag', odom_t, [T0 - 3600 * 10**9])
+    _player, rec = play_and_record(executor, ros_context, spin_until, bag, {'/odom': odom_cls()},
+                                   topics=['/odom'])
+    assert spin_until(executor, lambda: len(rec.got['/odom']) == 5, 10.0)
+    assert rec.stamps('/odom') == odom_t
+
+
 def test_player_start_offset_skips_early_messages_but_keeps_latched_ones(
         tmp_path, ros_context, executor, spin_until):
     from nav_msgs.msg import OccupancyGrid
@@ -275,6 +287,9 @@ def test_player_refuses_a_start_offset_past_the_end_of_the_bag(tmp_path, ros_con
     bag = write_bag(tmp_path / 'bag', [T0, T0 + 2_000_000_000])          # lasts 2 s
     with pytest.raises(ConfigError, match=r"'start_offset' \(1000.0 s\).*lasts 2.000 s"):
         start_player(ros_context, bag=str(bag), start_offset=1000.0)
+    empty = write_bag(tmp_path / 'empty', [])                        # a topic, no messages
+    with pytest.raises(ConfigError, match='holds no messages'):
+        start_player(ros_context, bag=str(empty))
 
 
 def test_play_cli_reports_unknown_types_once_and_prints_a_summary(tmp_path):

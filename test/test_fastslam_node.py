@@ -150,6 +150,29 @@ def _feed(ex, spin_until, feeder, slam, steps, spec, occ, start=0) -> None:
 
 # -- pure parts ------------------------------------------------------------------------------
 
+def test_fault_log_throttles_and_counts_every_kind_for_the_end_of_the_run() -> None:
+    from prior_slam.nodes.common import FaultLog
+
+    lines = []
+
+    class Logger:
+        def warning(self, text): lines.append(text)
+        error = info = debug = warning
+
+    log = FaultLog(Logger(), interval=0.0)
+    log.report('scan_future', 'scan dropped', 'warn')
+    assert lines == ['scan dropped']
+    log._interval = 3600.0                       # from now on everything is a repeat
+    for _ in range(26):
+        log.report('scan_future', 'scan dropped', 'warn')
+    log.report('no_odom', 'waiting for odometry', 'info')
+    assert len(lines) == 2                       # the repeats are not logged ...
+    assert log.summary() == 'no_odom 1, scan_future 27'     # ... but counted for the end
+    log._interval = 0.0
+    log.report('scan_future', 'scan dropped', 'warn')
+    assert lines[-1].startswith('scan dropped (26 more since the last report, ')
+
+
 def test_odom_buffer_interpolates_the_pose_at_a_scan_stamp() -> None:
     buf = OdomBuffer(span_s=5.0)
     buf.add(0, (0.0, 0.0, 3.0))

@@ -28,7 +28,8 @@ class FaultLog:
             self._suppressed[kind] = self._suppressed.get(kind, 0) + 1
             return
         repeats = self._suppressed.pop(kind, 0)
-        suffix = f' ({repeats} more since last report)' if repeats else ''
+        suffix = (f' ({repeats} more since the last report, {now - last:.0f} s ago)'
+                  if repeats and last is not None else '')
         self._last[kind] = now
         text = f'{message}{suffix}'
         # rclpy refuses two severities from one call site, so each level has its own line.
@@ -40,6 +41,12 @@ class FaultLog:
             self._logger.info(text)
         else:
             self._logger.debug(text)
+
+
+    def summary(self) -> str:
+        """One line of every kind of fault and how often it came ('' when none), for the end
+        of a run: the throttled log leaves the last repeats of each kind uncounted."""
+        return ', '.join(f'{kind} {n}' for kind, n in sorted(self.counts.items()))
 
 
 def widen(param: Any, default: Any) -> Any:
@@ -198,6 +205,10 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
                         print(f'{node.get_name()}: error during shutdown: {err}',
                               file=sys.stderr)
                         code = code or 1
+                faults = getattr(node, 'faults', None)
+                if isinstance(faults, FaultLog) and faults.summary():
+                    print(f'{node.get_name()}: messages dropped or waited on during the run, '
+                          f'by kind: {faults.summary()}', file=sys.stderr)
                 node.destroy_node()
             rclpy.try_shutdown()
         finally:

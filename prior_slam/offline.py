@@ -24,7 +24,7 @@ from prior_slam.conversions.pose import (is_base_frame, pose2d_from_pose, yaw_fr
                                          z_axis_down)
 from prior_slam.conversions.scan import scan_from_msg
 from prior_slam.conversions.time import stamp_to_ns
-from prior_slam.core.fastslam import FastSlam, FastSlamConfig, compose
+from prior_slam.core.fastslam import FastSlam, FastSlamConfig, compose, inverse
 from prior_slam.core.scan import Scan
 from prior_slam.errors import BagError, ConfigError, DepthImageError, PoseError, PriorSlamError
 from prior_slam.io.atomic import atomic_path, refuse_existing, write_text_atomic
@@ -313,6 +313,59 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
                                        ('odometry_unusable', unusable)) if v})
 
 
+def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, float],
+                     scan_topic: str = '/scan', odom_topic: str = '/odom',
+                     depth_topic: str = '/camera/depth/image_raw',
+                     camera_info_topic: str = '/camera/depth/camera_info',
+                     sensor_pose: tuple[float, float, float] | None = None,
+                     depth_config: Any = None
+                     ) -> tuple[list[Any], list[tuple[float, float, float]]]:
+    """The first ``count`` scans of a bag that hold a hit (made from depth images when it has
+    no scan topic, as `prior-slam slam` does) and the sensor's map-frame pose at each: the
+    odometry moved so that the first scan's robot pose is ``initial_pose``."""
+    from prior_slam.core.ism import usable_beams
+
+    if not Path(bag).exists():
+        msg = f'bag {bag!r} does not exist'
+        raise BagError(msg)
+    with BagReader(bag) as reader:
+        bag_scans = open_scans(reader, bag, scan_topic, odom_topic, depth_topic,
+                               camera_info_topic, depth_config=depth_config)
+        odom, static, source = bag_scans.odom, bag_scans.static, bag_scans.source
+        scans: list[Scan] = []
+        poses: list[tuple[float, float, float]] = []
+        first_odom = None
+        mount = sensor_pose
+        upside_down = False
+        for t_bag, item in source:
+            try:
+                scan = as_scan(item)
+            except PriorSlamError:
+                continue
+            pose = interpolate_odometry(odom, scan.stamp_ns or t_bag)
+            if pose is None:
+                continue
+            if first_odom is None:
+                first_odom = pose
+                if mount is None:
+                    found = mount_chain(static, scan.frame_id) if scan.frame_id else None
+                    mount = (0.0, 0.0, 0.0) if found is None else found[1]
+                    upside_down = found is not None and found[2]
+            if upside_down:
+                scan = scan.mirrored()
+            base = compose(initial_pose, compose(inverse(first_odom), pose))
+            if not usable_beams(scan, scan.range_max)[2].any():
+                continue        # sees nothing: registration passes it over
+            scans.append(scan)
+            poses.append(compose(base, mount))
+            if len(scans) >= count:
+                break
+    if not scans:
+        msg = f'bag {bag!r}: no scan with odometry to register to'
+        raise BagError(msg)
+    return scans, poses
+
+
 def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
              config: FastSlamConfig | None = None, prior: Any = None,
              initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
@@ -361,6 +414,19 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
         sensor_source = 'argument' if sensor_pose is not None else 'none'
         mirrored = False                     # the scanner is mounted upside down
         warnings: list[str] = []
+        if prior is not None and getattr(prior, 'walls', None) is not None \
+                and prior.walls.any():
+            from prior_slam.core.registration import PRIOR_FIT_SCANS, prior_fit_warning
+
+            try:
+                first, at = read_first_scans(str(bag), PRIOR_FIT_SCANS, initial_pose,
+                                             scan_topic, odom_topic, depth_topic,
+                                             camera_info_topic, sensor_pose, depth_config)
+            except PriorSlamError:
+                first, at = [], []                  # nothing to judge: the run says why
+            fit = prior_fit_warning(prior, first, at) if first else None   # core.registration
+            if fit is not None:
+                warnings.append(fit)
         t_core = 0.0
         for t_bag, item in source:
             if bar is not None:

@@ -462,6 +462,32 @@ def test_fastslam_node_picks_up_a_transient_local_prior_and_publishes_its_discre
         r, c = dspec.world_to_cell(np.array([4.55]), np.array([1.0]))
         assert data[r[0], c[0]] == 50     # the phantom wall, seen through, is 'missing'
         assert _off_path(slam.trajectory[-1], 19) < 0.1
+        assert slam.prior_fit == 'fits'   # one wall too many: the drawing still fits
+    finally:
+        _close(ex, slam, feeder.node, prior_node)
+
+
+@pytest.mark.dds
+def test_fastslam_node_warns_when_the_first_scans_miss_the_priors_walls(
+        ros_context, spin_until, tmp_path) -> None:
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.node import Node
+
+    spec, occ = _room()
+    off = np.roll(occ, (14, 14), axis=(0, 1))       # the drawing placed 0.7 m, 0.7 m off
+    prior_node = Node('prior_pub', context=ros_context)
+    pub = prior_node.create_publisher(OccupancyGrid, 'prior_map', _latched())
+    pub.publish(_prior_msg(spec, off))
+    slam = _slam_node(ros_context, tmp_path, wait_for_prior=True)
+    feeder = Feeder(ros_context)
+    ex = _executor(ros_context, slam, feeder.node, prior_node)
+    try:
+        assert spin_until(ex, lambda: slam.prior is not None)
+        assert spin_until(ex, lambda: feeder.scan.get_subscription_count() > 0
+                          and feeder.odom.get_subscription_count() > 0)
+        _feed(ex, spin_until, feeder, slam, 6, spec, occ)
+        assert slam.prior_fit is not None and slam.prior_fit.startswith('only '), slam.prior_fit
+        assert 'prior-slam register' in slam.prior_fit
     finally:
         _close(ex, slam, feeder.node, prior_node)
 

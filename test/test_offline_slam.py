@@ -219,6 +219,31 @@ def test_slam_takes_the_scanners_mount_from_wherever_the_bag_has_it(tmp_path, ca
         assert 'do not place it' not in err
 
 
+def test_slam_warns_when_the_first_scans_miss_the_priors_walls(tmp_path, capsys) -> None:
+    # The arena drawing where it belongs fits the bag's first scans; placed a metre off (or at
+    # the wrong scale, or another floor's) it would pull the filter to its walls: warned.
+    from pathlib import Path
+
+    from prior_slam.core.registration import apply_correction
+    from prior_slam.io.prior_file import load_prior, save_prior
+
+    repo = Path(__file__).resolve().parents[1]
+    assert cli_main(['prior', str(repo / 'config' / 'plans' / 'arena.yaml'), '-o',
+                     str(tmp_path / 'arena')]) == 0
+    save_prior(tmp_path / 'off', apply_correction(load_prior(tmp_path / 'arena.yaml'),
+                                                  (0.7, -0.7, 0.0)))
+    capsys.readouterr()
+    for name, warned in (('arena', False), ('off', True)):
+        out = tmp_path / f'run_{name}'
+        assert cli_main(['slam', str(repo / 'bags' / 'arena_short'), '-o', str(out),
+                         '--prior', str(tmp_path / f'{name}.yaml'), '--initial-pose', '1.025',
+                         '1.025', '0', '--no-progress']) == 0
+        err = capsys.readouterr().err
+        assert ('of the prior\'s walls where its drawing is placed' in err) is warned, err
+        assert any('prior-slam register' in w for w in json.loads(
+            (out / 'metrics.json').read_text())['warnings']) is warned
+
+
 def test_slam_cli_warns_when_a_prior_comes_without_a_start_pose(small_bag, tmp_path,
                                                                 capsys) -> None:
     # A prior fixes the map frame: a run that starts the robot at its origin by default maps

@@ -19,7 +19,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from prior_slam.errors import BagError, ConfigError, PriorSlamError
+from prior_slam.errors import ConfigError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -64,69 +64,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--force', action='store_true', help='overwrite existing outputs')
 
 
-def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, float],
-                     scan_topic: str = '/scan', odom_topic: str = '/odom',
-                     depth_topic: str = '/camera/depth/image_raw',
-                     camera_info_topic: str = '/camera/depth/camera_info',
-                     sensor_pose: tuple[float, float, float] | None = None,
-                     depth_config: Any = None
-                     ) -> tuple[list[Any], list[tuple[float, float, float]]]:
-    """The first ``count`` scans of a bag that hold a hit (made from depth images when it has
-    no scan topic, as `prior-slam slam` does) and the sensor's map-frame pose at each: the
-    odometry moved so that the first scan's robot pose is ``initial_pose``."""
-    from prior_slam.core.fastslam import compose, inverse
-    from prior_slam.core.ism import usable_beams
-    from prior_slam.core.scan import Scan
-    from prior_slam.io.bag import BagReader
-    from prior_slam.offline import as_scan, interpolate_odometry, mount_chain, open_scans
-
-    if not Path(bag).exists():
-        msg = f'bag {bag!r} does not exist'
-        raise BagError(msg)
-    with BagReader(bag) as reader:
-        bag_scans = open_scans(reader, bag, scan_topic, odom_topic, depth_topic,
-                               camera_info_topic, depth_config=depth_config)
-        odom, static, source = bag_scans.odom, bag_scans.static, bag_scans.source
-        scans: list[Scan] = []
-        poses: list[tuple[float, float, float]] = []
-        first_odom = None
-        mount = sensor_pose
-        upside_down = False
-        for t_bag, item in source:
-            try:
-                scan = as_scan(item)
-            except PriorSlamError:
-                continue
-            pose = interpolate_odometry(odom, scan.stamp_ns or t_bag)
-            if pose is None:
-                continue
-            if first_odom is None:
-                first_odom = pose
-                if mount is None:
-                    found = mount_chain(static, scan.frame_id) if scan.frame_id else None
-                    mount = (0.0, 0.0, 0.0) if found is None else found[1]
-                    upside_down = found is not None and found[2]
-            if upside_down:
-                scan = scan.mirrored()
-            base = compose(initial_pose, compose(inverse(first_odom), pose))
-            if not usable_beams(scan, scan.range_max)[2].any():
-                continue        # sees nothing: registration passes it over
-            scans.append(scan)
-            poses.append(compose(base, mount))
-            if len(scans) >= count:
-                break
-    if not scans:
-        msg = f'bag {bag!r}: no scan with odometry to register to'
-        raise BagError(msg)
-    return scans, poses
-
-
 def run(args: argparse.Namespace) -> int:
     from prior_slam.cli.slam import depth_config as depth_options
     from prior_slam.core.registration import (RegistrationConfig, apply_correction,
                                               register_prior)
     from prior_slam.io.atomic import refuse_existing, write_text_atomic
     from prior_slam.io.prior_file import load_prior, prior_paths, save_prior
+    from prior_slam.offline import read_first_scans
 
     if args.scans < 1:
         msg = f'--scans must be >= 1, got {args.scans}'

@@ -795,6 +795,63 @@ def _best_alternative(fine: np.ndarray, levels: list[np.ndarray], scales: list[f
     return best
 
 
+def placed_fit(prior: PriorGrid, scans: Sequence[Scan], sensor_poses: Sequence[Sequence[float]],
+               config: RegistrationConfig | None = None) -> tuple[float, int]:
+    """(share of the hit end points of the first ``config.scans`` scans that lie within
+    ``inlier_distance`` of a prior wall face turned towards their sensor, the number of end
+    points) with the prior where it is placed: how well the drawing fits, uncorrected."""
+    cfg = config or RegistrationConfig()
+    cfg.validate()
+    local, idx, used = [], [], []
+    for scan, pose in zip(scans, sensor_poses, strict=True):
+        if len(used) == cfg.scans:
+            break
+        a, ln, hit = usable_beams(scan, scan.range_max)
+        a, ln = a[hit], ln[hit]
+        if a.size:
+            local.append(np.column_stack([ln * np.cos(a), ln * np.sin(a)]))
+            idx.append(np.full(len(a), len(used), np.int64))
+            used.append([float(v) for v in pose])
+    if not local or not wall_mask(prior).any():
+        return float('nan'), 0
+    loc, ix = np.concatenate(local), np.concatenate(idx)
+    poses = np.asarray(used, dtype=np.float64).reshape(-1, 3)
+    pts = _pose_points(poses, loc, ix)
+    fld = signed_field(wall_mask(prior), prior.spec.resolution)
+    val, gx, gy, inside = sample(fld, prior.spec, pts[:, 0], pts[:, 1])
+    if cfg.facing_faces:
+        inside = inside & facing(gx, gy, _rays(pts, poses, ix), 0.0)
+    inl = inside & (np.abs(val) <= cfg.inlier_distance)
+    return float(np.count_nonzero(inl)) / len(pts), len(pts)
+
+
+# A prior on whose walls fewer of the first scans' end points lie than this, where the drawing
+# is placed, is reported: a drawing that far off (misplaced, at the wrong scale, mirrored, of
+# another floor) pulls the filter to where its walls are and can map worse than no prior.
+# The first few scans only, before odometry drifts, and a generous distance: this is a check
+# for drawings far off (a metre, several degrees, a scale some per cent wrong), not a fit.
+PRIOR_FIT_WARNING = 0.5
+PRIOR_FIT_SCANS = 5
+PRIOR_FIT_DISTANCE = 0.2
+
+
+def prior_fit_warning(prior: PriorGrid, scans: Sequence[Scan],
+                      sensor_poses: Sequence[Sequence[float]]) -> str | None:
+    """A warning when the prior's walls, as placed, miss most end points of the first scans
+    (core.registration.placed_fit); None when they fit or there is nothing to judge."""
+    share, n = placed_fit(prior, scans, sensor_poses,
+                          RegistrationConfig(scans=PRIOR_FIT_SCANS,
+                                             inlier_distance=PRIOR_FIT_DISTANCE))
+    if n < 100 or not share < PRIOR_FIT_WARNING:
+        return None
+    k = min(len(scans), PRIOR_FIT_SCANS)
+    return (f'only {share:.0%} of the {n} end points of the first {k} scans lie within '
+            f'{PRIOR_FIT_DISTANCE} m of the prior\'s walls where its drawing is placed '
+            f'(furniture the drawing lacks explains some): a drawing misplaced, at the wrong '
+            f'scale, mirrored or of another floor can map worse than no prior; `prior-slam '
+            f'register PRIOR BAG` checks and corrects the placement')
+
+
 def register_points(prior: PriorGrid, points: np.ndarray,
                     config: RegistrationConfig | None = None) -> Registration:
     """The rigid correction that brings the prior's walls onto map-frame ``points`` (N, 2)."""

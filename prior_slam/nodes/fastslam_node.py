@@ -324,6 +324,8 @@ def _make_node_class() -> type:
                                    max_speed=p['odom_max_speed'])
             self.slam: Any = None
             self.prior: Any = None
+            self._fit_scans: list[Any] | None = []   # the first scans, to check the prior by
+            self.prior_fit: str | None = None          # 'fits', or the warning it gave
             # scans waiting for the odometry to cover their stamps (a laggy base or EKF);
             # bounded, and a scan pushed out is reported (see _on_scan)
             self.pending: deque[tuple[Any, int]] = deque()    # (scan, node time it came)
@@ -666,6 +668,7 @@ def _make_node_class() -> type:
             except PriorSlamError as err:
                 self.faults.report('process', f'scan dropped: {err}', 'warn')
                 return
+            self._check_prior_fit(scan, odom)
             self.last_scan_ns = scan.stamp_ns
             self.last_raw_odom = raw_odom
             pose = tuple(float(v) for v in self.slam.pose)
@@ -675,6 +678,30 @@ def _make_node_class() -> type:
             self._publish_pose(scan.stamp_ns)
             if float(self.params['transform_publish_period']) == 0.0:
                 self._publish_transform(scan.stamp_ns)
+
+        def _check_prior_fit(self, scan: Any, odom: tuple[float, float, float]) -> None:
+            """Once, on the first scans that see something, where the odometry alone puts
+            them: warn when the drawing's walls, as placed, miss most of their end points
+            (core.registration.prior_fit_warning; the filter would be pulled to them)."""
+            from prior_slam.core.fastslam import compose, inverse
+            from prior_slam.core.ism import usable_beams
+            from prior_slam.core.registration import PRIOR_FIT_SCANS, prior_fit_warning
+
+            if self._fit_scans is None or self.prior is None or self.resume is not None:
+                return
+            if not usable_beams(scan, scan.range_max)[2].any():
+                return
+            robot = compose(self.initial_pose, compose(inverse(self.start_odom), odom))
+            self._fit_scans.append((scan, compose(robot, self.slam.sensor_pose)))
+            if len(self._fit_scans) < PRIOR_FIT_SCANS:
+                return
+            scans, poses = zip(*self._fit_scans, strict=True)
+            self._fit_scans = None
+            warning = prior_fit_warning(self.prior, list(scans), list(poses))
+            self.prior_fit = warning or 'fits'
+            if warning is not None:
+                self.get_logger().warning(warning.replace('`prior-slam register PRIOR BAG`',
+                                                          '`prior-slam register` on a bag'))
 
         def _start_filter(self, scan: Any, odom: tuple[float, float, float]) -> bool:
             from prior_slam.core.fastslam import FastSlam, compose, inverse

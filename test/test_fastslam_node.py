@@ -780,6 +780,24 @@ def test_fastslam_node_waits_for_late_odometry_without_losing_scans(
 
 
 @pytest.mark.dds
+def test_fastslam_node_keeps_a_burst_of_scans_that_came_while_it_was_busy(
+        ros_context, spin_until, tmp_path) -> None:
+    # 20 scans arrive while the node does not spin (busy publishing a map): the scan queue
+    # keeps them all (sensor-data QoS keeps 5, and a 40 Hz scanner lost scans).
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path, transform_timeout=60.0)
+    try:
+        for k in range(21):
+            feeder.odom.publish(_odom_msg(_path(60)[k], T0 + k * DT))
+        assert spin_until(ex, lambda: len(slam.odom) == 21)
+        for k in range(20):
+            feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], T0 + k * DT)))
+        assert spin_until(ex, lambda: len(slam.trajectory) == 20, 10.0), len(slam.trajectory)
+    finally:
+        _close(ex, slam, feeder.node)
+
+
+@pytest.mark.dds
 def test_fastslam_node_judges_a_scan_ahead_of_odometry_only_after_it_has_waited(
         ros_context, spin_until, tmp_path) -> None:
     # After a pause in the executor (a long map publication), scans are taken before the

@@ -1,6 +1,6 @@
 """fastslam_node: occupancy-grid FastSLAM over DDS, starting from the floor-plan prior.
 
-Subscribes ``scan`` (sensor-data QoS), ``odom`` (nav_msgs/Odometry), ``prior_map``
+Subscribes ``scan`` (best effort, keep last 50), ``odom`` (nav_msgs/Odometry), ``prior_map``
 (transient_local) and ``initialpose`` (RViz's 2D Pose Estimate). Publishes ``map`` (trinary,
 transient_local), ``map_probability`` (graded), ``pose``, ``particles``, ``trajectory``,
 ``map_to_odom`` (and /tf when tf2_ros is importable), and with a prior ``prior_discrepancy`` +
@@ -41,6 +41,7 @@ MAX_PENDING = 1000   # scans that may wait for odometry (over 15 s of a 60 Hz se
 # to build every map_update_interval, and the node fell behind its scans; trajectory.tum keeps
 # every pose.
 PATH_MAX_POSES = 1000
+SCAN_QUEUE = 50            # scans DDS keeps for the node while it is busy
 
 # Descriptions of the filter's parameters (FastSlamConfig fields); their ranges and choices are
 # FastSlamConfig's own. Fields not listed are declared too, described by name.
@@ -458,7 +459,12 @@ def _make_node_class() -> type:
                 self.tf_broadcaster = tf2_ros.TransformBroadcaster(self)
                 self.tf_buffer = tf2_ros.Buffer()
                 self.tf_listener = tf2_ros.TransformListener(self.tf_buffer, self)
-            self.create_subscription(LaserScan, 'scan', self._on_scan, qos_profile_sensor_data)
+            # Best effort, as drivers publish (sensor-data QoS), but a deeper queue than its 5:
+            # while a map is published (tens of ms on a large map) a 40 Hz scanner sends more.
+            scans_qos = QoSProfile(depth=SCAN_QUEUE, history=HistoryPolicy.KEEP_LAST,
+                                   reliability=qos_profile_sensor_data.reliability,
+                                   durability=qos_profile_sensor_data.durability)
+            self.create_subscription(LaserScan, 'scan', self._on_scan, scans_qos)
             self.create_subscription(Odometry, 'odom', self._on_odom, 50)
             self.create_subscription(OccupancyGrid, 'prior_map', self._on_prior, latched)
             self.create_subscription(PoseWithCovarianceStamped, 'initialpose',

@@ -26,7 +26,8 @@ from prior_slam.conversions.scan import scan_from_msg
 from prior_slam.conversions.time import stamp_to_ns
 from prior_slam.core.fastslam import FastSlam, FastSlamConfig, compose, inverse
 from prior_slam.core.scan import Scan
-from prior_slam.errors import BagError, ConfigError, DepthImageError, PoseError, PriorSlamError
+from prior_slam.errors import (BagError, ConfigError, DepthImageError, PoseError, PriorSlamError,
+                               ScanError)
 from prior_slam.io.atomic import atomic_path, refuse_existing, write_text_atomic
 from prior_slam.io.bag import BagReader
 from prior_slam.io.mapio import read_yaml_mapping, save_map
@@ -240,6 +241,69 @@ def _depth_scans(reader: BagReader, depth_topic: str, info_topic: str,
         yield t, scan
 
 
+# A message whose header stamp sits this far from its neighbours', measured against the times
+# the bag recorded them, is stamped wrong (a driver's clock glitch, one message in the future):
+# kept, it would make every message after it "go back in time" until its stamp came round.
+# Measured against the neighbours (four each side), not the whole bag: a simulation recorded
+# slower than real time lets header and bag time drift apart, but slowly.
+FAR_STAMP_NS = 5_000_000_000
+FAR_STAMP_NEIGHBOURS = 4
+
+
+class FarStampError(ScanError):
+    """A scan whose stamp is far from its neighbours' (far_from_recording)."""
+
+
+def far_from_recording(offsets_ns: np.ndarray, half: int = FAR_STAMP_NEIGHBOURS,
+                       tolerance_ns: int = FAR_STAMP_NS) -> np.ndarray:
+    """Mask of the messages whose (header stamp - bag time) is more than ``tolerance_ns``
+    from the median of the ``half`` messages before and after it."""
+    o = np.asarray(offsets_ns, dtype=np.float64)
+    n = len(o)
+    if n < 3:
+        return np.zeros(n, dtype=bool)
+    pad = np.concatenate([np.full(half, np.nan), o, np.full(half, np.nan)])
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1).copy()
+    win[:, half] = np.nan                                   # not itself
+    with np.errstate(all='ignore'):
+        ref = np.nanmedian(win, axis=1)
+    return np.abs(o - ref) > tolerance_ns
+
+
+def _item_stamp(item: Any) -> int | None:
+    if isinstance(item, Scan):
+        return item.stamp_ns or None
+    header = getattr(item, 'header', None)
+    return stamp_to_ns(header.stamp) or None if header is not None else None
+
+
+def _drop_far_stamps(source: Iterator[tuple[int, Any]]) -> Iterator[tuple[int, Any]]:
+    """``source`` with each scan whose stamp is far from its neighbours' (far_from_recording)
+    replaced by a PoseError the consumer counts; looks FAR_STAMP_NEIGHBOURS items ahead."""
+    from collections import deque
+
+    half = FAR_STAMP_NEIGHBOURS
+    before: deque[float] = deque(maxlen=half)       # offsets of the items already given
+    ahead: deque[tuple[int, Any, float]] = deque()
+
+    def judge(t: int, item: Any, off: float) -> tuple[int, Any]:
+        others = [o for o in (*before, *(a[2] for a in ahead)) if not math.isnan(o)]
+        if not math.isnan(off):
+            before.append(off)
+            if len(others) >= 2 and abs(off - float(np.median(others))) > FAR_STAMP_NS:
+                return t, FarStampError(f'scan stamp {off * 1e-9:+.1f} s from its bag time, '
+                                        f'far from its neighbours\' (a wrong stamp): left out')
+        return t, item
+
+    for t, item in source:
+        stamp = _item_stamp(item)
+        ahead.append((t, item, float(stamp - t) if stamp is not None else math.nan))
+        if len(ahead) > half:
+            yield judge(*ahead.popleft())
+    while ahead:
+        yield judge(*ahead.popleft())
+
+
 def as_scan(item: Any) -> Scan:
     """The Scan of an item of :attr:`BagScans.source`: a Scan, a LaserScan message, or the
     PriorSlamError a depth image that could not be converted left (raised here)."""
@@ -283,6 +347,7 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
     rows = []
     backwards = unusable = 0
     first_refusal = ''
+    read = []
     for _, t, msg in reader.messages([odom_topic]):
         try:
             x, y, yaw = _pose_of(msg)
@@ -290,7 +355,12 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
             unusable += 1
             first_refusal = first_refusal or str(err)
             continue
-        stamp = stamp_to_ns(msg.header.stamp) or t
+        read.append((stamp_to_ns(msg.header.stamp) or t, t, x, y, yaw))
+    stamped = np.array([[r[0], r[1]] for r in read], dtype=np.int64).reshape(-1, 2)
+    far = far_from_recording(stamped[:, 0] - stamped[:, 1])
+    for (stamp, _t, x, y, yaw), off in zip(read, far, strict=True):
+        if off:
+            continue
         if rows and stamp <= rows[-1][0]:
             # older than the odometry before it (time going backwards) or a repeat: dropped,
             # as fastslam_node drops it, so the history stays the one the robot reported
@@ -308,9 +378,11 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
                                                          depth_config)
     else:
         source = ((t, msg) for _, t, msg in reader.messages([scan_topic]))
-    return BagScans(odom, static, source, use_depth,
+    return BagScans(odom, static, _drop_far_stamps(source), use_depth,
                     {k: v for k, v in (('odometry_backwards', backwards),
-                                       ('odometry_unusable', unusable)) if v})
+                                       ('odometry_unusable', unusable),
+                                       ('odometry_stamp_far_from_recording', int(far.sum())))
+                     if v})
 
 
 def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, float],
@@ -434,7 +506,8 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
             try:
                 scan = as_scan(item)
             except PriorSlamError as err:
-                kind = 'bad_depth_image' if use_depth else 'bad_scan'
+                kind = ('scan_stamp_far_from_recording' if isinstance(err, FarStampError)
+                        else 'bad_depth_image' if use_depth else 'bad_scan')
                 skipped[kind] = skipped.get(kind, 0) + 1
                 reasons.setdefault(kind, f'{err} (bag time {t_bag})')
                 continue

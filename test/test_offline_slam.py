@@ -19,7 +19,10 @@ from prior_slam.io.trajectory import read_tum
 WORLD = GridSpec(0.05, 160, 120, -4.0, -3.0)
 
 
-def write_bag(path, n: int = 16) -> None:
+def write_bag(path, n: int = 16, stamp_shift: dict[tuple[str, int], int] | None = None) -> None:
+    """``stamp_shift``: (topic, message index) -> ns added to that message's header stamp
+    (not to its bag time)."""
+    shift = stamp_shift or {}
     occ = np.zeros(WORLD.shape, dtype=bool)
     occ[:2, :] = occ[-2:, :] = occ[:, :2] = occ[:, -2:] = True
     occ[80:100, 100:110] = True
@@ -32,12 +35,16 @@ def write_bag(path, n: int = 16) -> None:
             t = 1_000_000_000 + k * 200_000_000
             x, y, yaw = -1.5 + 0.2 * k, 0.1 * math.sin(k / 3), 0.02 * k
             r = cast_rays(occ, WORLD, x, y, yaw + angles, 6.0).astype(np.float32)
-            scan = ROSBAGS.new('sensor_msgs/msg/LaserScan', header=header(ROSBAGS, t, 'base_link'),
+            scan = ROSBAGS.new('sensor_msgs/msg/LaserScan',
+                               header=header(ROSBAGS, t + shift.get(('/scan', k), 0),
+                                             'base_link'),
                                angle_min=float(angles[0]), angle_max=float(angles[-1]),
                                angle_increment=math.radians(2.0), range_min=0.05,
                                range_max=6.0, ranges=r)
             for topic, pose in (('/odom', (x * 1.03, y, yaw)), ('/ground_truth', (x, y, yaw))):
-                od = ROSBAGS.new('nav_msgs/msg/Odometry', header=header(ROSBAGS, t - 1000, 'odom'))
+                od = ROSBAGS.new('nav_msgs/msg/Odometry',
+                                 header=header(ROSBAGS, t - 1000 + shift.get((topic, k), 0),
+                                               'odom'))
                 fill_pose(od.pose.pose, *pose)
                 bag.write(topic, t - 1000, od)
             bag.write('/scan', t, scan)
@@ -122,6 +129,23 @@ def test_slam_cli_names_a_topic_of_the_wrong_type_in_one_line(small_bag, tmp_pat
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and f"topic {option[1]!r} holds" in err[0], err
         assert option[0] in err[0]
+
+
+@pytest.mark.parametrize('topic', ['/odom', '/scan'])
+def test_slam_leaves_out_one_message_stamped_far_from_its_neighbours(tmp_path, topic) -> None:
+    # The first odometry (or scan) stamped 30 s ahead by a driver's clock glitch: every later
+    # message looked "older" and half the bag was dropped. Only that one is left out now.
+    from prior_slam.offline import run_slam
+
+    bag = tmp_path / 'bag'
+    write_bag(bag, n=40, stamp_shift={(topic, 0): 30 * 10**9})
+    m = run_slam(bag, tmp_path / 'out').metrics
+    kind = ('odometry_stamp_far_from_recording' if topic == '/odom'
+            else 'scan_stamp_far_from_recording')
+    assert m['skipped'].get(kind) == 1, m['skipped']
+    assert m['scans'] >= 39 - (topic == '/odom')
+    t = read_tum(tmp_path / 'out' / 'trajectory.tum')[:, 0]
+    assert np.all(np.diff(t) > 0)
 
 
 def test_sensor_pose_of_an_optical_frame_looks_along_its_z_axis() -> None:

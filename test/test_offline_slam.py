@@ -19,13 +19,19 @@ from prior_slam.io.trajectory import read_tum
 WORLD = GridSpec(0.05, 160, 120, -4.0, -3.0)
 
 
+def room() -> np.ndarray:
+    """WORLD's walls: the outer ones and a pillar."""
+    occ = np.zeros(WORLD.shape, dtype=bool)
+    occ[:2, :] = occ[-2:, :] = occ[:, :2] = occ[:, -2:] = True
+    occ[80:100, 100:110] = True
+    return occ
+
+
 def write_bag(path, n: int = 16, stamp_shift: dict[tuple[str, int], int] | None = None) -> None:
     """``stamp_shift``: (topic, message index) -> ns added to that message's header stamp
     (not to its bag time)."""
     shift = stamp_shift or {}
-    occ = np.zeros(WORLD.shape, dtype=bool)
-    occ[:2, :] = occ[-2:, :] = occ[:, :2] = occ[:, -2:] = True
-    occ[80:100, 100:110] = True
+    occ = room()
     angles = np.radians(np.arange(-90, 90, 2.0))
     with BagWriter(path, compress=False) as bag:
         bag.add_topic('/scan', 'sensor_msgs/msg/LaserScan')
@@ -172,9 +178,7 @@ def _mounted_bag(path, rotation, parent='base_link', tf_topic='/tf_static',
     are where such a scanner sees: turned by ``turn`` and, when ``flip``, clockwise."""
     from prior_slam.conversions.pose import transform_stamped_msg
 
-    occ = np.zeros(WORLD.shape, dtype=bool)
-    occ[:2, :] = occ[-2:, :] = occ[:, :2] = occ[:, -2:] = True
-    occ[80:100, 100:110] = True
+    occ = room()
     angles = np.radians(np.arange(-90, 90, 2.0))
     with BagWriter(path, compress=False) as bag:
         bag.add_topic('/scan', 'sensor_msgs/msg/LaserScan')

@@ -61,6 +61,7 @@ fastslam_node:
     odom_buffer_duration: 5.0         # s of odometry kept to interpolate scans
     transform_timeout: 0.5            # s a scan may lead the newest odometry before it is dropped
     odom_max_jump: 1.0                # m between consecutive odometry messages read as a jump
+    odom_max_gap: 1.0                 # s between odometry messages: scans inside a longer gap are dropped
     odom_max_speed: 2.0               # m/s driven between two messages is not a jump
     # Robot and start
     sensor_pose: [0.0, 0.0, 0.0]      # scan frame in base_frame [x, y, yaw] (tf2 wins if present)

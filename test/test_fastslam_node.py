@@ -223,6 +223,14 @@ def test_odom_buffer_takes_a_pause_in_the_odometry_for_driving_not_a_jump() -> N
         else:
             buf.add(gap_ns, (1.4, 0.0, math.pi / 2))
             assert buf.lookup(gap_ns)[1] == pytest.approx((1.4, 0.0, math.pi / 2))
+            # ... but a scan inside those 4 s gets no pose: the turn may have come anywhere in
+            # them, and a straight line through it would spread the turn over the gap
+            assert buf.gap_ns == gap_ns
+            from prior_slam.nodes.fastslam_node import OdomGapError
+            with pytest.raises(OdomGapError, match=r'falls in a 4\.0 s gap'):
+                buf.lookup(gap_ns // 2)
+            buf.add(gap_ns + s // 50, (1.4, 0.01, math.pi / 2))
+            assert buf.gap_ns == 0
 
 
 def test_odom_buffer_keeps_only_its_span() -> None:

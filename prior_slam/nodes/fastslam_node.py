@@ -91,6 +91,10 @@ def _interp_pose(p0: Sequence[float], p1: Sequence[float], f: float) -> tuple[fl
             math.atan2(math.sin(yaw), math.cos(yaw)))
 
 
+class OdomGapError(PoseError):
+    """A scan's stamp falls between two odometry messages too far apart to interpolate."""
+
+
 class OdomBuffer:
     """Time-ordered odometry poses, interpolated to scan stamps.
 
@@ -106,8 +110,12 @@ class OdomBuffer:
 
     def __init__(self, span_s: float = 5.0, max_jump: float = 1.0,
                  max_jump_yaw: float = 1.5, max_speed: float = 2.0,
-                 max_turn_rate: float = 4.0) -> None:
+                 max_turn_rate: float = 4.0, max_gap_s: float = 1.0) -> None:
         self.span_ns = int(span_s * 1e9)
+        # Two messages further apart than this are not interpolated between: the robot may have
+        # turned a corner in the gap, and a straight line would spread the turn over it.
+        self.max_gap_ns = int(max_gap_s * 1e9)
+        self.gap_ns = 0                  # the gap the last message closed (0: none)
         self.max_jump = max_jump
         self.max_jump_yaw = max_jump_yaw
         self.max_speed = max_speed
@@ -131,6 +139,7 @@ class OdomBuffer:
     def add(self, stamp_ns: int, raw: tuple[float, float, float]) -> None:
         from prior_slam.conversions.slam_msgs import compose, inverse
 
+        self.gap_ns = 0
         if self._t:
             last_t, last = self._t[-1], self._raw[-1]
             if stamp_ns < last_t:
@@ -146,6 +155,7 @@ class OdomBuffer:
                 step = math.hypot(raw[0] - last[0], raw[1] - last[1])
                 turn = abs(math.atan2(math.sin(raw[2] - last[2]), math.cos(raw[2] - last[2])))
                 dt = (stamp_ns - last_t) * 1e-9
+                self.gap_ns = stamp_ns - last_t if stamp_ns - last_t > self.max_gap_ns else 0
                 if (step > self.max_jump + self.max_speed * dt
                         or turn > self.max_jump_yaw + self.max_turn_rate * dt):
                     # Absorb the jump: the corrected pose stays where it was.
@@ -192,6 +202,11 @@ class OdomBuffer:
             raw = self._raw[i]
         else:
             t0, t1 = times[i - 1], times[i]
+            if t1 - t0 > self.max_gap_ns:
+                msg = (f'scan stamp {stamp_ns * 1e-9:.3f} s falls in a {(t1 - t0) * 1e-9:.1f} s '
+                       f'gap in the odometry (odom_max_gap {self.max_gap_ns * 1e-9:g} s): the '
+                       f'robot may have turned in it')
+                raise OdomGapError(msg)
             raw = _interp_pose(self._raw[i - 1], self._raw[i], (stamp_ns - t0) / (t1 - t0))
         return raw, compose(self._offset, raw)
 
@@ -235,6 +250,10 @@ def _make_node_class() -> type:
                 self, 'odom_max_jump', 1.0, 'm between consecutive odometry messages read as '
                 'a jump (reported and ignored), beyond what odom_max_speed covers in the time '
                 'between them', 0.01, 1000.0, read_only=True)
+            p['odom_max_gap'] = d(
+                self, 'odom_max_gap', 1.0, 's between two odometry messages beyond which the '
+                'scans between them are dropped, not given an interpolated pose', 0.01, 600.0,
+                read_only=True)
             p['odom_max_speed'] = d(
                 self, 'odom_max_speed', 2.0, 'm/s the robot may have driven between two '
                 'odometry messages (a paused driver is not a jump)', 0.0, 1000.0,
@@ -322,7 +341,8 @@ def _make_node_class() -> type:
             p = self.params
             self.faults = FaultLog(self.get_logger())
             self.odom = OdomBuffer(p['odom_buffer_duration'], p['odom_max_jump'],
-                                   max_speed=p['odom_max_speed'])
+                                   max_speed=p['odom_max_speed'],
+                                   max_gap_s=p['odom_max_gap'])
             self.slam: Any = None
             self.prior: Any = None
             self._fit_scans: list[Any] | None = []   # the first scans, to check the prior by
@@ -502,6 +522,12 @@ def _make_node_class() -> type:
             try:
                 stamp, pose = odometry_from_msg(msg)
                 self.odom.add(stamp, pose)
+                if self.odom.gap_ns:
+                    self.faults.report(
+                        'odom_gap', f'odometry came back after a {self.odom.gap_ns * 1e-9:.1f} s '
+                        f'gap; the scans inside it are dropped (odom_max_gap '
+                        f'{self.params["odom_max_gap"]} s), mapping goes on from the next one',
+                        'warn')
             except PriorSlamError as err:
                 self.faults.report('odom', f'odometry dropped: {err}', 'warn')
             self._drain_pending()
@@ -637,7 +663,8 @@ def _make_node_class() -> type:
                     odom = self.odom.lookup(scan.stamp_ns)
                 except PoseError as err:
                     self.pending.popleft()
-                    self.faults.report('scan_old', f'scan dropped: {err}', 'warn')
+                    self.faults.report('scan_odom_gap' if isinstance(err, OdomGapError)
+                                       else 'scan_old', f'scan dropped: {err}', 'warn')
                     continue
                 if odom is None:
                     newest = self.odom.newest_ns

@@ -127,3 +127,39 @@ def test_a_task_half_built_when_ctrl_c_arrived_prints_nothing_at_exit() -> None:
     assert quiet.returncode == loud.returncode == 0
     assert "no attribute '_exception'" in loud.stderr        # what it printed before
     assert quiet.stderr == '', quiet.stderr
+
+
+@pytest.mark.parametrize('spin', ['prior_slam', 'rclpy'])
+def test_a_context_shut_down_without_waking_the_executor_still_ends_the_spin(spin) -> None:
+    # rclpy's Ctrl-C thread shuts the context down at the C level, after waking the wait; when
+    # the executor had already gone back to waiting, nothing woke it again and the node never
+    # stopped (1 in 40-60 Ctrl-Cs under load). The same shutdown, with no wake at all:
+    # rclpy.spin waits on for ever, the nodes' spin ends within its poll.
+    import subprocess
+    import sys
+
+    code = ('import os, sys, threading, time\n'
+            'os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")\n'
+            'import rclpy\n'
+            'from rclpy.node import Node\n'
+            'from prior_slam.nodes.common import _spin\n'
+            'rclpy.init()\n'
+            'node = Node("spinner")\n'
+            'ctx = rclpy.get_default_context()\n'
+            'threading.Timer(0.5, lambda: ctx.handle.shutdown()).start()\n'
+            't0 = time.monotonic()\n'
+            'try:\n'
+            '    _spin(node, []) if sys.argv[1] == "prior_slam" else rclpy.spin(node)\n'
+            'except Exception:\n'
+            '    pass\n'
+            'print(round(time.monotonic() - t0, 2))\n'
+            'os._exit(0)\n')
+    try:
+        proc = subprocess.run([sys.executable, '-c', code, spin], capture_output=True,
+                              text=True, timeout=8)
+    except subprocess.TimeoutExpired:
+        assert spin == 'rclpy'            # rclpy's own spin never ends: what the nodes hit
+        return
+    assert spin == 'prior_slam', 'rclpy.spin ended by itself: the workaround may be unneeded'
+    assert proc.returncode == 0, proc.stderr
+    assert float(proc.stdout.split()[-1]) < 5.0

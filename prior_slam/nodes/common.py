@@ -174,7 +174,7 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
     try:
         node = factory()
         if not interrupted:
-            rclpy.spin(node)
+            _spin(node, interrupted)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RuntimeError:
@@ -217,6 +217,25 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
 
 
 SHUTDOWN_GRACE_S = 3.0
+# rclpy.spin waits without a timeout. Its Ctrl-C handler wakes the wait and shuts the context
+# down from another thread; when the executor woke, found the context still up and waited again
+# before the shutdown landed, nothing woke it any more (1 in 40-60 Ctrl-Cs under load: a node
+# that never stopped). Waiting at most this long, the loop sees the shutdown within it.
+SPIN_POLL_S = 0.25
+
+
+def _spin(node: Any, interrupted: list[int]) -> None:
+    """rclpy.spin(node), but each wait bounded by SPIN_POLL_S, and ending on a recorded Ctrl-C
+    too (``interrupted``, from _note_sigint) or when the context shuts down."""
+    import rclpy
+
+    executor = rclpy.get_global_executor()
+    executor.add_node(node)
+    try:
+        while executor.context.ok() and not interrupted:
+            executor.spin_once(timeout_sec=SPIN_POLL_S)
+    finally:
+        executor.remove_node(node)
 
 
 def quiet_half_built_tasks() -> None:

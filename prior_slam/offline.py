@@ -333,6 +333,8 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
     its camera info, the depth core makes the scans. Missing topics or no usable odometry
     raise a BagError naming them."""
     topics = reader.topics
+    if depth_topic not in topics and f'{depth_topic}/compressedDepth' in topics:
+        depth_topic = f'{depth_topic}/compressedDepth'       # as convert-depth takes it
     use_depth = scan_topic not in topics and depth_topic in topics \
         and camera_info_topic in topics
     reader.require_topics([odom_topic] + ([] if use_depth else [scan_topic]))

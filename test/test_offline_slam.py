@@ -292,7 +292,8 @@ def test_slam_cli_warns_when_a_prior_comes_without_a_start_pose(small_bag, tmp_p
     assert '--initial-pose' not in capsys.readouterr().err
 
 
-def _write_depth_bag(path, images, info_at: int = 0, ros1: bool = False) -> None:
+def _write_depth_bag(path, images, info_at: int = 0, ros1: bool = False,
+                     compressed: bool = False) -> None:
     """A bag with odometry and depth images of a wall 2 m ahead; camera info first written
     with image ``info_at``. ``images`` items: 'mm' (16UC1), 'inf' (32FC1, left half +inf),
     'rgb' (a colour image on the depth topic)."""
@@ -345,7 +346,9 @@ def _write_depth_bag(path, images, info_at: int = 0, ros1: bool = False) -> None
         return
     with BagWriter(path, compress=False) as bag:
         bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
-        bag.add_topic('/camera/depth/image_raw', 'sensor_msgs/msg/Image')
+        depth = '/camera/depth/image_raw' + ('/compressedDepth' if compressed else '')
+        bag.add_topic(depth, 'sensor_msgs/msg/CompressedImage' if compressed
+                      else 'sensor_msgs/msg/Image')
         bag.add_topic('/camera/depth/camera_info', 'sensor_msgs/msg/CameraInfo')
         for i, kind in enumerate(images):
             t = 1_000_000_000 + i * 100_000_000
@@ -364,10 +367,15 @@ def _write_depth_bag(path, images, info_at: int = 0, ros1: bool = False) -> None
                                   height=intr.height, width=intr.width, encoding='32FC1',
                                   is_bigendian=0, step=4 * intr.width,
                                   data=m.astype('<f4').reshape(-1).view(np.uint8))
+            elif compressed:
+                from prior_slam.conversions.image import compressed_depth_msg
+
+                img = compressed_depth_msg(np.full((intr.height, intr.width), 2000, np.uint16),
+                                           t, 'base_link', ROSBAGS)
             else:
                 img = depth_image_msg(np.full((intr.height, intr.width), 2000, np.uint16),
                                       '16UC1', t, 'base_link', ROSBAGS)
-            bag.write('/camera/depth/image_raw', t, img)
+            bag.write(depth, t, img)
             if i >= info_at:
                 bag.write('/camera/depth/camera_info', t + 1,
                           camera_info_msg(intr, t, 'base_link', ROSBAGS))
@@ -384,6 +392,15 @@ def _depth_source(path):
             except PriorSlamError as err:
                 out.append(err)
     return out
+
+
+def test_slam_takes_the_compressed_depth_topic_when_the_raw_one_is_absent(tmp_path) -> None:
+    # A bag recorded with image_transport's compressedDepth only, as convert-depth reads it
+    path = tmp_path / 'bag'
+    _write_depth_bag(path, ['mm', 'mm', 'mm'], compressed=True)
+    scans = _depth_source(path)
+    assert len(scans) == 3 and all(isinstance(s, Scan) for s in scans)
+    np.testing.assert_allclose(scans[0].ranges.min(), 2.0, rtol=1e-3)
 
 
 def test_slam_depth_path_keeps_no_return_beams_and_converts_images_before_camera_info(

@@ -262,6 +262,7 @@ def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
             wanted = sorted({t for s in specs.values() for t in s.inputs} & set(keep))
             if wanted:
                 player.parameters['wait_for_subscribers'] = wanted
+            settings = {**settings, 'warnings': _missing_inputs(specs, bag_topics, choices.bag)}
         if mounting is not None and SLAM_NODE in specs:
             # the frame fastslam_node's scans come from: a depth node's image (its scans are
             # that camera's), else the bag's own scans
@@ -453,6 +454,27 @@ def bag_topics(bag: str) -> list[str]:
         return sorted(reader.topics)
 
 
+def _missing_inputs(specs: dict[str, ProcessSpec], bag_topics: Sequence[str], bag: str
+                    ) -> list[str]:
+    """A warning for each input of a started node that the bag lacks and no other started node
+    makes (that node would wait for ever; a depth image's compressedDepth variant counts;
+    camera info is the depth node's own concern)."""
+    have = set(bag_topics)
+    produced = {t for s in specs.values() for t in s.outputs}
+    out = []
+    for spec in specs.values():
+        for topic in spec.inputs:
+            if topic in produced or topic in have or f'{topic}/compressedDepth' in have:
+                continue
+            if topic.endswith('camera_info'):
+                continue
+            makers = [s.name for s in specs.values() if topic in s.outputs]
+            out.append(f'bag {bag!r} has no {topic!r}, which {spec.name} needs (it will wait '
+                       f'for it)' + (f'; {", ".join(makers)} would make it' if makers else '')
+                       + f'; the bag\'s topics: {", ".join(sorted(have)) or "none"}')
+    return out
+
+
 def bag_mounting(bag: str, topics: Sequence[str]
                  ) -> tuple[str, tuple[float, float, float], bool] | None:
     """(frame, planar pose in the base frame, whether it is upside down) of the first of
@@ -488,6 +510,8 @@ def run_bringup(choices: BringupChoices, config_path: str | os.PathLike[str] | N
                                    mounting=(lambda t: bag_mounting(choices.bag, t))
                                    if choices.bag else None)
     stream = out if out is not None else sys.stdout
+    for warning in settings.get('warnings', []):
+        stream.write(f'[bringup]            warning: {warning}\n')
     if print_only:
         import shlex
 

@@ -256,3 +256,22 @@ def test_plan_bringup_tells_fastslam_node_of_an_upside_down_scanner(tmp_path):
     slam = {s.name: s for s in specs}['fastslam_node']
     assert slam.parameters['sensor_upside_down'] is True
     assert slam.parameters['sensor_pose'] == pytest.approx([0.1, 0.0, 0.0])
+
+
+def test_plan_bringup_warns_of_a_bag_without_what_a_node_needs(tmp_path):
+    # A bag with namespaced topics (/robot1/scan) or no odometry: the nodes would wait for
+    # ever and bringup ended with only "no map to save". It says so up front.
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    cfg = REPO / 'config' / 'bringup.yaml'
+    for topics, missing in ((['/robot1/scan', '/robot1/odom'], ["'/scan'", "'/odom'"]),
+                            (['/camera/depth/image_raw/compressedDepth',
+                              '/camera/depth/camera_info', '/odom'], []),
+                            (['/odom'], ["'/camera/depth/image_raw'"])):
+        no_depth = topics[0].endswith('scan')
+        _specs, settings = plan_bringup(cfg, BringupChoices(bag=str(bag), no_depth=no_depth),
+                                        topics)
+        got = settings.get('warnings', [])
+        assert len(got) == len(missing), got
+        for text, name in zip(got, missing, strict=True):
+            assert name in text and 'needs' in text and topics[0] in text

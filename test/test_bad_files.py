@@ -166,7 +166,7 @@ def _empty_db(tmp: Path) -> tuple[Path, str]:
 def _no_metadata(tmp: Path) -> tuple[Path, str]:
     bag = _odom_bag(tmp / 'no_meta')
     (bag / 'metadata.yaml').unlink()
-    return bag, 'no_meta'
+    return bag, 'no metadata.yaml'
 
 
 def _garbage_metadata(tmp: Path) -> tuple[Path, str]:

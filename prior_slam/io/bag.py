@@ -48,6 +48,14 @@ class BagReader:
         if not self.path.exists():
             msg = f'bag {str(self.path)!r} does not exist'
             raise BagError(msg)
+        if self.path.is_dir() and not (self.path / 'metadata.yaml').exists():
+            files = sorted(p.name for p in self.path.iterdir()
+                           if p.suffix in ('.db3', '.mcap'))
+            msg = (f'bag {str(self.path)!r} has no metadata.yaml (a recording still running, '
+                   f'or stopped before it was written?)'
+                   + (f'; its data file can be read directly: {files[0]}' if files else
+                      '; it holds no .db3 or .mcap file either'))
+            raise BagError(msg)
         try:
             self._reader = AnyReader([self.path], default_typestore=typestore())
             self._reader.open()

@@ -122,13 +122,12 @@ def static_transforms(reader: BagReader) -> StaticTransforms:
     for group, limit in ((statics, None), (dynamic, TF_FALLBACK_MESSAGES)):
         if not group:
             continue
-        seen = set(out)
         for n, (_, _, msg) in enumerate(reader.messages(group)):
             if limit is not None and n >= limit:
                 break
             for tf in getattr(msg, 'transforms', ()):
                 child = str(tf.child_frame_id).lstrip('/')
-                if child in seen or (limit is not None and child in out):
+                if limit is not None and child in out:    # /tf: only what /tf_static lacks
                     continue
                 tr = tf.transform.translation
                 try:
@@ -278,8 +277,9 @@ def _item_stamp(item: Any) -> int | None:
 
 
 def _drop_far_stamps(source: Iterator[tuple[int, Any]]) -> Iterator[tuple[int, Any]]:
-    """``source`` with each scan whose stamp is far from its neighbours' (far_from_recording)
-    replaced by a PoseError the consumer counts; looks FAR_STAMP_NEIGHBOURS items ahead."""
+    """``source`` with each scan whose stamp is far from its neighbours' (the rule of
+    far_from_recording, on a stream) replaced by a FarStampError the consumer counts; looks
+    FAR_STAMP_NEIGHBOURS items ahead."""
     from collections import deque
 
     half = FAR_STAMP_NEIGHBOURS

@@ -802,20 +802,9 @@ def placed_fit(prior: PriorGrid, scans: Sequence[Scan], sensor_poses: Sequence[S
     points) with the prior where it is placed: how well the drawing fits, uncorrected."""
     cfg = config or RegistrationConfig()
     cfg.validate()
-    local, idx, used = [], [], []
-    for scan, pose in zip(scans, sensor_poses, strict=True):
-        if len(used) == cfg.scans:
-            break
-        a, ln, hit = usable_beams(scan, scan.range_max)
-        a, ln = a[hit], ln[hit]
-        if a.size:
-            local.append(np.column_stack([ln * np.cos(a), ln * np.sin(a)]))
-            idx.append(np.full(len(a), len(used), np.int64))
-            used.append([float(v) for v in pose])
-    if not local or not wall_mask(prior).any():
+    loc, ix, poses = _first_end_points(scans, sensor_poses, cfg)
+    if not len(loc) or not wall_mask(prior).any():
         return float('nan'), 0
-    loc, ix = np.concatenate(local), np.concatenate(idx)
-    poses = np.asarray(used, dtype=np.float64).reshape(-1, 3)
     pts = _pose_points(poses, loc, ix)
     fld = signed_field(wall_mask(prior), prior.spec.resolution)
     val, gx, gy, inside = sample(fld, prior.spec, pts[:, 0], pts[:, 1])
@@ -878,6 +867,16 @@ def register_prior(prior: PriorGrid, scans: Sequence[Scan],
         msg = (f'registration needs one sensor pose per scan, got {len(sensor_poses)} for '
                f'{len(scans)} scans')
         raise ConfigError(msg)
+    loc, ix, poses = _first_end_points(scans, sensor_poses, cfg)
+    if not np.isfinite(poses).all():
+        raise ConfigError('registration sensor poses must be finite')
+    return _register(prior, loc, ix, poses, cfg, refine=cfg.refine_poses)
+
+
+def _first_end_points(scans: Sequence[Scan], sensor_poses: Sequence[Sequence[float]],
+                      cfg: RegistrationConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(sensor-frame hit end points (N, 2), the index of each one's scan, those scans' sensor
+    poses (K, 3)) of the first ``cfg.scans`` scans that hold a hit."""
     local, idx, used = [], [], []
     for scan, pose in zip(scans, sensor_poses, strict=True):
         if len(used) == cfg.scans:
@@ -891,11 +890,9 @@ def register_prior(prior: PriorGrid, scans: Sequence[Scan],
         idx.append(np.full(len(a), len(used), np.int64))
         used.append([float(v) for v in pose])
     poses = np.asarray(used, dtype=np.float64).reshape(-1, 3)
-    if not np.isfinite(poses).all():
-        raise ConfigError('registration sensor poses must be finite')
     loc = np.concatenate(local) if local else np.zeros((0, 2))
     ix = np.concatenate(idx) if idx else np.zeros(0, np.int64)
-    return _register(prior, loc, ix, poses, cfg, refine=cfg.refine_poses)
+    return loc, ix, poses
 
 
 # ------------------------------------------------------------------------------ applying it

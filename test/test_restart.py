@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -80,10 +81,15 @@ def test_fastslam_node_killed_mid_replay_resumes_its_saved_run_where_the_robot_d
         assert procs['bag_player_node'].proc.wait(120.0) == 0, procs['bag_player_node'].text
         assert again.stop(signal.SIGINT) == 0, again.text
     finally:
-        for p in procs.values():
-            p.stop()
+        stuck = []
+        for p in procs.values():            # every one, even when one will not stop
+            try:
+                p.stop()
+            except subprocess.TimeoutExpired as err:
+                stuck.append(err)
         ex.shutdown()
         watcher.destroy_node()
+    assert not stuck, f'a node did not stop on SIGINT: {stuck[0]}'
     all_rows = np.loadtxt(first_out / 'trajectory.tum', ndmin=2)
     # the saved trajectory holds both runs: the first run's rows, then the second's
     assert np.allclose(all_rows[:len(first_rows)], first_rows, atol=1e-6)

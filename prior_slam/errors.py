@@ -36,6 +36,10 @@ class PoseError(PriorSlamError):
     """A pose, odometry or transform is malformed (NaN, non-unit quaternion, time jump)."""
 
 
+class OdomGapError(PoseError):
+    """A scan's stamp falls between two odometry messages too far apart to interpolate."""
+
+
 class BagError(PriorSlamError):
     """A bag cannot be read or written (missing, truncated, unknown topic or type)."""
 

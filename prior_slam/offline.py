@@ -26,8 +26,8 @@ from prior_slam.conversions.scan import scan_from_msg
 from prior_slam.conversions.time import stamp_to_ns
 from prior_slam.core.fastslam import FastSlam, FastSlamConfig, compose, inverse
 from prior_slam.core.scan import Scan
-from prior_slam.errors import (BagError, ConfigError, DepthImageError, PoseError, PriorSlamError,
-                               ScanError)
+from prior_slam.errors import (BagError, ConfigError, DepthImageError, OdomGapError,
+                               PoseError, PriorSlamError, ScanError)
 from prior_slam.io.atomic import atomic_path, refuse_existing, write_text_atomic
 from prior_slam.io.bag import BagReader
 from prior_slam.io.mapio import read_yaml_mapping, save_map
@@ -38,6 +38,22 @@ ODOM_TOPIC = '/odom'
 DEPTH_TOPIC = '/camera/depth/image_raw'
 CAMERA_INFO_TOPIC = '/camera/depth/camera_info'
 GROUND_TRUTH_TOPIC = '/ground_truth'
+# Two odometry samples further apart than this (s) are not interpolated between: the robot may
+# have turned a corner in the gap, and a straight line would spread the turn over it. As
+# fastslam_node's odom_max_gap.
+ODOM_MAX_GAP_S = 1.0
+
+
+def _node_parameters(path: str | os.PathLike[str], node: str) -> dict[str, Any]:
+    """The ``node: ros__parameters:`` mapping of a parameter file (ConfigError if none)."""
+    doc = read_yaml_mapping(path, 'fastslam parameter file')
+    section = doc.get(node, doc.get(f'/{node}', doc.get('/**')))
+    params = section.get('ros__parameters') if isinstance(section, dict) else None
+    if not isinstance(params, dict):
+        msg = (f'fastslam parameter file {str(path)!r} has no {node}: ros__parameters: '
+               f'section')
+        raise ConfigError(msg)
+    return params
 
 
 def load_config_file(path: str | os.PathLike[str], node: str = 'fastslam_node'
@@ -47,23 +63,34 @@ def load_config_file(path: str | os.PathLike[str], node: str = 'fastslam_node'
     Keys the core does not know (topics, frames: the node's) are left out; a file without the
     node section, or a non-mapping, is a ConfigError.
     """
-    doc = read_yaml_mapping(path, 'fastslam parameter file')
-    section = doc.get(node, doc.get(f'/{node}', doc.get('/**')))
-    params = section.get('ros__parameters') if isinstance(section, dict) else None
-    if not isinstance(params, dict):
-        msg = (f'fastslam parameter file {str(path)!r} has no {node}: ros__parameters: '
-               f'section')
-        raise ConfigError(msg)
     known = set(FastSlamConfig.field_names())
-    return {k: v for k, v in params.items() if k in known}
+    return {k: v for k, v in _node_parameters(path, node).items() if k in known}
 
 
-def interpolate_odometry(odom: np.ndarray, t_ns: int, tolerance_ns: int = 200_000_000
-                         ) -> tuple[float, float, float] | None:
+def node_parameter(path: str | os.PathLike[str], name: str, default: Any,
+                   node: str = 'fastslam_node') -> Any:
+    """One of the node's own parameters (not the core's) from a parameter file."""
+    return _node_parameters(path, node).get(name, default)
+
+
+def _gap_ns(odom_max_gap: float | None) -> int | None:
+    """``odom_max_gap`` (s, None: no limit) in ns; ConfigError when not positive."""
+    if odom_max_gap is None:
+        return None
+    if not (isinstance(odom_max_gap, (int, float)) and odom_max_gap > 0
+            and math.isfinite(odom_max_gap)):
+        msg = f'odom_max_gap must be a positive number of seconds, got {odom_max_gap!r}'
+        raise ConfigError(msg)
+    return int(round(odom_max_gap * 1e9))
+
+
+def interpolate_odometry(odom: np.ndarray, t_ns: int, tolerance_ns: int = 200_000_000,
+                         max_gap_ns: int | None = None) -> tuple[float, float, float] | None:
     """Odometry pose at ``t_ns`` from (n, 4) rows (t_ns, x, y, yaw); None if out of span.
 
     Between samples the pose is linear in x, y and in the shortest yaw difference; a stamp
-    within ``tolerance_ns`` of either end takes the end pose.
+    within ``tolerance_ns`` of either end takes the end pose. A stamp strictly between two
+    samples more than ``max_gap_ns`` apart raises OdomGapError (None: no limit).
     """
     t = odom[:, 0]
     if len(t) == 0 or t_ns < t[0] - tolerance_ns or t_ns > t[-1] + tolerance_ns:
@@ -75,6 +102,12 @@ def interpolate_odometry(odom: np.ndarray, t_ns: int, tolerance_ns: int = 200_00
         return tuple(odom[-1, 1:])  # type: ignore[return-value]
     a, b = odom[i - 1], odom[i]
     span = b[0] - a[0]
+    if t_ns == b[0]:
+        return tuple(b[1:])  # type: ignore[return-value]
+    if max_gap_ns is not None and span > max_gap_ns:
+        msg = (f'scan stamp {t_ns * 1e-9:.3f} s falls in a {span * 1e-9:.1f} s gap in the '
+               f'odometry (odom_max_gap {max_gap_ns * 1e-9:g} s): the robot may have turned in it')
+        raise OdomGapError(msg)
     f = 0.0 if span <= 0 else (t_ns - a[0]) / span
     dyaw = math.atan2(math.sin(b[3] - a[3]), math.cos(b[3] - a[3]))
     yaw = a[3] + f * dyaw
@@ -392,7 +425,7 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
                      depth_topic: str = '/camera/depth/image_raw',
                      camera_info_topic: str = '/camera/depth/camera_info',
                      sensor_pose: tuple[float, float, float] | None = None,
-                     depth_config: Any = None
+                     depth_config: Any = None, odom_max_gap: float | None = ODOM_MAX_GAP_S
                      ) -> tuple[list[Any], list[tuple[float, float, float]]]:
     """The first ``count`` scans of a bag that hold a hit (made from depth images when it has
     no scan topic, as `prior-slam slam` does) and the sensor's map-frame pose at each: the
@@ -416,7 +449,11 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
                 scan = as_scan(item)
             except PriorSlamError:
                 continue
-            pose = interpolate_odometry(odom, scan.stamp_ns or t_bag)
+            try:
+                pose = interpolate_odometry(odom, scan.stamp_ns or t_bag,
+                                            max_gap_ns=_gap_ns(odom_max_gap))
+            except OdomGapError:
+                continue
             if pose is None:
                 continue
             if first_odom is None:
@@ -448,15 +485,19 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
              ground_truth_topic: str = GROUND_TRUTH_TOPIC,
              sensor_pose: tuple[float, float, float] | None = None,
              depth_config: Any = None, force: bool = False,
-             progress: bool = False, snapshot_every: int = 10) -> SlamResult:
+             progress: bool = False, snapshot_every: int = 10,
+             odom_max_gap: float | None = ODOM_MAX_GAP_S) -> SlamResult:
     """Run FastSLAM over ``bag`` and write, in ``out_dir``:
 
     map.yaml + map.pgm (trinary nav2 map), map_probability.yaml + .pgm (graded), map.png,
     trajectory.tum (one line per scan, map frame), metrics.json, and
     snapshots/map_NNNNN.npz (p_occ bottom row first, resolution, origin_x, origin_y,
-    stamp_ns, update) every ``snapshot_every`` updates and after the last one.
+    stamp_ns, update) every ``snapshot_every`` updates and after the last one. A scan inside
+    a gap of more than ``odom_max_gap`` s in the odometry is dropped (None: no limit).
     """
     t_start = time.perf_counter()
+    max_gap_ns = _gap_ns(odom_max_gap)
+    gaps: set[int] = set()                  # the odometry gaps scans were dropped in
     out = refuse_existing(out_dir, force=force, what='output directory')
     config = config or FastSlamConfig()
     with BagReader(bag) as reader:
@@ -495,7 +536,8 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
             try:
                 first, at = read_first_scans(str(bag), PRIOR_FIT_SCANS, initial_pose,
                                              scan_topic, odom_topic, depth_topic,
-                                             camera_info_topic, sensor_pose, depth_config)
+                                             camera_info_topic, sensor_pose, depth_config,
+                                             odom_max_gap)
             except PriorSlamError:
                 first, at = [], []                  # nothing to judge: the run says why
             fit = prior_fit_warning(prior, first, at) if first else None   # core.registration
@@ -516,7 +558,15 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
             if mirrored:
                 scan = scan.mirrored()
             stamp = scan.stamp_ns or t_bag
-            pose = interpolate_odometry(odom, stamp)
+            try:
+                pose = interpolate_odometry(odom, stamp, max_gap_ns=max_gap_ns)
+            except OdomGapError as err:
+                # as fastslam_node: dropped, not given a pose interpolated through the gap;
+                # the filter goes on from the next scan with the odometry's whole motion
+                skipped['scan_odom_gap'] = skipped.get('scan_odom_gap', 0) + 1
+                reasons.setdefault('scan_odom_gap', f'{err} (bag time {t_bag})')
+                gaps.add(int(np.searchsorted(odom[:, 0], stamp)))
+                continue
             if pose is None:
                 skipped['no_odometry'] = skipped.get('no_odometry', 0) + 1
                 continue
@@ -560,6 +610,12 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                 snapshots.write(slam, stamp)
         if bar is not None:
             bar.close()
+    if gaps:
+        warnings.append(
+            f'{skipped["scan_odom_gap"]} scans fell in {len(gaps)} gaps in the odometry longer '
+            f'than odom_max_gap {odom_max_gap:g} s and were dropped (first: '
+            f'{reasons["scan_odom_gap"]}); raise --odom-max-gap if the odometry is that sparse '
+            f'by design')
     if slam is None or not rows:
         snapshots.close()
         why = '; '.join(f'{k}: {v}' for k, v in reasons.items())

@@ -106,7 +106,6 @@ def test_a_coarser_shifted_map_takes_the_cell_under_each_truth_cell() -> None:
     spec = GridSpec(resolution=0.1, width=4, height=4)
     walls = np.zeros((4, 4), dtype=bool)
     walls[:, :2] = True
-    truth = Truth(walls, np.zeros((4, 4), dtype=bool), spec)
     coarse = GridSpec(resolution=0.2, width=2, height=2)
     g = as_grid(np.array([[0.9, 0.1], [0.9, 0.1]]), coarse)
     r = resample_to(g, spec)

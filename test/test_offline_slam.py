@@ -486,3 +486,90 @@ def test_slam_depth_options_reach_the_conversion(tmp_path) -> None:
     assert walls_x['half'] == pytest.approx(1.0, abs=0.15)
     assert cli_main(['slam', str(path), '-o', str(tmp_path / 'bad'), '--range-max', '-1',
                      '--no-progress']) == 2
+
+
+def _turn_in_a_gap_bag(path) -> list[tuple[float, float, float, float]]:
+    """The robot drives 1 m along x, turns 90 deg on the spot and drives 1 m along y; the
+    odometry is silent for the 3 s around the turn while the scanner goes on. Returns the true
+    (t s, x, y, yaw) of each scan."""
+    occ = room()
+    angles = np.radians(np.arange(-90, 90, 2.0))
+
+    def truth(t: float) -> tuple[float, float, float]:
+        if t < 4.0:
+            return -2.0 + 0.25 * t, -1.0, 0.0
+        if t < 5.0:
+            return -1.0, -1.0, (t - 4.0) * math.pi / 2
+        return -1.0, -1.0 + 0.25 * (t - 5.0), math.pi / 2
+
+    scans = []
+    with BagWriter(path, compress=False) as bag:
+        bag.add_topic('/scan', 'sensor_msgs/msg/LaserScan')
+        bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        for k in range(181):                       # odometry at 20 Hz for 9 s
+            t = k * 0.05
+            if 3.0 < t < 6.0:
+                continue                           # the gap
+            ns = 1_000_000_000 + int(round(t * 1e9))
+            od = ROSBAGS.new('nav_msgs/msg/Odometry', header=header(ROSBAGS, ns, 'odom'))
+            fill_pose(od.pose.pose, *truth(t))
+            bag.write('/odom', ns, od)
+        for k in range(45):                        # scans at 5 Hz
+            t = k * 0.2 + 0.01
+            x, y, yaw = truth(t)
+            ns = 1_000_000_000 + int(round(t * 1e9))
+            r = cast_rays(occ, WORLD, x, y, yaw + angles, 6.0).astype(np.float32)
+            scan = ROSBAGS.new('sensor_msgs/msg/LaserScan',
+                               header=header(ROSBAGS, ns, 'base_link'),
+                               angle_min=float(angles[0]), angle_max=float(angles[-1]),
+                               angle_increment=math.radians(2.0), range_min=0.05,
+                               range_max=6.0, ranges=r)
+            bag.write('/scan', ns, scan)
+            scans.append((t, x, y, yaw))
+    return scans
+
+
+def test_slam_drops_the_scans_inside_a_gap_in_the_odometry(tmp_path, capsys) -> None:
+    # Interpolated through the gap, the 90 deg turn would be spread over 3 s of straight
+    # driving; as fastslam_node, the scans inside the gap are dropped instead and the run goes
+    # on from the first scan after it with the odometry's whole motion.
+    bag = tmp_path / 'bag'
+    truth = _turn_in_a_gap_bag(bag)
+    inside = [t for t, *_ in truth if 3.0 < t < 6.0]
+    out = tmp_path / 'run'
+    assert cli_main(['slam', str(bag), '-o', str(out), '--particles', '4', '--seed', '1',
+                     '--no-progress', '--initial-pose', '-2', '-1', '0']) == 0
+    err = capsys.readouterr().err
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert metrics['skipped'] == {'scan_odom_gap': len(inside)}
+    assert 'falls in a 3.0 s gap in the odometry' in metrics['skip_reasons']['scan_odom_gap']
+    assert f'{len(inside)} scans fell in 1 gaps in the odometry longer than odom_max_gap 1 s' \
+        in err
+    traj = read_tum(out / 'trajectory.tum')
+    assert not ((traj[:, 0] - 1.0 > 3.0) & (traj[:, 0] - 1.0 < 6.0)).any()
+    end = truth[-1]
+    assert math.hypot(traj[-1, 1] - end[1], traj[-1, 2] - end[2]) < 0.1
+    # the limit is the user's: with none, every scan is kept (and given an interpolated pose)
+    out0 = tmp_path / 'run0'
+    assert cli_main(['slam', str(bag), '-o', str(out0), '--particles', '4', '--seed', '1',
+                     '--no-progress', '--initial-pose', '-2', '-1', '0',
+                     '--odom-max-gap', '0']) == 0
+    assert json.loads((out0 / 'metrics.json').read_text())['skipped'] == {}
+    assert len(read_tum(out0 / 'trajectory.tum')) == len(truth)
+
+
+def test_slam_odom_max_gap_comes_from_the_config_file_and_is_checked(tmp_path, capsys) -> None:
+    bag = tmp_path / 'bag'
+    _turn_in_a_gap_bag(bag)
+    cfg = tmp_path / 'fastslam.yaml'
+    cfg.write_text('fastslam_node:\n  ros__parameters:\n    odom_max_gap: 5.0\n'
+                   '    particles: 4\n')
+    out = tmp_path / 'run'
+    assert cli_main(['slam', str(bag), '-o', str(out), '--config', str(cfg),
+                     '--no-progress']) == 0
+    assert json.loads((out / 'metrics.json').read_text())['skipped'] == {}
+    capsys.readouterr()
+    assert cli_main(['slam', str(bag), '-o', str(tmp_path / 'bad'), '--odom-max-gap', '-1',
+                     '--no-progress']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ['prior-slam slam: error: odom_max_gap must be a positive number of seconds, got -1.0']

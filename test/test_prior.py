@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from prior_slam.core.grid import GridSpec
-from prior_slam.core.prior import (PriorConfig, build_prior, cell_fractions, plan_grid_spec,
-                                   rasterise_mask, uninformative_prior)
+from prior_slam.core.prior import (PriorConfig, PriorGrid, build_prior, cell_fractions,
+                                   plan_grid_spec, rasterise_mask, uninformative_prior)
 from prior_slam.errors import ConfigError, PlanError
 from prior_slam.io.plan import FloorPlan, load_plan
 from prior_slam.io.prior_file import load_prior, save_prior
@@ -314,7 +314,7 @@ def test_prior_cli_warns_when_the_outline_leaks_through_a_wide_opening(tmp_path)
 
 
 def _building_on_a_sheet(tmp_path: Path, frame: bool, core: float = 0.0,
-                         entrance: bool = True, filled_block: bool = False) -> 'PriorGrid':
+                         entrance: bool = True, filled_block: bool = False) -> PriorGrid:
     """A 10 m x 6 m building with two rooms and a 1 m entrance, 2 m inside a sheet frame with
     a title block (or no frame); ``core``: instead of the partition, a free-standing core
     taking that share of the floor, centred in the open plan. 1 cm per pixel, 0.05 m cells."""

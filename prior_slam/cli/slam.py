@@ -58,6 +58,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--seed', type=int, help='random seed (runs are deterministic per seed)')
     parser.add_argument('--map-mode', choices=('shared', 'per_particle'))
     add_bag_arguments(parser)
+    parser.add_argument('--odom-max-gap', type=float, default=None, metavar='S',
+                        help='s between two odometry messages beyond which a scan between them '
+                        'is dropped, not given a pose interpolated through the gap (default: '
+                        'odom_max_gap of --config, else 1.0; 0: no limit)')
     parser.add_argument('--ground-truth-topic', default='/ground_truth')
     parser.add_argument('--snapshot-every', type=int, default=10, metavar='N',
                         help='write a map snapshot every N updates (0: only the last)')
@@ -80,6 +84,14 @@ def run(args: argparse.Namespace) -> int:
         msg = f'--snapshot-every must be >= 0, got {args.snapshot_every}'
         raise ConfigError(msg)
     config = FastSlamConfig.from_mapping(values)
+    gap = args.odom_max_gap
+    if gap is None:
+        from prior_slam.offline import ODOM_MAX_GAP_S, node_parameter
+
+        gap = node_parameter(args.config, 'odom_max_gap', ODOM_MAX_GAP_S) if args.config \
+            else ODOM_MAX_GAP_S
+    elif gap == 0:
+        gap = None
     prior = None
     if args.prior:
         from prior_slam.io.prior_file import load_prior
@@ -95,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
                       ground_truth_topic=args.ground_truth_topic,
                       sensor_pose=tuple(args.sensor_pose) if args.sensor_pose else None,
                       depth_config=depth_config(args), force=args.force, progress=not args.no_progress and sys.stderr.isatty(),
-                      snapshot_every=args.snapshot_every)
+                      snapshot_every=args.snapshot_every, odom_max_gap=gap)
     m = result.metrics
     line = (f'{m["scans"]} scans, {m["updates"]} updates, {m["particles"]} particles, '
             f'{m["run_seconds"]:.1f} s -> {result.out_dir}')

@@ -24,7 +24,8 @@ import numpy as np
 from prior_slam.conversions.pose import BASE_FRAMES
 from prior_slam.core.discrepancy import KIND_COLOURS, DiscrepancyConfig, analyse_map
 from prior_slam.core.grid import GridSpec, occupancy_values, trinary_values
-from prior_slam.errors import ConfigError, PoseError, PriorSlamError
+from prior_slam.errors import ConfigError, OdomGapError, PoseError, PriorSlamError
+from prior_slam.offline import ODOM_MAX_GAP_S
 from prior_slam.nodes.common import (FaultLog, add_choice_validator, declare, run_node,
                                      widen_live_sets)
 
@@ -91,10 +92,6 @@ def _interp_pose(p0: Sequence[float], p1: Sequence[float], f: float) -> tuple[fl
             math.atan2(math.sin(yaw), math.cos(yaw)))
 
 
-class OdomGapError(PoseError):
-    """A scan's stamp falls between two odometry messages too far apart to interpolate."""
-
-
 class OdomBuffer:
     """Time-ordered odometry poses, interpolated to scan stamps.
 
@@ -110,7 +107,7 @@ class OdomBuffer:
 
     def __init__(self, span_s: float = 5.0, max_jump: float = 1.0,
                  max_jump_yaw: float = 1.5, max_speed: float = 2.0,
-                 max_turn_rate: float = 4.0, max_gap_s: float = 1.0) -> None:
+                 max_turn_rate: float = 4.0, max_gap_s: float = ODOM_MAX_GAP_S) -> None:
         self.span_ns = int(span_s * 1e9)
         # Two messages further apart than this are not interpolated between: the robot may have
         # turned a corner in the gap, and a straight line would spread the turn over it.
@@ -251,7 +248,7 @@ def _make_node_class() -> type:
                 'a jump (reported and ignored), beyond what odom_max_speed covers in the time '
                 'between them', 0.01, 1000.0, read_only=True)
             p['odom_max_gap'] = d(
-                self, 'odom_max_gap', 1.0, 's between two odometry messages beyond which the '
+                self, 'odom_max_gap', ODOM_MAX_GAP_S, 's between two odometry messages beyond which the '
                 'scans between them are dropped, not given an interpolated pose', 0.01, 600.0,
                 read_only=True)
             p['odom_max_speed'] = d(

@@ -73,6 +73,10 @@ def node_parameter(path: str | os.PathLike[str], name: str, default: Any,
     return _node_parameters(path, node).get(name, default)
 
 
+def _count(n: int, noun: str) -> str:
+    return f'{n} {noun}' + ('' if n == 1 else 's')
+
+
 def _gap_ns(odom_max_gap: float | None) -> int | None:
     """``odom_max_gap`` (s, None: no limit) in ns; ConfigError when not positive."""
     if odom_max_gap is None:
@@ -612,7 +616,8 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
             bar.close()
     if gaps:
         warnings.append(
-            f'{skipped["scan_odom_gap"]} scans fell in {len(gaps)} gaps in the odometry longer '
+            f'{_count(skipped["scan_odom_gap"], "scan")} fell in '
+            f'{_count(len(gaps), "gap")} in the odometry longer '
             f'than odom_max_gap {odom_max_gap:g} s and were dropped (first: '
             f'{reasons["scan_odom_gap"]}); raise --odom-max-gap if the odometry is that sparse '
             f'by design')

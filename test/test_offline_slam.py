@@ -543,7 +543,7 @@ def test_slam_drops_the_scans_inside_a_gap_in_the_odometry(tmp_path, capsys) -> 
     metrics = json.loads((out / 'metrics.json').read_text())
     assert metrics['skipped'] == {'scan_odom_gap': len(inside)}
     assert 'falls in a 3.0 s gap in the odometry' in metrics['skip_reasons']['scan_odom_gap']
-    assert f'{len(inside)} scans fell in 1 gaps in the odometry longer than odom_max_gap 1 s' \
+    assert f'{len(inside)} scans fell in 1 gap in the odometry longer than odom_max_gap 1 s' \
         in err
     traj = read_tum(out / 'trajectory.tum')
     assert not ((traj[:, 0] - 1.0 > 3.0) & (traj[:, 0] - 1.0 < 6.0)).any()

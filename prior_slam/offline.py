@@ -522,7 +522,7 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
         slam: FastSlam | None = None
         rows: list[tuple[float, float, float, float]] = []
         # per row: the update it follows (index into the filter's lineage) and its odometry
-        anchors: list[tuple[int, tuple[float, float, float]]] = []
+        anchors: list[tuple[float, float, float, float]] = []      # FastSlam.anchor rows
         skipped: dict[str, int] = dict(scans_in.odom_dropped)
         reasons: dict[str, str] = {}        # the first message of each kind dropped, and why
         snapshots = _Snapshots(out / 'snapshots')

@@ -393,7 +393,7 @@ def test_best_path_follows_the_resampling_parents_back() -> None:
     np.testing.assert_array_equal(slam.best_path()[:, 0], [0.0, 12.0, 22.0])
     # a row after update 2, odometry 0.5 m further: its lineage pose moved by that
     traj = np.array([[1.0, 0.0, 0.0, 0.0]])
-    out = slam.lineage_trajectory(traj, [(2, (0.5, 0.0, 0.0))])
+    out = slam.lineage_trajectory(traj, [(2, 0.5, 0.0, 0.0)])
     np.testing.assert_allclose(out[0], [1.0, 22.5, 0.0, 0.0])
 
 

@@ -689,25 +689,28 @@ class FastSlam:
                 i = int(parents[i])
         return out
 
-    def anchor(self, odom_pose: tuple[float, float, float]) -> tuple[int, tuple[float, ...]]:
-        """Where a scan just processed sits on the lineage: (last update, its odometry)."""
-        return (len(self._lineage) - 1, tuple(odom_pose))
+    def anchor(self, odom_pose: tuple[float, float, float]) -> tuple[float, float, float, float]:
+        """Where a scan just processed sits on the lineage: (last update, its odometry x, y,
+        yaw), one flat row of numbers (a long run keeps one per scan)."""
+        x, y, yaw = (float(v) for v in odom_pose)
+        return (float(len(self._lineage) - 1), x, y, yaw)
 
-    def lineage_trajectory(self, traj: np.ndarray,
-                           anchors: list[tuple[int, tuple[float, ...]]]) -> np.ndarray:
+    def lineage_trajectory(self, traj: np.ndarray, anchors: Any) -> np.ndarray:
         """``traj`` rows (t, x, y, yaw) moved onto the final best particle's path.
 
-        Row i follows update ``anchors[i][0]`` by the odometry since it (``anchors[i][1]``
-        is its odometry pose, from :meth:`anchor`); rows before the first update keep theirs.
+        ``anchors`` is one :meth:`anchor` row per ``traj`` row ((n, 4): update, odometry x, y,
+        yaw): row i follows that update by the odometry since it; rows before the first
+        update keep theirs.
         """
         out = np.array(traj, dtype=np.float64, copy=True)
-        if not anchors or not self._lineage:
+        rows = np.asarray(anchors, dtype=np.float64).reshape(-1, 4)
+        if not len(rows) or not self._lineage:
             return out
         path = self.best_path()
-        k = np.array([a[0] for a in anchors], dtype=np.int64)
+        k = rows[:, 0].astype(np.int64)
         use = (k >= 0) & (k < len(path))
         k = k[use]
-        odom = np.array([a[1] for a in anchors], dtype=np.float64)[use]
+        odom = rows[use, 1:]
         ref = np.array([entry[2] for entry in self._lineage], dtype=np.float64)[k]
         # rel = ref^-1 (+) odom, then pose = path[k] (+) rel, for every row at once
         c, s_ = np.cos(ref[:, 2]), np.sin(ref[:, 2])

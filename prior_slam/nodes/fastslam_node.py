@@ -24,6 +24,7 @@ import numpy as np
 from prior_slam.conversions.pose import BASE_FRAMES
 from prior_slam.core.discrepancy import KIND_COLOURS, DiscrepancyConfig, analyse_map
 from prior_slam.core.grid import GridSpec, occupancy_values, trinary_values
+from prior_slam.core.rowlog import RowLog
 from prior_slam.errors import ConfigError, OdomGapError, PoseError, PriorSlamError
 from prior_slam.offline import ODOM_MAX_GAP_S
 from prior_slam.nodes.common import (FaultLog, add_choice_validator, declare, run_node,
@@ -347,8 +348,10 @@ def _make_node_class() -> type:
             # scans waiting for the odometry to cover their stamps (a laggy base or EKF);
             # bounded, and a scan pushed out is reported (see _on_scan)
             self.pending: deque[tuple[Any, int]] = deque()    # (scan, node time it came)
-            self.trajectory: list[tuple[float, float, float, float]] = []
-            self.anchors: list[tuple[int, tuple[float, ...]]] = []   # see FastSlam.anchor
+            # one row per processed scan for the whole run: (t s, x, y, yaw) and where the
+            # scan sits on the particle lineage (FastSlam.anchor), as arrays, not tuples
+            self.trajectory = RowLog(4)
+            self.anchors = RowLog(4)
             self.last_scan_ns: int | None = None
             self.last_map_to_odom: tuple[float, float, float] = (0.0, 0.0, 0.0)
             self.map_version_published = -1
@@ -875,9 +878,9 @@ def _make_node_class() -> type:
         def trajectory_array(self) -> np.ndarray:
             """Every processed scan's pose; in per_particle mode along the best particle's
             path (the RBPF's path estimate, which a late loop closure corrects)."""
-            traj = np.asarray(self.trajectory, dtype=np.float64).reshape(-1, 4)
+            traj = self.trajectory.array()
             if self.slam is not None and self.slam.config.map_mode == 'per_particle':
-                traj = self.slam.lineage_trajectory(traj, self.anchors)
+                traj = self.slam.lineage_trajectory(traj, self.anchors.array())
             if self.resume is not None and len(self.resume.trajectory):
                 traj = np.vstack([self.resume.trajectory, traj])
             return traj

@@ -418,8 +418,8 @@ def main() -> int:
               f'{s.precision:.2f} ({s.right}/{s.regions}), exact-plan regions '
               f'{s.exact_regions}: target (>= 0.8, >= 0.8, 0) {"met" if ok else "MISSED"}')
     if 'slam' in sources:
-        print(f'\npose error of `prior-slam slam` (mean position error in the plan frame / '
-              f'aligned ATE RMSE, m)')
+        print('\npose error of `prior-slam slam` (mean position error in the plan frame / '
+              'aligned ATE RMSE, m)')
         print(f'{"scenario":<10} {"exact plan":>14} {"altered (wrong prior)":>22} '
               f'{"altered, uninformative":>23}')
         for p in prepared:

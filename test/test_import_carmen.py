@@ -243,3 +243,22 @@ def test_import_carmen_converts_the_mit_csail_log(datasets, tmp_path) -> None:
                 assert r[np.isfinite(r)].max() < 80.0
     assert (np.diff(stamps) > 0).all()
     assert stamps[0] == 1134864629_895182000
+
+
+def test_a_log_whose_laser_lines_are_all_stamped_0_points_to_stamps_order(tmp_path,
+                                                                            capsys) -> None:
+    # As the Radish Freiburg campus log: ODOM lines carry stamps, every FLASER line has 0.
+    lines = []
+    for k in range(10):
+        lines.append(f'ODOM {0.1 * k} 0.0 0.0 0 0 0 {25.0 + 0.1 * k:.6f} pippo 0\n')
+        lines.append(_flaser(180, 0.0, (0.1 * k, 0.0, 0.0)))
+    log = tmp_path / 'campus.log'
+    log.write_text(''.join(lines))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert 'no laser reading has a usable timestamp (all 10 are stamped 0 or out of time)' \
+        in err and 'import it with --stamps order' in err, err
+    assert not (tmp_path / 'b').exists()
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet',
+                     '--stamps', 'order']) == 0
+    assert len(_bag(tmp_path / 'b')['/scan']) == 10

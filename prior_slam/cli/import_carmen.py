@@ -92,7 +92,9 @@ def _in_time(log_path: str, scans: list, odometry: list) -> tuple[list, list]:
                       file=sys.stderr)
         kept.append([r for r, bad in zip(records, zero | backwards) if not bad])
     if not kept[0]:
-        msg = f'CARMEN log {log_path!r}: no laser reading has a usable timestamp'
+        msg = (f'CARMEN log {log_path!r}: no laser reading has a usable timestamp (all '
+               f'{len(scans)} are stamped 0 or out of time); import it with --stamps order '
+               f'to place them by their order')
         raise LogFileError(msg)
     return kept[0], kept[1]
 

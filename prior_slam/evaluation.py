@@ -31,7 +31,7 @@ from prior_slam.core.metrics import MapScore, f2_score
 from prior_slam.core.trajectory_metrics import (RelationsError, TrajectoryError2D,
                                                absolute_trajectory_error, relations_error)
 from prior_slam.errors import ConfigError, MapFileError, TrajectoryError
-from prior_slam.io.mapio import load_map, parse_origin, parse_positive, read_yaml_mapping
+from prior_slam.io.mapio import MapFile, load_map, parse_origin, parse_positive, read_yaml_mapping
 
 UNKNOWN_MODES = ('negative', 'ignore')
 POSITIVE_CLASSES = ('occupied', 'free')
@@ -115,6 +115,21 @@ def _array_to_probability(arr: np.ndarray, source: str) -> tuple[np.ndarray, np.
     return np.where(finite, p, 0.5), unknown
 
 
+def map_file_probability(m: MapFile) -> np.ndarray:
+    """P(occupied) of a loaded nav2 map as nav2 reads it, with the YAML's own thresholds: a
+    trinary map's occupied cells 1 and free cells 0, a scale map's shade put through its
+    thresholds (above occupied_thresh 1, below free_thresh 0, linear between; not rounded to
+    nav2's percent), a raw map's value / 100; unknown cells 0.5 (and flagged unknown)."""
+    mode = str(m.meta.get('mode', 'trinary'))
+    if mode == 'scale':
+        occ_th = float(m.meta.get('occupied_thresh', 0.65))
+        free_th = float(m.meta.get('free_thresh', 0.196))
+        prob = np.clip((m.p_occ - free_th) / (occ_th - free_th), 0.0, 1.0)
+    else:
+        prob = m.data.astype(np.float64) / 100.0
+    return np.where(m.unknown, 0.5, prob)
+
+
 def load_grid(path: str | os.PathLike[str]) -> Grid:
     """Load a map to score: a nav2 YAML, a ``.npy`` (placed by the YAML of the same stem) or a
     snapshot ``.npz`` (p_occ, resolution, origin_x, origin_y)."""
@@ -137,8 +152,7 @@ def load_grid(path: str | os.PathLike[str]) -> Grid:
         raise MapFileError(msg)
     m = load_map(p)
     mode = str(m.meta.get('mode', 'trinary'))
-    prob = m.data.astype(np.float64) / 100.0 if mode == 'raw' else m.p_occ.astype(np.float64)
-    prob = np.where(m.unknown, 0.5, prob)
+    prob = map_file_probability(m)
     return Grid(prob, m.unknown.copy(), m.spec, m.origin_yaw, {'source': str(p), 'mode': mode})
 
 
@@ -233,13 +247,15 @@ def resample_to(grid: Grid, spec: GridSpec, yaw: float = 0.0) -> Grid:
     best = np.full(h * w, -np.inf)
     known = np.zeros(h * w, dtype=bool)
     hit = np.zeros(h * w, dtype=bool)
-    # map cell centres -> target cells: max of occupancy, known if any is known
+    # map cell centres -> target cells: max of the known cells' occupancy, known if any is
+    # known (an unknown cell's 0.5 must not outvote known free cells beside it)
     mx, my = _cell_centres_world(grid.spec, grid.yaw)
     r, c = _world_to_cell(spec, yaw, mx, my)
     inside = (r >= 0) & (r < h) & (c >= 0) & (c < w)
     idx = (r * w + c)[inside]
-    np.maximum.at(best, idx, grid.p_occ[inside])
-    np.logical_or.at(known, idx, ~grid.unknown[inside])
+    seen = ~grid.unknown[inside]
+    np.maximum.at(best, idx[seen], grid.p_occ[inside][seen])
+    known[idx[seen]] = True
     hit[idx] = True
     # the remaining target cells: the map cell under their centre
     tx, ty = _cell_centres_world(spec, yaw)
@@ -248,8 +264,7 @@ def resample_to(grid: Grid, spec: GridSpec, yaw: float = 0.0) -> Grid:
     under = (sr >= 0) & (sr < gh) & (sc >= 0) & (sc < gw) & ~hit
     best[under] = grid.p_occ[sr[under], sc[under]]
     known[under] = ~grid.unknown[sr[under], sc[under]]
-    covered = hit | under
-    p = np.where(covered, best, 0.5).reshape(h, w)
+    p = np.where(known, best, 0.5).reshape(h, w)
     unknown = (~known).reshape(h, w)
     return Grid(p, unknown, spec, yaw, dict(grid.meta, resampled=True))
 

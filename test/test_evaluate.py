@@ -432,3 +432,126 @@ def test_a_reader_that_goes_away_ends_the_command_quietly(tmp_path) -> None:
                           stdout=write, stderr=subprocess.PIPE, text=True, timeout=60)
     os.close(write)
     assert proc.returncode == 1 and proc.stderr == '', proc.stderr
+
+
+# ------------------------------------------------------------- nav2 map files as nav2 reads them
+
+def _write_map(tmp_path, name: str, img: np.ndarray, **fields) -> str:
+    import cv2
+
+    image = f'{name}.png' if img.ndim == 3 or img.dtype == np.uint16 else f'{name}.pgm'
+    assert cv2.imwrite(str(tmp_path / image), img)
+    doc = {'image': image, 'resolution': 0.1, 'origin': [0.0, 0.0, 0.0], 'negate': 0,
+           'occupied_thresh': 0.65, 'free_thresh': 0.196}
+    doc.update(fields)
+    (tmp_path / f'{name}.yaml').write_text(
+        ''.join(f'{k}: {json.dumps(v) if not isinstance(v, str) else v}\n'
+                for k, v in doc.items()))
+    return str(tmp_path / f'{name}.yaml')
+
+
+def test_a_raw_map_reads_values_outside_0_to_100_as_unknown(tmp_path) -> None:
+    # nav2's map_saver writes unknown (-1) as 255 in raw mode, and its loader reads any value
+    # outside 0..100 back as unknown; a colour picture's value is the mean of its channels
+    tmp = tmp_path
+    img = np.array([[0, 100, 255], [50, 101, 200]], dtype=np.uint8)
+    g = load_grid(_write_map(tmp, 'raw', img, mode='raw'))
+    np.testing.assert_array_equal(g.unknown, np.flipud([[False, False, True],
+                                                         [False, True, True]]))
+    assert g.p_occ[1, 1] == pytest.approx(1.0) and g.p_occ[0, 0] == pytest.approx(0.5)
+    rgb = np.dstack([np.full((2, 2), 90, np.uint8), np.full((2, 2), 100, np.uint8),
+                     np.full((2, 2), 110, np.uint8)])
+    assert (load_grid(_write_map(tmp, 'rgb', rgb, mode='raw')).p_occ == 1.0).all()
+
+
+def test_a_trinary_map_is_scored_with_its_own_thresholds(tmp_path) -> None:
+    # pixels of occ 0.45 are walls under occupied_thresh 0.4, pixels of occ 0.55 free under
+    # free_thresh 0.6: nav2 reads them so, and so must the score
+    img = np.full((6, 8), 255 - round(0.55 * 255), np.uint8)
+    img[np.flipud(room_walls())] = 255 - round(0.45 * 255)
+    np.save(tmp_path / 'truth.npy', room_walls())
+    (tmp_path / 'truth.yaml').write_text('image: truth.pgm\nresolution: 0.1\n'
+                                         'origin: [0.0, 0.0, 0.0]\n')
+    with pytest.raises(MapFileError, match='free_thresh'):
+        load_grid(_write_map(tmp_path, 'inverted', img, occupied_thresh=0.4, free_thresh=0.6))
+    r = evaluate_map(_write_map(tmp_path, 'low', img, occupied_thresh=0.5, free_thresh=0.499),
+                     tmp_path / 'truth.npy')
+    assert (r['tp'], r['fp'], r['fn']) == (0, 24, 24)   # 0.55 walls, 0.45 free
+    r = evaluate_map(_write_map(tmp_path, 'wide', img, occupied_thresh=0.4, free_thresh=0.3),
+                     tmp_path / 'truth.npy')
+    assert (r['tp'], r['fp'], r['fn']) == (24, 24, 0)   # 0.45 and 0.55 both walls
+    r = evaluate_map(_write_map(tmp_path, 'ok', img, occupied_thresh=0.42, free_thresh=0.41),
+                     tmp_path / 'truth.npy')
+    assert (r['tp'], r['fp'], r['fn']) == (24, 24, 0)
+
+
+def test_thresholds_that_cannot_be_read_are_one_line_naming_the_field(tmp_path,
+                                                                      capsys) -> None:
+    img = np.full((6, 8), 254, np.uint8)
+    np.save(tmp_path / 'truth.npy', room_walls())
+    (tmp_path / 'truth.yaml').write_text('image: t.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n')
+    cases = {'occupied_thresh': 'high', 'free_thresh': 'null', 'negate': 'maybe'}
+    for field_name, value in cases.items():
+        path = _write_map(tmp_path, field_name, img, **{field_name: value})
+        assert cli_main(['evaluate', 'map', path, '--truth', str(tmp_path / 'truth.npy')]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"field '{field_name}'" in err[0], err
+    path = _write_map(tmp_path, 'list', img, occupied_thresh=[1])
+    assert cli_main(['evaluate', 'map', path, '--truth', str(tmp_path / 'truth.npy')]) == 2
+    assert "field 'occupied_thresh' must be a number from 0 to 1, got [1]" in \
+        capsys.readouterr().err
+    path = _write_map(tmp_path, 'big', img, occupied_thresh=1.5)
+    assert cli_main(['evaluate', 'map', path, '--truth', str(tmp_path / 'truth.npy')]) == 2
+    assert 'got 1.5' in capsys.readouterr().err
+
+
+def test_a_16_bit_pgm_is_scaled_by_its_maxval(tmp_path) -> None:
+    # white is maxval (1000 here), not 65535: the picture is free space, not walls
+    body = np.full((6, 8), 1000, dtype='>u2')
+    body[0, 0] = 0
+    header = b'P5\n# written by a scanner\n8 6\n1000\n'
+    (tmp_path / 'm.pgm').write_bytes(header + body.tobytes())
+    (tmp_path / 'm.yaml').write_text('image: m.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n')
+    g = load_grid(tmp_path / 'm.yaml')
+    assert g.p_occ[-1, 0] == 1.0 and (g.p_occ.ravel()[:-8] == 0.0).all()
+    assert not g.unknown.any()
+
+
+def test_a_transparent_pixel_of_a_trinary_map_is_read_as_nav2_reads_it(tmp_path) -> None:
+    # nav2 averages the opacity into a trinary map's shade: transparent white is occ 0.25,
+    # unknown between free_thresh 0.196 and occupied_thresh 0.65
+    img = np.full((2, 2, 4), 255, np.uint8)
+    img[0, 0, 3] = 0
+    g = load_grid(_write_map(tmp_path, 'alpha', img))
+    np.testing.assert_array_equal(g.unknown, [[False, False], [True, False]])
+
+
+def test_a_finer_maps_unknown_cells_do_not_outvote_its_known_ones() -> None:
+    # a 0.05 m map of which one quarter of each 0.1 m truth cell is observed (free, or wall on
+    # the truth's walls): each truth cell takes its known quarter, not the unknown 0.5
+    fine = GridSpec(resolution=0.05, width=16, height=12, origin_x=SPEC.origin_x,
+                    origin_y=SPEC.origin_y)
+    walls = np.kron(room_walls(), np.ones((2, 2), dtype=bool))
+    unknown = np.ones((12, 16), dtype=bool)
+    unknown[::2, ::2] = False
+    g = as_grid(np.where(walls, 0.9, 0.1), fine, unknown)
+    r = resample_to(g, SPEC)
+    assert not r.unknown.any()
+    np.testing.assert_array_equal(r.p_occ > 0.5, room_walls())
+    free = score_on_truth(g, TRUTH, positive='free')
+    assert free.f2 == 1.0
+    assert score_on_truth(g, TRUTH, threshold=0.3).fp == 0
+
+
+def test_the_graded_map_a_run_writes_keeps_its_unknown_cells(tmp_path) -> None:
+    p = np.where(room_walls(), 0.9, 0.2)
+    unknown = np.zeros((6, 8), dtype=bool)
+    unknown[2:4, 2:5] = True
+    yaml_path, image = save_map(tmp_path / 'map_probability.yaml', p, SPEC, mode='scale',
+                                unknown=unknown)
+    assert image.suffix == '.png'
+    g = load_grid(yaml_path)
+    np.testing.assert_array_equal(g.unknown, unknown)
+    np.testing.assert_allclose(g.p_occ[~unknown], p[~unknown], atol=1 / 255)
+    s = score_on_truth(g, TRUTH, unknown='ignore', positive='free')
+    assert (s.tp, s.fp, s.fn) == (48 - 24 - 6, 0, 0)

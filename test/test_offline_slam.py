@@ -69,7 +69,7 @@ def test_slam_cli_writes_every_output_and_is_deterministic(small_bag, tmp_path, 
         assert cli_main(['slam', str(small_bag), '-o', str(out), '--particles', '8',
                          '--seed', '3', '--no-progress']) == 0
     a = outs[0]
-    for name in ('map.yaml', 'map.pgm', 'map_probability.yaml', 'map_probability.pgm',
+    for name in ('map.yaml', 'map.pgm', 'map_probability.yaml', 'map_probability.png',
                  'map.png', 'trajectory.tum', 'metrics.json'):
         assert (a / name).is_file(), name
     traj = read_tum(a / 'trajectory.tum')

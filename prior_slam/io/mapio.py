@@ -64,6 +64,27 @@ def parse_positive(value: Any, name: str, source: str) -> float:
     return v
 
 
+def _parse_fraction(value: Any, name: str, source: str) -> float:
+    """A threshold in [0, 1] (MapFileError naming the field otherwise)."""
+    ok = not isinstance(value, bool)
+    try:
+        v = float(value) if ok else math.nan
+    except (TypeError, ValueError):
+        v = math.nan
+    if not (0.0 <= v <= 1.0):
+        msg = f'{source}: field {name!r} must be a number from 0 to 1, got {value!r}'
+        raise MapFileError(msg)
+    return v
+
+
+def _parse_negate(value: Any, source: str) -> bool:
+    """nav2's negate: 0 / 1 (or a YAML boolean)."""
+    if isinstance(value, bool) or value in (0, 1):
+        return bool(value)
+    msg = f'{source}: field \'negate\' must be 0 or 1, got {value!r}'
+    raise MapFileError(msg)
+
+
 def parse_origin(value: Any, source: str, name: str = 'origin') -> tuple[float, float, float]:
     if not isinstance(value, (list, tuple)) or len(value) != 3:
         msg = f'{source}: field {name!r} must be three numbers [x, y, yaw], got {value!r}'
@@ -105,9 +126,33 @@ def _has_exif(path: Path) -> bool:
     return b'Exif' in head or head[:4] in (b'II*\x00', b'MM\x00*')
 
 
-def image_shade_and_alpha(img: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """Shade in [0, 255] (float, mean of colour channels) and alpha in [0, 1] (or None)."""
-    scale = 257.0 if img.dtype == np.uint16 else 1.0
+def pgm_maxval(path: str | os.PathLike[str]) -> int | None:
+    """The maxval of a binary or ASCII PGM (P5 / P2) header, or None for another file."""
+    try:
+        with open(path, 'rb') as handle:
+            head = handle.read(4096)
+    except OSError:
+        return None
+    if head[:2] not in (b'P5', b'P2'):
+        return None
+    fields: list[bytes] = []
+    for line in head[2:].split(b'\n'):
+        fields.extend(line.split(b'#', 1)[0].split())
+        if len(fields) >= 3:
+            break
+    try:
+        return int(fields[2])
+    except (IndexError, ValueError):
+        return None
+
+
+def image_shade_and_alpha(img: np.ndarray, maxval: int | None = None
+                          ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Shade in [0, 255] (float, mean of colour channels) and alpha in [0, 1] (or None).
+
+    16-bit data is scaled by its ``maxval`` (a PGM header's; default 65535), as nav2's image
+    library does: a 16-bit PGM with maxval 1000 has white at 1000."""
+    scale = ((maxval or 65535) / 255.0) if img.dtype == np.uint16 else 1.0
     data = img.astype(np.float64) / scale
     if data.ndim == 2:
         return data, None
@@ -145,20 +190,31 @@ def load_map(yaml_path: str | os.PathLike[str]) -> MapFile:
     if mode not in MODES:
         msg = f'map YAML {src!r}: field \'mode\' must be one of {MODES}, got {mode!r}'
         raise MapFileError(msg)
-    negate = int(doc.get('negate', 0))
-    occ_th = float(doc.get('occupied_thresh', 0.65))
-    free_th = float(doc.get('free_thresh', 0.196))
+    negate = _parse_negate(doc.get('negate', 0), f'map YAML {src!r}')
+    occ_th = _parse_fraction(doc.get('occupied_thresh', 0.65), 'occupied_thresh',
+                             f'map YAML {src!r}')
+    free_th = _parse_fraction(doc.get('free_thresh', 0.196), 'free_thresh', f'map YAML {src!r}')
+    if mode != 'raw' and not free_th < occ_th:
+        msg = (f'map YAML {src!r}: free_thresh ({free_th:g}) must be below occupied_thresh '
+               f'({occ_th:g})')
+        raise MapFileError(msg)
     img_path = Path(str(doc['image']))
     if not img_path.is_absolute():
         img_path = Path(yaml_path).parent / img_path
     img = read_image(img_path, f'map YAML {src!r}')
-    shade, alpha = image_shade_and_alpha(img)
+    shade, alpha = image_shade_and_alpha(img, pgm_maxval(img_path))
+    if mode == 'trinary' and alpha is not None:
+        # nav2 averages the opacity into the shade of a trinary map (transparent white reads
+        # as occ 0.25), so a transparent pixel is not simply free
+        shade = (3.0 * shade + 255.0 * alpha) / 4.0
     shade = np.flipud(shade)
     alpha = None if alpha is None else np.flipud(alpha)
     p_occ = shade / 255.0 if negate else (255.0 - shade) / 255.0
     if mode == 'raw':
-        raw = np.flipud(img if img.ndim == 2 else img[:, :, 0]).astype(np.int64)
-        data = np.clip(raw, -1, 100).astype(np.int8)
+        # nav2: the shade (0..255) is the cell's value; outside 0..100 it is unknown, as
+        # map_saver writes unknown (-1) as 255
+        raw = np.rint(shade).astype(np.int64)
+        data = np.where((raw >= 0) & (raw <= 100), raw, -1).astype(np.int8)
         unknown = data < 0
     elif mode == 'trinary':
         data = trinary_values(p_occ, occ_th, free_th)
@@ -189,13 +245,16 @@ def save_map(yaml_path: str | os.PathLike[str], p_occ: np.ndarray, spec: GridSpe
 
     ``trinary``: map_saver's picture (0 occupied, 254 free, 205 unknown) with the given
     thresholds. ``scale``: the graded probability as shade 255 * (1 - p_occ), thresholds 1.0 /
-    0.0 so nav2 loads data = round(100 * p_occ); unknown cells are written as 0.5.
+    0.0 so nav2 loads data = round(100 * p_occ); with ``unknown``, the picture is a PNG whose
+    unknown cells are transparent (nav2's scale mode reads them as unknown; a PGM has no alpha,
+    and a grey 0.5 would read back as an observed cell).
     """
     if p_occ.shape != spec.shape:
         msg = f'map shape {p_occ.shape} does not match grid {spec.shape}'
         raise MapFileError(msg)
     yaml_path = Path(yaml_path)
-    pgm_path = yaml_path.with_suffix('.pgm')
+    with_alpha = mode == 'scale' and unknown is not None
+    pgm_path = yaml_path.with_suffix('.png' if with_alpha else '.pgm')
     if mode == 'trinary':
         data = trinary_values(p_occ, occupied_thresh, free_thresh, unknown)
         img = np.full(p_occ.shape, 205, dtype=np.uint8)
@@ -208,6 +267,8 @@ def save_map(yaml_path: str | os.PathLike[str], p_occ: np.ndarray, spec: GridSpe
     elif mode == 'scale':
         p = np.where(unknown, 0.5, p_occ) if unknown is not None else p_occ
         img = np.rint(255.0 * (1.0 - np.clip(p, 0.0, 1.0))).astype(np.uint8)
+        if with_alpha:
+            img = np.dstack([img, img, img, np.where(unknown, 0, 255).astype(np.uint8)])
         doc_th = (1.0, 0.0)
     else:
         msg = f"map mode must be 'trinary' or 'scale' for writing, got {mode!r}"

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -80,9 +81,15 @@ def _spec_from_yaml(yaml_path: Path, shape: tuple[int, int]) -> tuple[GridSpec, 
 
 
 def _load_npy(path: Path) -> np.ndarray:
+    if path.is_dir():
+        msg = f'map array {str(path)!r} is a directory, not a file'
+        raise MapFileError(msg)
     try:
         arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as err:
+    except FileNotFoundError as err:
+        msg = f'map array {str(path)!r} does not exist'
+        raise MapFileError(msg) from err
+    except (OSError, ValueError, EOFError) as err:   # EOFError: an empty file
         msg = f'map array {str(path)!r} cannot be read: {err}'
         raise MapFileError(msg) from err
     if arr.ndim != 2 or arr.size == 0:
@@ -160,6 +167,10 @@ def load_truth(path: str | os.PathLike[str], threshold: float = 0.5) -> Truth:
     """Load a true wall grid. A nav2 YAML's walls are nav2's occupied cells (data == 100) and
     its unknown cells stay unknown; an array's walls are True / 100 / P(occupied) > threshold."""
     p = Path(path)
+    if p.suffix.lower() not in ('.yaml', '.yml', '.npz', '.npy'):
+        msg = (f'truth {str(p)!r} must be a nav2 map YAML, a .npy grid (with a map YAML of the '
+               f'same stem beside it) or a .npz snapshot')
+        raise MapFileError(msg)
     if p.suffix.lower() in ('.yaml', '.yml'):
         m = load_map(p)
         mode = str(m.meta.get('mode', 'trinary'))
@@ -193,16 +204,36 @@ def load_snapshot(path: str | os.PathLike[str]) -> Grid:
                 msg = f'snapshot {str(p)!r}: missing field {missing[0]!r}'
                 raise MapFileError(msg)
             prob = np.asarray(z['p_occ'], dtype=np.float64)
-            res = float(z['resolution'])
-            ox, oy = float(z['origin_x']), float(z['origin_y'])
-            yaw = float(z['origin_yaw']) if 'origin_yaw' in z.files else 0.0
-            stamp = int(z['stamp_ns']) if 'stamp_ns' in z.files else 0
-            update = int(z['update']) if 'update' in z.files else -1
+
+            def scalar(key: str, kind: type, default: Any = None) -> Any:
+                if key not in z.files:
+                    return default
+                v = z[key]
+                if v.ndim != 0 and v.size != 1:
+                    msg = f'snapshot {str(p)!r}: field {key!r} must be one number, got shape ' \
+                          f'{v.shape}'
+                    raise MapFileError(msg)
+                return kind(v.reshape(()))
+
+            res = scalar('resolution', float)
+            ox, oy = scalar('origin_x', float), scalar('origin_y', float)
+            yaw = scalar('origin_yaw', float, 0.0)
+            stamp = scalar('stamp_ns', int, 0)
+            update = scalar('update', int, -1)
             unknown = (np.asarray(z['unknown'], dtype=bool) if 'unknown' in z.files
                        else prob == 0.5)
-    except (OSError, ValueError, KeyError) as err:
-        msg = f'snapshot {str(p)!r} cannot be read: {err}'
+    except MapFileError:
+        raise
+    except FileNotFoundError as err:
+        msg = f'snapshot {str(p)!r} does not exist'
         raise MapFileError(msg) from err
+    except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as err:
+        msg = f'snapshot {str(p)!r} cannot be read ({type(err).__name__}: {err}); is it ' \
+              f'complete?'
+        raise MapFileError(msg) from err
+    if not (math.isfinite(res) and res > 0):
+        msg = f'snapshot {str(p)!r}: field \'resolution\' must be > 0, got {res!r}'
+        raise MapFileError(msg)
     if prob.ndim != 2 or prob.size == 0:
         msg = f'snapshot {str(p)!r}: field \'p_occ\' must be a 2-D grid, got shape {prob.shape}'
         raise MapFileError(msg)

@@ -555,3 +555,50 @@ def test_the_graded_map_a_run_writes_keeps_its_unknown_cells(tmp_path) -> None:
     np.testing.assert_allclose(g.p_occ[~unknown], p[~unknown], atol=1 / 255)
     s = score_on_truth(g, TRUTH, unknown='ignore', positive='free')
     assert (s.tp, s.fp, s.fn) == (48 - 24 - 6, 0, 0)
+
+
+def test_unreadable_arrays_snapshots_and_trajectories_are_one_line(tmp_path, capsys) -> None:
+    import zipfile
+
+    np.save(tmp_path / 'truth.npy', room_walls())
+    (tmp_path / 'truth.yaml').write_text('image: t.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n')
+    (tmp_path / 'empty.npy').write_bytes(b'')
+    (tmp_path / 'empty.yaml').write_text('image: e.pgm\nresolution: 0.1\norigin: [0, 0, 0]\n')
+    good = tmp_path / 'snap.npz'
+    np.savez_compressed(good, p_occ=np.full((6, 8), 0.2), resolution=0.1, origin_x=0.0,
+                        origin_y=0.0)
+    (tmp_path / 'cut.npz').write_bytes(good.read_bytes()[:40])
+    np.savez(tmp_path / 'res.npz', p_occ=np.full((6, 8), 0.2), resolution=np.array([0.1, 0.2]),
+             origin_x=0.0, origin_y=0.0)
+    np.savez(tmp_path / 'nores.npz', p_occ=np.full((6, 8), 0.2), origin_x=0.0, origin_y=0.0)
+    (tmp_path / 'a.pgm').write_bytes(b'P5\n8 6\n255\n' + bytes(48))
+    truth = str(tmp_path / 'truth.npy')
+    cases = [
+        (['evaluate', 'map', str(tmp_path / 'empty.npy'), '--truth', truth], 'cannot be read'),
+        (['evaluate', 'map', str(tmp_path / 'cut.npz'), '--truth', truth], 'is it complete?'),
+        (['evaluate', 'map', str(tmp_path / 'res.npz'), '--truth', truth],
+         "field 'resolution' must be one number, got shape (2,)"),
+        (['evaluate', 'map', str(tmp_path / 'nores.npz'), '--truth', truth],
+         "snapshot '" + str(tmp_path / 'nores.npz') + "': missing field 'resolution'"),
+        (['evaluate', 'map', str(good), '--truth', str(tmp_path / 'a.pgm')],
+         "truth '" + str(tmp_path / 'a.pgm') + "' must be a nav2 map YAML"),
+    ]
+    tum = tmp_path / 'est.tum'
+    tum.write_bytes('1 0 0 0 0 0 0 1\n'.encode('utf-16'))
+    cases.append((['evaluate', 'trajectory', str(tum), '--reference', str(tum)],
+                  'is not UTF-8 text'))
+    cases.append((['evaluate', 'trajectory', str(tmp_path), '--reference', str(tum)],
+                  'is a directory, not a file'))
+    for argv, want in cases:
+        assert cli_main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and want in err[0], (argv, err)
+    assert not zipfile.is_zipfile(tmp_path / 'cut.npz')
+
+
+def test_a_tum_file_with_a_byte_order_mark_is_read(tmp_path) -> None:
+    from prior_slam.io.trajectory import read_tum
+
+    path = tmp_path / 'bom.tum'
+    path.write_bytes(b'\xef\xbb\xbf' + b'1 0.5 0 0 0 0 0 1\n2 1.0 0 0 0 0 0 1\n')
+    np.testing.assert_allclose(read_tum(path)[:, :2], [[1.0, 0.5], [2.0, 1.0]])

@@ -103,6 +103,9 @@ def parse_origin(value: Any, source: str, name: str = 'origin') -> tuple[float, 
 def read_image(path: str | os.PathLike[str], source: str) -> np.ndarray:
     """Read an image file unchanged (8/16 bit, grey/RGB/RGBA); errors name the file."""
     p = Path(path)
+    if p.is_dir():
+        msg = f'{source}: image {str(p)!r} is a directory, not an image file'
+        raise MapFileError(msg)
     if not p.is_file():
         msg = f'{source}: image {str(p)!r} does not exist'
         raise MapFileError(msg)

@@ -19,38 +19,49 @@ def _read_rows(path: str | os.PathLike[str], columns: int, what: str,
     column of a quaternion, normalised (a zero one is refused); ``linenos`` gets each row's
     line number."""
     p = Path(path)
+    if p.is_dir():
+        msg = f'{what} {str(p)!r} is a directory, not a file'
+        raise TrajectoryError(msg)
     if not p.is_file():
         msg = f'{what} {str(p)!r} does not exist'
         raise TrajectoryError(msg)
+    try:
+        lines = p.read_text(encoding='utf-8-sig').splitlines()    # a leading BOM is dropped
+    except UnicodeDecodeError as err:
+        msg = (f'{what} {str(p)!r} is not UTF-8 text (byte {err.start}: '
+               f'{err.object[err.start:err.start + 1]!r}); save it as plain text')
+        raise TrajectoryError(msg) from err
+    except OSError as err:
+        msg = f'{what} {str(p)!r} cannot be read: {err}'
+        raise TrajectoryError(msg) from err
     rows = []
-    with open(p, encoding='utf-8') as handle:
-        for lineno, line in enumerate(handle, 1):
-            text = line.strip()
-            if not text or text.startswith('#'):
-                continue
-            parts = text.replace(',', ' ').split()
-            if len(parts) != columns:
-                msg = f'{what} {str(p)!r} line {lineno}: expected {columns} numbers, got {len(parts)}'
+    for lineno, line in enumerate(lines, 1):
+        text = line.strip()
+        if not text or text.startswith('#'):
+            continue
+        parts = text.replace(',', ' ').split()
+        if len(parts) != columns:
+            msg = f'{what} {str(p)!r} line {lineno}: expected {columns} numbers, got {len(parts)}'
+            raise TrajectoryError(msg)
+        try:
+            row = [float(v) for v in parts]
+        except ValueError as err:
+            msg = f'{what} {str(p)!r} line {lineno}: not a number ({err})'
+            raise TrajectoryError(msg) from err
+        if not all(math.isfinite(v) for v in row):
+            msg = f'{what} {str(p)!r} line {lineno}: values must be finite, got {text!r}'
+            raise TrajectoryError(msg)
+        if quaternion_at is not None:
+            q = row[quaternion_at:quaternion_at + 4]
+            norm = math.sqrt(sum(v * v for v in q))
+            if norm < 1e-6:
+                msg = (f'{what} {str(p)!r} line {lineno}: quaternion (qx qy qz qw) is zero, '
+                       f'got {" ".join(parts[quaternion_at:quaternion_at + 4])}')
                 raise TrajectoryError(msg)
-            try:
-                row = [float(v) for v in parts]
-            except ValueError as err:
-                msg = f'{what} {str(p)!r} line {lineno}: not a number ({err})'
-                raise TrajectoryError(msg) from err
-            if not all(math.isfinite(v) for v in row):
-                msg = f'{what} {str(p)!r} line {lineno}: values must be finite, got {text!r}'
-                raise TrajectoryError(msg)
-            if quaternion_at is not None:
-                q = row[quaternion_at:quaternion_at + 4]
-                norm = math.sqrt(sum(v * v for v in q))
-                if norm < 1e-6:
-                    msg = (f'{what} {str(p)!r} line {lineno}: quaternion (qx qy qz qw) is zero, '
-                           f'got {" ".join(parts[quaternion_at:quaternion_at + 4])}')
-                    raise TrajectoryError(msg)
-                row[quaternion_at:quaternion_at + 4] = [v / norm for v in q]
-            rows.append(row)
-            if linenos is not None:
-                linenos.append(lineno)
+            row[quaternion_at:quaternion_at + 4] = [v / norm for v in q]
+        rows.append(row)
+        if linenos is not None:
+            linenos.append(lineno)
     if not rows:
         msg = f'{what} {str(p)!r} holds no rows'
         raise TrajectoryError(msg)

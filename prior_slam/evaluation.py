@@ -426,8 +426,12 @@ def evaluate_map(map_path: str | os.PathLike[str], truth_path: str | os.PathLike
 
 def evaluate_trajectory(estimate: np.ndarray, reference: np.ndarray | None = None,
                         relations: np.ndarray | None = None, align: bool = True,
-                        tolerance: float = 0.05) -> dict[str, Any]:
-    """ATE against a reference trajectory (aligned and unaligned) and/or the relations error."""
+                        tolerance: float = 0.05, max_gap: float | None = None
+                        ) -> dict[str, Any]:
+    """ATE against a reference trajectory (aligned and unaligned) and/or the relations error.
+
+    ``max_gap``: seconds between two poses of the interpolated trajectory beyond which a stamp
+    between them is left out (None: core.trajectory_metrics.gap_limit; math.inf: no limit)."""
     if reference is None and relations is None:
         raise TrajectoryError('give a reference trajectory or a relations file')
     if not (math.isfinite(tolerance) and tolerance >= 0):
@@ -436,13 +440,16 @@ def evaluate_trajectory(estimate: np.ndarray, reference: np.ndarray | None = Non
     warnings: list[str] = []
     out: dict[str, Any] = {'kind': 'trajectory', 'poses': int(len(estimate)),
                            'tolerance': tolerance, 'warnings': warnings}
+    if max_gap is not None and not (max_gap > 0):
+        msg = f'max_gap must be a number of seconds > 0, got {max_gap!r}'
+        raise ConfigError(msg)
     if reference is not None:
         unaligned: TrajectoryError2D = absolute_trajectory_error(estimate, reference, False,
-                                                                 tolerance)
+                                                                 tolerance, max_gap)
         out['ate_unaligned'] = unaligned.as_dict()
         out['reference_poses'] = int(len(reference))
         if align:
-            aligned = absolute_trajectory_error(estimate, reference, True, tolerance)
+            aligned = absolute_trajectory_error(estimate, reference, True, tolerance, max_gap)
             out['ate'] = aligned.as_dict()
             extent = float(np.hypot(*np.ptp(reference[:, 1:3], axis=0)))
             if extent < 0.2 and aligned.count >= 3:
@@ -455,6 +462,13 @@ def evaluate_trajectory(estimate: np.ndarray, reference: np.ndarray | None = Non
                                 f'see the unaligned one')
         else:
             out['ate'] = unaligned.as_dict()
+        if unaligned.gap_skipped:
+            sparse, dense, traj = (('reference', 'estimate', estimate)
+                                   if len(reference) < len(estimate)
+                                   else ('estimate', 'reference', reference))
+            warnings.append(f'{unaligned.gap_skipped} {sparse} pose(s) fall in gaps of the '
+                            f'{dense} longer than {_gap_text(max_gap, traj)} and are left out, '
+                            f'not compared with a straight line across the gap (--max-gap)')
         # coverage in time, not in poses: a stop-and-read estimate is sparse but complete
         ref_t0, ref_t1 = float(np.min(reference[:, 0])), float(np.max(reference[:, 0]))
         est_t0, est_t1 = float(np.min(estimate[:, 0])), float(np.max(estimate[:, 0]))
@@ -464,9 +478,19 @@ def evaluate_trajectory(estimate: np.ndarray, reference: np.ndarray | None = Non
             warnings.append(f'the estimate spans {covered:.1f} s of the reference\'s '
                             f'{span:.1f} s: the ATE is of that part only')
     if relations is not None:
-        rel: RelationsError = relations_error(estimate, relations, tolerance)
+        rel: RelationsError = relations_error(estimate, relations, tolerance, max_gap)
         out['relations'] = rel.as_dict()
+        if rel.gap_skipped:
+            warnings.append(f'{rel.gap_skipped} relation(s) have a stamp in a gap of the '
+                            f'estimate longer than {_gap_text(max_gap, estimate)} and are left '
+                            f'out (--max-gap)')
     return out
+
+
+def _gap_text(max_gap: float | None, traj: np.ndarray) -> str:
+    from prior_slam.core.trajectory_metrics import gap_limit
+
+    return f'{gap_limit(traj) if max_gap is None else max_gap:.3g} s'
 
 
 # ----------------------------------------------------------------------------------- tables

@@ -602,3 +602,44 @@ def test_a_tum_file_with_a_byte_order_mark_is_read(tmp_path) -> None:
     path = tmp_path / 'bom.tum'
     path.write_bytes(b'\xef\xbb\xbf' + b'1 0.5 0 0 0 0 0 1\n2 1.0 0 0 0 0 0 1\n')
     np.testing.assert_allclose(read_tum(path)[:, :2], [[1.0, 0.5], [2.0, 1.0]])
+
+
+def test_a_gap_in_the_reference_is_left_out_not_bridged_by_a_straight_line(tmp_path,
+                                                                           capsys) -> None:
+    # the robot drives a triangle; the 10 Hz motion-capture reference drops out for 20 s
+    # over a corner. The estimate is the true path, so its error is 0 wherever there is truth.
+    t = np.arange(0.0, 80.0, 0.1)
+    side = np.minimum(t % 20.0, 20.0 - (t % 20.0))
+    x, y = np.where(t < 40, t / 10, 8 - t / 10), np.where(t < 40, side / 10, -side / 10)
+    true = np.column_stack([t, x, y, np.zeros_like(t)])
+    ref = true[(t <= 15.0) | (t >= 35.0)]
+    est = true[::2]                        # 5 Hz: the sparser one, compared at its stamps
+    drop = (est[:, 0] > 15.0) & (est[:, 0] < 35.0)
+    write_tum(tmp_path / 'est.tum', est)
+    write_tum(tmp_path / 'ref.tum', ref)
+    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'est.tum'), '--reference',
+                     str(tmp_path / 'ref.tum'), '--json', '--no-align']) == 0
+    out = capsys.readouterr()
+    r = json.loads(out.out)
+    assert r['ate']['rmse'] < 1e-9 and r['ate']['gap_skipped'] == int(drop.sum())
+    assert f'{int(drop.sum())} estimate pose(s) fall in gaps of the reference longer than 1 s' \
+        in out.err
+    # with no limit the straight line across the dropout is charged as error
+    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'est.tum'), '--reference',
+                     str(tmp_path / 'ref.tum'), '--json', '--no-align', '--max-gap', '0']) == 0
+    assert json.loads(capsys.readouterr().out)['ate']['rmse'] > 0.1
+
+
+def test_relations_across_a_gap_in_the_estimate_are_left_out() -> None:
+    from prior_slam.core.trajectory_metrics import relations_error
+
+    t = np.arange(0.0, 30.0, 0.5)
+    traj = np.column_stack([t, 0.1 * t, np.zeros_like(t), np.zeros_like(t)])
+    rel = np.array([[1.0, 2.0, 0.1, 0.0, 0.0], [10.0, 20.0, 1.0, 0.0, 0.0],
+                    [21.0, 22.0, 0.1, 0.0, 0.0]])
+    holed = traj[(t < 9.0) | (t >= 21.0)]
+    e = relations_error(holed, rel, tolerance=0.05)
+    assert (e.used, e.gap_skipped) == (2, 1)
+    assert relations_error(traj, rel).used == 3
+    with pytest.raises(TrajectoryError, match='are they on the same clock'):
+        relations_error(traj, rel + np.array([1e9, 1e9, 0, 0, 0]))

@@ -63,6 +63,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help='no SE(2) alignment: the frames are shared')
     t.add_argument('--tolerance', type=_seconds, default=0.05,
                    help='seconds a reference stamp may lie outside the estimate (default 0.05)')
+    t.add_argument('--max-gap', type=_seconds, default=None, metavar='S',
+                   help='seconds between two poses beyond which a stamp between them is left '
+                        'out, not interpolated (default: max(1, 10 x the median spacing); 0: '
+                        'no limit)')
     t.add_argument('--json', action='store_true', help='print one JSON object')
 
 
@@ -89,7 +93,9 @@ def run(args: argparse.Namespace) -> int:
         rel = read_relations(args.relations) if args.relations else None
         report = evaluation.evaluate_trajectory(est, reference=ref, relations=rel,
                                                 align=not args.no_align,
-                                                tolerance=args.tolerance)
+                                                tolerance=args.tolerance,
+                                                max_gap=(math.inf if args.max_gap == 0
+                                                         else args.max_gap))
         report['estimate'] = args.estimate
         report['reference' if ref is not None else 'relations_file'] = (args.reference
                                                                        or args.relations)

@@ -28,12 +28,26 @@ def _check(traj: np.ndarray, name: str) -> np.ndarray:
     return traj[order]
 
 
-def interpolate_poses(traj: np.ndarray, times: np.ndarray, tolerance: float = 0.0
-                      ) -> tuple[np.ndarray, np.ndarray]:
+GAP_MIN_S = 1.0        # the automatic gap limit is at least this ...
+GAP_SPACINGS = 10.0    # ... and this many of the trajectory's median spacings
+
+
+def gap_limit(traj: np.ndarray) -> float:
+    """The automatic limit (s) beyond which two consecutive poses of ``traj`` are a gap that
+    is not interpolated across: max(1 s, 10 x its median spacing)."""
+    t = np.asarray(traj, dtype=np.float64)[:, 0]
+    spacing = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    return max(GAP_MIN_S, GAP_SPACINGS * spacing)
+
+
+def interpolate_poses(traj: np.ndarray, times: np.ndarray, tolerance: float = 0.0,
+                      max_gap: float | None = math.inf) -> tuple[np.ndarray, np.ndarray]:
     """Poses of ``traj`` at ``times`` (linear in x, y and unwrapped yaw) and a validity mask.
 
     A time outside the trajectory's span is valid only within ``tolerance`` seconds of its end,
-    where the end pose is used.
+    where the end pose is used. A time inside a gap of more than ``max_gap`` seconds between
+    two poses (None: :func:`gap_limit`) is valid only within ``tolerance`` of either pose: a
+    straight line drawn across a 20 s dropout is not a pose anyone measured.
     """
     traj = _check(traj, 'estimated')
     times = np.asarray(times, dtype=np.float64)
@@ -43,7 +57,23 @@ def interpolate_poses(traj: np.ndarray, times: np.ndarray, tolerance: float = 0.
                            np.interp(times, t, traj[:, 2]),
                            wrap_angle(np.interp(times, t, yaw))])
     valid = (times >= t[0] - tolerance) & (times <= t[-1] + tolerance)
+    limit = gap_limit(traj) if max_gap is None else max_gap
+    if len(t) > 1 and math.isfinite(limit):
+        i = np.clip(np.searchsorted(t, times), 1, len(t) - 1)
+        before, after = times - t[i - 1], t[i] - times
+        inside = (before > tolerance) & (after > tolerance)
+        valid &= ~(inside & (t[i] - t[i - 1] > limit))
     return out, valid
+
+
+def gap_count(traj: np.ndarray, times: np.ndarray, tolerance: float,
+              max_gap: float | None) -> int:
+    """How many of ``times`` inside ``traj``'s span :func:`interpolate_poses` leaves out for
+    falling in a gap."""
+    t = np.asarray(traj, dtype=np.float64)[:, 0]
+    times = np.asarray(times, dtype=np.float64)
+    span = (times >= t[0] - tolerance) & (times <= t[-1] + tolerance)
+    return int((span & ~interpolate_poses(traj, times, tolerance, max_gap)[1]).sum())
 
 
 def align_se2(src_xy: np.ndarray, dst_xy: np.ndarray) -> tuple[float, np.ndarray]:
@@ -67,13 +97,15 @@ class TrajectoryError2D:
     count: int
     aligned: bool
     align_yaw_deg: float = 0.0
+    gap_skipped: int = 0      # poses left out for falling in a gap of the interpolated one
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
 
 
 def absolute_trajectory_error(estimate: np.ndarray, reference: np.ndarray, align: bool = True,
-                              tolerance: float = 0.05) -> TrajectoryError2D:
+                              tolerance: float = 0.05, max_gap: float | None = None
+                              ) -> TrajectoryError2D:
     """ATE of ``estimate`` against ``reference`` (optionally SE(2) aligned).
 
     Poses are compared at the times of the sparser of the two, the denser one interpolated:
@@ -81,14 +113,17 @@ def absolute_trajectory_error(estimate: np.ndarray, reference: np.ndarray, align
     drawn across the turn and the drive between them (interpolated at a 20 Hz truth's times
     it was, by up to half a 60 deg turn), and a dense estimate is scored at a sparse
     reference's poses. A time outside the interpolated trajectory's span counts within
-    ``tolerance`` seconds of its end (see :func:`interpolate_poses`).
+    ``tolerance`` seconds of its end, and a time in a gap of the interpolated one longer than
+    ``max_gap`` (None: :func:`gap_limit`) is left out (see :func:`interpolate_poses`).
     """
     ref = _check(reference, 'reference')
     est = _check(estimate, 'estimated')
     if len(est) < len(ref):
-        ref, valid = interpolate_poses(ref, est[:, 0], tolerance)
+        gaps = gap_count(ref, est[:, 0], tolerance, max_gap)
+        ref, valid = interpolate_poses(ref, est[:, 0], tolerance, max_gap)
     else:
-        est, valid = interpolate_poses(est, ref[:, 0], tolerance)
+        gaps = gap_count(est, ref[:, 0], tolerance, max_gap)
+        est, valid = interpolate_poses(est, ref[:, 0], tolerance, max_gap)
     ref, est = ref[valid], est[valid]
     if len(ref) == 0:
         raise TrajectoryError('the estimate and the reference share no time span')
@@ -105,7 +140,8 @@ def absolute_trajectory_error(estimate: np.ndarray, reference: np.ndarray, align
     return TrajectoryError2D(rmse=float(np.sqrt(np.mean(d ** 2))), mean=float(d.mean()),
                              max=float(d.max()),
                              rot_rmse_deg=float(np.degrees(np.sqrt(np.mean(dyaw ** 2)))),
-                             count=len(d), aligned=align, align_yaw_deg=math.degrees(theta))
+                             count=len(d), aligned=align, align_yaw_deg=math.degrees(theta),
+                             gap_skipped=gaps)
 
 
 def relative_motion(p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
@@ -126,13 +162,14 @@ class RelationsError:
     rot_max_deg: float
     used: int
     total: int
+    gap_skipped: int = 0      # relations left out for a stamp in a gap of the estimate
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
 
 
-def relations_error(estimate: np.ndarray, relations: np.ndarray, tolerance: float = 0.05
-                    ) -> RelationsError:
+def relations_error(estimate: np.ndarray, relations: np.ndarray, tolerance: float = 0.05,
+                    max_gap: float | None = None) -> RelationsError:
     """Kümmerle et al. 2009 error of ``estimate`` over relations rows (t1, t2, dx, dy, dyaw).
 
     The poses at t1 and t2 are interpolated; relations with a stamp more than ``tolerance``
@@ -143,11 +180,19 @@ def relations_error(estimate: np.ndarray, relations: np.ndarray, tolerance: floa
     if rel.ndim != 2 or rel.shape[1] != 5:
         msg = f'relations must be an (n, 5) array of t1, t2, dx, dy, dyaw, got {rel.shape}'
         raise TrajectoryError(msg)
-    p1, v1 = interpolate_poses(estimate, rel[:, 0], tolerance)
-    p2, v2 = interpolate_poses(estimate, rel[:, 1], tolerance)
+    p1, v1 = interpolate_poses(estimate, rel[:, 0], tolerance, max_gap)
+    p2, v2 = interpolate_poses(estimate, rel[:, 1], tolerance, max_gap)
+    in_span = (interpolate_poses(estimate, rel[:, 0], tolerance, math.inf)[1]
+               & interpolate_poses(estimate, rel[:, 1], tolerance, math.inf)[1])
     ok = v1 & v2
     if not ok.any():
-        raise TrajectoryError('no relation has both stamps within the estimated trajectory')
+        est = _check(estimate, 'estimated')
+        msg = (f'no relation has both stamps within the estimated trajectory (estimate '
+               f'{est[0, 0]:.3f} .. {est[-1, 0]:.3f} s, relations {rel[:, :2].min():.3f} .. '
+               f'{rel[:, :2].max():.3f} s'
+               + ('; all fall in gaps of the estimate' if in_span.any() else
+                  '; are they on the same clock?') + ')')
+        raise TrajectoryError(msg)
     est_rel = relative_motion(p1[ok, 1:], p2[ok, 1:])
     ref_rel = rel[ok, 2:5]
     err = relative_motion(ref_rel, est_rel)  # ref^-1 * est, expressed in the reference frame
@@ -156,4 +201,5 @@ def relations_error(estimate: np.ndarray, relations: np.ndarray, tolerance: floa
     return RelationsError(trans_mean=float(t.mean()), trans_std=float(t.std()),
                           trans_max=float(t.max()), rot_mean_deg=float(r.mean()),
                           rot_std_deg=float(r.std()), rot_max_deg=float(r.max()),
-                          used=int(ok.sum()), total=len(rel))
+                          used=int(ok.sum()), total=len(rel),
+                          gap_skipped=int((in_span & ~ok).sum()))

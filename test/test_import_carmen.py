@@ -262,3 +262,19 @@ def test_a_log_whose_laser_lines_are_all_stamped_0_points_to_stamps_order(tmp_pa
     assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet',
                      '--stamps', 'order']) == 0
     assert len(_bag(tmp_path / 'b')['/scan']) == 10
+
+
+def test_a_record_with_a_pose_that_is_not_finite_is_left_out_naming_its_line(tmp_path,
+                                                                             capsys) -> None:
+    lines = [_flaser(180, 100.0 + 0.1 * k, (0.1 * k, 0.0, 0.0)) for k in range(6)]
+    lines[3] = _flaser(180, 100.3, (math.nan, 0.0, 0.0))
+    log = tmp_path / 'nan.clf'
+    log.write_text(''.join(lines))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
+    err = capsys.readouterr().err
+    assert 'left out 1 odometry record(s) whose pose is not finite (first: line 4' in err, err
+    msgs = _bag(tmp_path / 'b')
+    assert len(msgs['/scan']) == 6 and len(msgs['/odom']) == 5
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'c'),
+                     '--laser-frame', '']) == 2
+    assert "--laser-frame must be a frame name, got ''" in capsys.readouterr().err

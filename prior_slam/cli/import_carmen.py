@@ -113,6 +113,9 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.max_range) and args.max_range > 0):
         msg = f'--max-range must be > 0 m, got {args.max_range!r}'
         raise ConfigError(msg)
+    if not args.laser_frame.strip('/') or args.laser_frame != args.laser_frame.strip():
+        msg = f'--laser-frame must be a frame name, got {args.laser_frame!r}'
+        raise ConfigError(msg)
     bag = refuse_existing_bag(args.output, args.force, what='bag')
     log = read_carmen(args.log, no_return_range=args.max_range)
     if args.stamps == 'order':
@@ -189,6 +192,7 @@ def run(args: argparse.Namespace) -> int:
                              ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
                 counts['/tf_static'] += 1
             prev: tuple[int, tuple[float, float, float]] | None = None
+            bad_odom: list[tuple[int, tuple[float, ...]]] = []   # (line, pose) left out
             for stamp, kind, idx in events:
                 if kind == 1:
                     s = log.scans[idx]  # type: ignore[index]
@@ -204,21 +208,27 @@ def run(args: argparse.Namespace) -> int:
                     continue
                 if idx >= 0:  # type: ignore[operator]
                     o = log.odometry[idx]  # type: ignore[index]
-                    pose, vel = o.pose, (o.tv, o.rv)
+                    pose, vel, lineno = o.pose, (o.tv, o.rv), o.lineno
                 else:
-                    pose = log.scans[-1 - idx].odometry  # type: ignore[operator]
-                    vel = (0.0, 0.0)
-                    if prev is not None and stamp > prev[0]:
-                        dt = (stamp - prev[0]) * 1e-9
-                        rel = _offset(prev[1], pose)
-                        vel = (rel[0] / dt, rel[2] / dt)
-                    prev = (stamp, pose)
-                if not all(math.isfinite(v) for v in pose):
-                    msg = f'CARMEN log {args.log!r}: odometry pose must be finite, got {pose!r}'
-                    raise LogFileError(msg)
+                    rec = log.scans[-1 - idx]  # type: ignore[operator]
+                    pose, vel, lineno = rec.odometry, (0.0, 0.0), rec.lineno
+                    if all(math.isfinite(v) for v in pose):
+                        if prev is not None and stamp > prev[0]:
+                            dt = (stamp - prev[0]) * 1e-9
+                            rel = _offset(prev[1], pose)
+                            vel = (rel[0] / dt, rel[2] / dt)
+                        prev = (stamp, pose)
+                if not all(math.isfinite(v) for v in (*pose, *vel)):
+                    # one glitched record does not sink the log: left out, and said below
+                    bad_odom.append((lineno, pose))
+                    continue
                 writer.write('/odom', stamp, odometry_msg(pose, vel, 'odom', 'base_link',
                                                           stamp, ROSBAGS))
                 counts['/odom'] += 1
+    if bad_odom:
+        print(f'warning: CARMEN log {args.log!r}: left out {len(bad_odom)} odometry record(s) '
+              f'whose pose is not finite (first: line {bad_odom[0][0]}, pose '
+              f'{bad_odom[0][1]!r})', file=sys.stderr)
     if not args.quiet:
         skipped = ', '.join(f'{k} {v}' for k, v in sorted(log.skipped.items())) or 'none'
         when = (f'; stamped by order, {args.period:g} s apart' if args.stamps == 'order'

@@ -365,3 +365,28 @@ def test_bad_compressed_data_raises() -> None:
     with pytest.raises(DepthImageError, match='8-bit|16-bit'):
         import cv2
         decode_compressed_raw('16UC1; png', cv2.imencode('.png', np.zeros((4, 4), np.uint8))[1])
+
+
+@pytest.mark.parametrize('valid_rows', [480, 60, 0])
+def test_rvl_decodes_frames_of_mostly_invalid_pixels(valid_rows) -> None:
+    # open space or a covered lens: RVL codes the long runs of 0 in a few nibbles, so the data
+    # is far smaller than the image (24 bytes for an all-invalid 640 x 480 frame)
+    img = np.zeros((480, 640), dtype=np.uint16)
+    img[210:210 + valid_rows, :] = 2000
+    data = rvl_encode(img)
+    assert np.array_equal(rvl_decode(data), img)
+
+
+def test_a_compressed_image_claiming_a_huge_size_is_refused_before_decoding() -> None:
+    import struct
+
+    import cv2
+
+    ok, png = cv2.imencode('.png', np.zeros((4, 4), dtype=np.uint16))
+    assert ok
+    png = bytearray(png.tobytes())
+    png[16:24] = struct.pack('>II', 12000, 12000)           # IHDR width and height
+    with pytest.raises(DepthImageError, match='claims 12000 x 12000 pixels'):
+        decode_compressed_raw('16UC1; png', bytes(png))
+    with pytest.raises(DepthImageError, match='claims 12000 x 12000 pixels'):
+        rvl_decode(struct.pack('<II', 12000, 12000) + bytes(16))

@@ -488,6 +488,19 @@ def decode_depth(data: bytes | np.ndarray | Any, encoding: str, width: int, heig
     return to_metres(depth_view(data, encoding, width, height, step, is_bigendian), depth_scale)
 
 
+# The most pixels a compressed depth image may claim before it is decoded (4096 x 4096: every
+# depth camera made, with room). A few hundred bytes of PNG or RVL can claim a 12000 x 12000
+# image; checked first, it is refused before 300 MB are allocated for it.
+MAX_DECODED_PIXELS = 1 << 24
+
+
+def _check_claimed_size(cols: int, rows: int, what: str) -> None:
+    if cols * rows > MAX_DECODED_PIXELS:
+        msg = (f'{what} claims {cols} x {rows} pixels, more than any depth camera makes '
+               f'(at most {MAX_DECODED_PIXELS} pixels are decoded)')
+        raise DepthImageError(msg)
+
+
 def _imdecode16(png: bytes | np.ndarray, what: str) -> np.ndarray:
     import cv2
 
@@ -495,6 +508,10 @@ def _imdecode16(png: bytes | np.ndarray, what: str) -> np.ndarray:
     if buf.size == 0:
         msg = f'{what} holds no image data'
         raise DepthImageError(msg)
+    head = buf[:24].tobytes()
+    if len(head) == 24 and head[:8] == b'\x89PNG\r\n\x1a\n' and head[12:16] == b'IHDR':
+        cols, rows = struct.unpack('>II', head[16:24])
+        _check_claimed_size(cols, rows, what)
     img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
     if img is None:
         msg = f'{what} is not a readable PNG ({buf.size} bytes)'
@@ -712,9 +729,9 @@ def rvl_decode(data: bytes | np.ndarray) -> np.ndarray:
         msg = f'RVL depth image is empty: cols {cols}, rows {rows}'
         raise DepthImageError(msg)
     body = buf[8:]
-    if n > 10 * max(body.size, 1):  # RVL compresses 16-bit depth at most ~4x (see the codec)
-        msg = f'RVL depth data of {body.size} bytes cannot hold cols {cols} x rows {rows}'
-        raise DepthImageError(msg)
+    # No bound from the data's length: RVL codes a run of invalid (0) pixels of any length in a
+    # few nibbles, so a frame of open space or a covered lens is tiny.
+    _check_claimed_size(cols, rows, 'RVL depth data')
     words = np.frombuffer(body[:body.size - body.size % 4].tobytes(), dtype='<u4')
     shifts = np.arange(28, -1, -4, dtype=np.uint32)
     nib = ((words[:, None] >> shifts) & 0xF).reshape(-1).astype(np.int64)

@@ -105,7 +105,7 @@ def test_node_skips_images_until_camera_info_arrives(rig_factory, spin_until) ->
     rig = rig_factory()
     msg = depth_image_msg(_wall(), '16UC1', 5, 'optical')
     got_fault = spin_until(rig.executor, lambda: (rig.image_pub.publish(msg),
-                           rig.node._faults.counts.get('no_camera_info', 0) >= 3)[1])
+                           rig.node.faults.counts.get('no_camera_info', 0) >= 3)[1])
     assert got_fault and not rig.scans
     assert _publish_until_scan(rig, spin_until, lambda: msg)
 
@@ -131,7 +131,7 @@ def test_node_drops_malformed_images_and_keeps_running(rig_factory, spin_until) 
     wrong.encoding = 'rgb8'
 
     def faults() -> int:
-        return rig.node._faults.counts.get('depth_image', 0)
+        return rig.node.faults.counts.get('depth_image', 0)
 
     def send_bad() -> bool:
         rig.info_pub.publish(camera_info_msg(INTR, 1, 'o'))
@@ -186,3 +186,39 @@ def test_node_refuses_a_bad_configuration_at_start_up(ros_context) -> None:
     with pytest.raises(ConfigError, match='range_min < range_max'):
         DepthToScanNode(context=ros_context,
                         parameter_overrides=[Parameter('range_min', value=4.0)])
+
+
+def test_the_node_counts_every_dropped_image_when_it_stops(ros_context) -> None:
+    # as run by `ros2 run`: the throttled log shows the first drop, and the line printed at
+    # the end counts all of them by kind
+    import signal
+    import sys
+    import time
+    from pathlib import Path
+
+    from rclpy.node import Node
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    from prior_slam.conversions.image import depth_image_msg
+    from processes import OutputProcess
+
+    node = OutputProcess([str(Path(sys.executable).with_name('depth_to_scan_node')),
+                          '--ros-args', '-r', 'depth/image_raw:=/bad_depth'])
+    pub_node = Node('bad_depth_driver', context=ros_context)
+    pub = pub_node.create_publisher(Image, '/bad_depth', qos_profile_sensor_data)
+    wrong = depth_image_msg(_wall(), '16UC1', 5, 'optical')
+    wrong.encoding = 'rgb8'
+    try:
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not node.wait_for('dropped a depth image', 0.1):
+            pub.publish(wrong)
+        assert node.wait_for('dropped a depth image', 0.1), node.text
+        code = node.stop(signal.SIGINT)
+    finally:
+        pub_node.destroy_node()
+        if node.proc.poll() is None:
+            node.proc.kill()
+    assert code == 0, node.text
+    assert any('messages dropped or waited on during the run, by kind: depth_image'
+               in line for line in node.lines), node.text

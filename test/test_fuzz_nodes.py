@@ -162,7 +162,7 @@ def _scans_still_flow(context: Any, node: Any, spin_until: Any) -> None:
 def test_depth_node_survives_fuzzed_images_and_camera_infos_and_still_publishes(
         ros_context: Any, spin_until: Any) -> None:
     node = _depth_node(ros_context)
-    faults = node._faults
+    faults = node.faults
     tagger = KindTagger(faults, watch_faults(faults))
     started = time.monotonic()
     good_info, _ = _good_depth(T0_NS)
@@ -185,7 +185,7 @@ def test_depth_node_survives_fuzzed_images_and_camera_infos_and_still_publishes(
 
 def test_depth_node_survives_fuzzed_compressed_images(ros_context: Any) -> None:
     node = _depth_node(ros_context)
-    faults = node._faults
+    faults = node.faults
     tagger = KindTagger(faults, watch_faults(faults))
     started = time.monotonic()
     good_info, _ = _good_depth(T0_NS)

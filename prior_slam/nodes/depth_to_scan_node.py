@@ -71,7 +71,7 @@ class DepthToScanNode(Node):
             declare(self, name, default, desc, lo, hi,
                     choices=REDUCERS if name == 'reducer' else None,
                     read_only=name == 'use_compressed')
-        self._faults = FaultLog(self.get_logger())
+        self.faults = FaultLog(self.get_logger())
         self._config = self._config_from(self._values())  # start-up check: raises ConfigError
         self._intrinsics: Intrinsics | None = None
         self._info_refused = ''          # why the last camera info was refused
@@ -127,7 +127,7 @@ class DepthToScanNode(Node):
         try:
             intrinsics = intrinsics_from_camera_info(msg)
         except PriorSlamError as err:
-            self._faults.report('camera_info', f'ignored a camera info: {err}')
+            self.faults.report('camera_info', f'ignored a camera info: {err}')
             self._info_refused = str(err)
             return
         self._info_refused = ''
@@ -140,7 +140,7 @@ class DepthToScanNode(Node):
         try:
             depth = depth_raw_from_image_msg(msg)
         except PriorSlamError as err:
-            self._faults.report('depth_image', f'dropped a depth image: {err}')
+            self.faults.report('depth_image', f'dropped a depth image: {err}')
             return
         self._publish(depth, msg.header)
 
@@ -148,7 +148,7 @@ class DepthToScanNode(Node):
         try:
             depth = depth_raw_from_compressed_msg(msg)
         except PriorSlamError as err:
-            self._faults.report('depth_image', f'dropped a compressed depth image: {err}')
+            self.faults.report('depth_image', f'dropped a compressed depth image: {err}')
             return
         self._publish(depth, msg.header)
 
@@ -159,7 +159,7 @@ class DepthToScanNode(Node):
                 return
             scan = converter.convert(depth, stamp_to_ns(hdr.stamp))
         except PriorSlamError as err:
-            self._faults.report('conversion', f'dropped a depth image: {err}')
+            self.faults.report('conversion', f'dropped a depth image: {err}')
             return
         self._pub.publish(scan_to_msg(scan, RCLPY,
                                       scan_time=float(self.get_parameter('scan_time').value)))
@@ -177,7 +177,7 @@ class DepthToScanNode(Node):
                 refused = self._info_refused
                 what = (f'no usable camera info on depth/camera_info (the last was refused: '
                         f'{refused})' if refused else 'no camera info on depth/camera_info yet')
-                self._faults.report(
+                self.faults.report(
                     'no_camera_info', f'{what}; skipping images from {self._depth_topic} (set '
                     f'use_fallback_fov to convert them with a '
                     f'{self._config.fallback_fov_deg:g} deg field of view)', level='info')

@@ -203,3 +203,51 @@ def test_convert_depth_places_the_scans_frame_where_tf_static_places_the_camera(
         static = static_transforms(r)
     assert sensor_pose_from_tf(static, 'camera_depth_frame') == pytest.approx((-0.087, 0.02, 0.0))
     assert static['camera_depth_frame'][0] == 'base_link'
+
+
+@pytest.mark.parametrize(('options', 'want'), [
+    (['--camera-height', '5'], 'is outside the image rows [0, 60): choose another camera'),
+    (['--camera-height', '-0.3'], '--camera-height must be >= 0 m'),
+    (['--output-frame', ''], "'output_frame' must be a frame name"),
+    (['--output-frame', '/laser'], "'output_frame' must be a frame name (no leading slash)"),
+    (['--scan-time', '-5'], '--scan-time must be from 0 to 10 s, got -5.0'),
+])
+def test_convert_depth_refuses_options_no_image_could_use_in_one_line(tmp_path, capsys,
+                                                                    options, want) -> None:
+    src = tmp_path / 'in'
+    _write_bag(src, _frames(2))
+    code = main(['convert-depth', str(src), '-o', str(tmp_path / 'o'), *options])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and want in err[0], err
+    assert not (tmp_path / 'o').exists()
+
+
+def test_convert_depth_camera_height_0_is_off_as_on_the_node(tmp_path) -> None:
+    src = tmp_path / 'in'
+    _write_bag(src, _frames(2))
+    assert main(['convert-depth', str(src), '-o', str(tmp_path / 'o'),
+                 '--camera-height', '0']) == 0
+    assert main(['convert-depth', str(src), '-o', str(tmp_path / 'p')]) == 0
+    a, b = _scans(tmp_path / 'o'), _scans(tmp_path / 'p')
+    assert len(a) == 2 and all(np.array_equal(x.ranges, y.ranges, equal_nan=True)
+                               for (_, x), (_, y) in zip(a, b, strict=True))
+
+
+def test_convert_depth_that_converts_no_image_writes_nothing_and_says_why(tmp_path,
+                                                                        capsys) -> None:
+    # camera info for 40 x 30 images, images of 80 x 60: every one is dropped
+    src = tmp_path / 'in'
+    small = Intrinsics(fx=30.0, fy=30.0, cx=19.5, cy=14.5, width=40, height=30)
+    with BagWriter(src) as w:
+        w.add_topic('/camera/depth/image_raw', 'sensor_msgs/msg/Image')
+        w.add_topic('/camera/depth/camera_info', 'sensor_msgs/msg/CameraInfo')
+        w.write('/camera/depth/camera_info', T0 - 1, camera_info_msg(small, T0, 'o', ROSBAGS))
+        for i, mm in enumerate(_frames(3)):
+            w.write('/camera/depth/image_raw', T0 + i,
+                    depth_image_msg(mm, '16UC1', T0 + i, 'o', ROSBAGS))
+    code = main(['convert-depth', str(src), '-o', str(tmp_path / 'o')])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2, err
+    assert "no depth image on '/camera/depth/image_raw' could be converted (3 dropped; first" \
+        in err[-1], err
+    assert not (tmp_path / 'o').exists()

@@ -16,6 +16,7 @@ scans finds the scanner where the camera is.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -81,6 +82,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _config(args: argparse.Namespace) -> DepthScanConfig:
+    if not (math.isfinite(args.scan_time) and 0.0 <= args.scan_time <= 10.0):
+        msg = f'--scan-time must be from 0 to 10 s, got {args.scan_time!r}'
+        raise ConfigError(msg)
     return DepthScanConfig(row=args.row, height=args.scan_height, reducer=args.reducer,
                            min_valid=args.min_valid, range_min=args.range_min,
                            range_max=args.range_max, fallback_fov_deg=args.fallback_fov,
@@ -162,11 +166,15 @@ def run(args: argparse.Namespace) -> int:
             if intrinsics is None:
                 raise BagError(f'camera info topic {info_topic!r} holds no usable camera info '
                                f'({refused})')
-        scans = DepthScans(config, intrinsics, camera_height=args.camera_height,
+        if args.camera_height is not None and not (args.camera_height >= 0):
+            msg = f'--camera-height must be >= 0 m (0: off, as the node), got {args.camera_height!r}'
+            raise ConfigError(msg)
+        scans = DepthScans(config, intrinsics, camera_height=args.camera_height or None,
                            target_height=args.target_height,
                            target_distance=args.target_distance)
         mount = _output_frame_mounting(reader, depth_topic, config.output_frame)
         written = dropped = 0
+        first_drop = ''
         with staged_dir(out) as tmp:
             with BagWriter(tmp, storage=reader.storage) as writer:  # the input's storage
                 for conn in reader._reader.connections:  # noqa: SLF001
@@ -192,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
                             raise
                         except PriorSlamError as err:
                             dropped += 1
+                            first_drop = first_drop or f'at {t}: {err}'
                             if dropped <= 3:
                                 print(f'prior-slam convert-depth: warning: depth image at {t} '
                                       f'dropped: {err}', file=sys.stderr)
@@ -199,6 +208,13 @@ def run(args: argparse.Namespace) -> int:
                         writer.write(args.scan_topic, t,
                                      scan_to_msg(scan, ROSBAGS, scan_time=args.scan_time))
                         written += 1
+                if written == 0:
+                    # an empty scan topic is no conversion: nothing is written, and the
+                    # first reason is given
+                    msg = (f'no depth image on {depth_topic!r} could be converted ('
+                           + (f'{dropped} dropped; first {first_drop}' if dropped else
+                              'the topic holds no message') + ')')
+                    raise BagError(msg)
     print(f'wrote {str(out)!r}: {written} scans on {args.scan_topic} from {depth_topic}'
           + (f', {dropped} malformed images dropped' if dropped else ''))
     return 0

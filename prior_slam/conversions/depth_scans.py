@@ -101,7 +101,12 @@ class DepthScans:
         if conv is None:
             config = self.config
             if self._strip_for is not None:
-                row = strip_row_for_height(*self._strip_for, intrinsics)
+                try:
+                    row = strip_row_for_height(*self._strip_for, intrinsics)
+                except DepthImageError as err:
+                    # the geometry is the user's, not this image's: no image would fit it
+                    msg = f'{err}: choose another camera or target height'
+                    raise ConfigError(msg) from None
                 config = DepthScanConfig(**{**config.__dict__, 'row': float(row)})
             try:
                 strip_rows(config, intrinsics)

@@ -163,6 +163,13 @@ class DepthScanConfig:
         if not (math.isfinite(self.depth_scale) and self.depth_scale > 0.0):
             msg = f'depth scan field \'depth_scale\' must be > 0, got {self.depth_scale!r}'
             raise ConfigError(msg)
+        frame = self.output_frame
+        if not isinstance(frame, str) or not frame.strip('/') or frame != frame.strip() \
+                or frame.startswith('/'):
+            # tf2 refuses frame ids with a leading slash, and a scan with none is unplaceable
+            msg = (f'depth scan field \'output_frame\' must be a frame name (no leading '
+                   f'slash), got {frame!r}')
+            raise ConfigError(msg)
         return self
 
 

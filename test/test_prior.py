@@ -365,3 +365,14 @@ def test_an_outer_wall_around_a_free_standing_core_stays_the_outline(tmp_path, c
     rows, cols = np.indices(prior.spec.shape)
     floor = (rows > 43) & (rows < 157) & (cols > 43) & (cols < 237) & ~prior.walls
     assert prior.unknown[floor].mean() < 0.02
+
+
+def test_a_cell_wholly_under_wall_ink_is_a_wall_at_wall_fraction_1_for_any_ratio() -> None:
+    # 0.013 m pixels in 0.05 m cells: every cell inside an all-ink drawing is covered exactly
+    # once; the sums must not round it below 1
+    m = np.ones((200, 300), bool)
+    plan = _plan(m, res=0.013)
+    spec = plan_grid_spec(plan, 0.05)
+    walls = rasterise_mask(m, plan, spec, wall_fraction=1.0)
+    inner = cell_fractions(m, plan, spec)[:-1, :-1]    # the last row / column stick out
+    assert (inner > 1 - 1e-6).all() and walls[:-1, :-1].all()

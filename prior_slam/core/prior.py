@@ -236,6 +236,9 @@ def _area_fractions(mask_bottom_first: np.ndarray, px_w: float, px_h: float, x0:
     return np.clip(covered / cell_px, 0.0, 1.0)
 
 
+FRACTION_TOLERANCE = 1e-6    # of a cell's area: far below one pixel of any drawing
+
+
 def rasterise_mask(mask_top_first: np.ndarray, plan: FloorPlan, spec: GridSpec,
                    wall_fraction: float = 0.0) -> np.ndarray:
     """Bool (H, W) grid cells of ``spec`` whose wall-pixel fraction is >= ``wall_fraction``.
@@ -253,7 +256,9 @@ def rasterise_mask(mask_top_first: np.ndarray, plan: FloorPlan, spec: GridSpec,
     frac = cell_fractions(mask_top_first, plan, spec)
     if wall_fraction <= 0.0:
         return frac > 1e-6
-    return frac >= wall_fraction - 1e-9
+    # the fractions are summed from float32 pixel weights (half the memory of a large
+    # drawing's rows): a cell wholly under ink can come to 1 - 6e-8, which must still count
+    return frac >= wall_fraction - FRACTION_TOLERANCE
 
 
 def cell_fractions(mask_top_first: np.ndarray, plan: FloorPlan, spec: GridSpec) -> np.ndarray:

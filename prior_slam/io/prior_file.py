@@ -62,7 +62,10 @@ def save_prior(stem: str | os.PathLike[str], prior: PriorGrid) -> dict[str, Path
         if not cv2.imwrite(str(tmp), prior_picture(prior)):
             msg = f'cannot write prior picture {str(paths["png"])!r}'
             raise MapFileError(msg)
-    save_map(paths['yaml'], prior.p_occ, prior.spec, mode='scale', unknown=prior.unknown)
+    # a prior's unknown is P 0.5 (no information): grey in the PGM, as nav2 and RViz show it
+    # (the transparent-unknown PNG of a SLAM map would take NAME.png, the picture's name)
+    save_map(paths['yaml'], np.where(prior.unknown, 0.5, prior.p_occ), prior.spec,
+             mode='scale')
     return paths
 
 

@@ -376,3 +376,22 @@ def test_a_cell_wholly_under_wall_ink_is_a_wall_at_wall_fraction_1_for_any_ratio
     walls = rasterise_mask(m, plan, spec, wall_fraction=1.0)
     inner = cell_fractions(m, plan, spec)[:-1, :-1]    # the last row / column stick out
     assert (inner > 1 - 1e-6).all() and walls[:-1, :-1].all()
+
+
+def test_prior_cli_warns_when_no_wall_is_found_or_the_scale_is_no_buildings(tmp_path) -> None:
+    plan_yaml = _write_plan(tmp_path)
+    blank = np.full((150, 200), 255, np.uint8)
+    cv2.putText(blank, 'A', (90, 80), cv2.FONT_HERSHEY_SIMPLEX, 0.5, 0, 1)   # a label only
+    cv2.imwrite(str(tmp_path / 'blank.png'), blank)
+    (tmp_path / 'blank.yaml').write_text('image: blank.png\nresolution: 0.05\n'
+                                         'origin: [0, 0, 0]\n')
+    r = _cli(str(tmp_path / 'blank.yaml'), '-o', str(tmp_path / 'b'))
+    assert r.returncode == 0 and 'warning: no wall was found in the drawing' in r.stderr, \
+        r.stderr
+    r = _cli(str(plan_yaml), '-o', str(tmp_path / 'tiny'), '--plan-resolution', '0.0001')
+    assert r.returncode == 0, r.stderr
+    assert "the drawing spans 0.02 x 0.015 m at its resolution" in r.stderr
+    assert "is the plan's resolution (--plan-resolution) (metres per pixel) right?" \
+        in r.stderr
+    r = _cli(str(plan_yaml), '-o', str(tmp_path / 'ok'))
+    assert r.returncode == 0 and 'warning' not in r.stderr, r.stderr

@@ -91,10 +91,12 @@ def run(args: argparse.Namespace) -> int:
     prior = build_prior(plan, cfg)
     save_prior(args.output, prior)
     if cfg.mode == 'informative':
-        from prior_slam.core.outline import leak_warning
+        from prior_slam.core.outline import prior_warnings
 
-        warning = leak_warning(prior.walls, prior.inside, cfg.max_door_width)
-        if warning:
+        extent = (plan.rgb.shape[1] * plan.resolution, plan.rgb.shape[0] * plan.resolution)
+        where = "the plan's resolution (--plan-resolution)"
+        for warning in prior_warnings(prior.walls, prior.inside, extent, cfg.max_door_width,
+                                      resolution_option=where):
             print(f'prior-slam prior: warning: {warning}', file=sys.stderr)
     s = prior.spec
     print(f'{paths["yaml"]}: {s.width} x {s.height} cells of {s.resolution} m, origin '

@@ -39,3 +39,32 @@ def leak_warning(walls: np.ndarray, inside: np.ndarray, max_door_width: float,
             f'opening wider than max_door_width ({max_door_width:g} m) probably lets the '
             'outside in, and the rooms behind it are unknown instead of free; if so, raise '
             f'{option} to the opening\'s width')
+
+
+# A drawing whose longer side is outside this span (m) at its resolution is almost surely read
+# at the wrong scale (a resolution in mm or cm per pixel taken as metres, or the reverse).
+PLAUSIBLE_SPAN_M = (1.0, 2000.0)
+
+
+def prior_warnings(walls: np.ndarray, inside: np.ndarray, extent_m: tuple[float, float],
+                   max_door_width: float, option: str = '--max-door-width',
+                   resolution_option: str = 'the plan YAML\'s resolution') -> list[str]:
+    """What a user should hear about a prior built from a drawing: no wall found, a scale no
+    building has, or an outline that leaks (:func:`leak_warning`)."""
+    out = []
+    span = max(extent_m)
+    if not (PLAUSIBLE_SPAN_M[0] <= span <= PLAUSIBLE_SPAN_M[1]):
+        out.append(f'the drawing spans {extent_m[0]:.3g} x {extent_m[1]:.3g} m at its '
+                   f'resolution, and buildings are {PLAUSIBLE_SPAN_M[0]:g} to '
+                   f'{PLAUSIBLE_SPAN_M[1]:g} m across: is {resolution_option} (metres per '
+                   f'pixel) right?')
+    if not walls.any():
+        out.append('no wall was found in the drawing: the prior holds free space and unknown '
+                   'only, and maps as if there were no drawing; check that its walls are '
+                   'drawn darker than the paper, or build it with the as_is extraction')
+    elif not out:
+        leak = leak_warning(walls, inside, max_door_width, option)
+        if leak:
+            out.append(leak)
+    return out
+

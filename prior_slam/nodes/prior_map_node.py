@@ -133,12 +133,13 @@ def _node_class() -> type:
                 f'{self._pub.topic_name}')
             if self._values['plan'] and not self._values['prior'] \
                     and self._values['mode'] == 'informative':
-                from prior_slam.core.outline import leak_warning
+                from prior_slam.core.outline import prior_warnings
 
-                warning = leak_warning(self.prior.walls, self.prior.inside,
-                                       float(self._values['max_door_width']),
-                                       option='the max_door_width parameter')
-                if warning:
+                extent = (s.width * s.resolution, s.height * s.resolution)
+                for warning in prior_warnings(self.prior.walls, self.prior.inside, extent,
+                                              float(self._values['max_door_width']),
+                                              option='the max_door_width parameter',
+                                              resolution_option="the plan's resolution"):
                     self.get_logger().warning(warning)
 
     return PriorMapNode

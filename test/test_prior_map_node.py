@@ -193,3 +193,34 @@ def test_node_reads_the_plan_yamls_walls_section_as_the_prior_cli_does(tmp_path)
     for name, field in (('bad', 'max_wall_thickness'), ('typo', 'max_wall_thicknes')):
         with pytest.raises(ConfigError, match=field):
             make_prior({**values, 'plan': str(plans[name])})
+
+
+def test_a_saved_prior_refuses_live_sets_of_parameters_it_is_not_made_with(
+        tmp_path, ros_context, spin_until) -> None:
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from prior_slam.io.prior_file import save_prior
+    from prior_slam.nodes.prior_map_node import create_node
+
+    saved = save_prior(tmp_path / 'saved', build_prior(load_plan(_plan(tmp_path)),
+                                                       PriorConfig()))['yaml']
+    pub = create_node(context=ros_context,
+                      parameter_overrides=[Parameter('prior', value=str(saved))])
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(pub)
+    try:
+        for name, value in (('p_wall', 0.3), ('resolution', 5.0)):
+            r = pub.set_parameters([Parameter(name, value=value)])[0]
+            assert not r.successful and f"parameter {name!r} shapes a prior built from " \
+                "'plan'" in r.reason, r.reason
+        assert pub.get_parameter('resolution').value == pytest.approx(0.05)
+        # switching to a plan with its own settings in one set is what the user meant
+        r = pub.set_parameters_atomically([Parameter('prior', value=''),
+                                            Parameter('plan', value=str(_plan(tmp_path))),
+                                            Parameter('p_wall', value=0.3)])
+        assert r.successful, r.reason
+        assert pub.prior.p_occ.max() == pytest.approx(0.7)
+    finally:
+        executor.shutdown()
+        pub.destroy_node()

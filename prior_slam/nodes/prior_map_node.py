@@ -24,6 +24,9 @@ from prior_slam.nodes.common import (add_choice_validator, check_choice, declare
 
 CHOICES = {'mode': PRIOR_MODES, 'extraction': EXTRACTIONS, 'outside': OUTSIDE,
            'keep_away': KEEP_AWAY}
+# the parameters a prior built from 'plan' is made with; a saved 'prior' is published as it is
+PLAN_ONLY = ('mode', 'extraction', 'p_wall', 'p_space', 'resolution', 'wall_fraction',
+             'outside', 'keep_away', 'allow_unusual', 'max_door_width')
 PARAMS = ('plan', 'prior', 'mode', 'extraction', 'p_wall', 'p_space', 'resolution',
           'wall_fraction', 'outside', 'keep_away', 'allow_unusual', 'max_door_width',
           'frame_id', 'topic')
@@ -105,6 +108,13 @@ def _node_class() -> type:
 
         def _check(self, new: dict[str, Any]) -> str | None:
             values = {**self._values, **{k: v for k, v in new.items() if k in self._values}}
+            shaping = sorted(k for k in new if k in PLAN_ONLY)
+            if values['prior'] and shaping:
+                # accepted, it would change nothing and get_parameters would report a value
+                # the published grid was not made with
+                return (f"parameter {shaping[0]!r} shapes a prior built from 'plan'; 'prior' "
+                        f'is set (a saved grid, published as it is), so it would have no '
+                        f"effect: set 'plan' instead, or rebuild the prior file")
             try:
                 self._pending = make_prior(values)
             except PriorSlamError as err:

@@ -2,7 +2,11 @@
 """Generate docs/RESULTS.md and its figures (docs/images/results_*.png) from the cached runs.
 
     .venv/bin/python scripts/make_results.py [--out out/experiments] [--real out/real_logs.txt]
-        [--jobs N]
+        [--doc docs/RESULTS.md] [--jobs N]
+
+The figures go in an images/ folder beside --doc, so a report of your own building's runs
+(`prior-slam experiments ... --buildings my_floor.yaml --out OUT`, then `--out OUT --doc
+OUT/REPORT.md`) leaves the repository's page alone.
 
 Reads OUT/<experiment>/results.json (written by `prior-slam experiments`) and, when present,
 the printed output of benchmarks/real_logs.py (out/real_logs.txt). Nothing is run here:
@@ -47,10 +51,19 @@ def commands(out: Path) -> list[str]:
             continue
         blds = sorted({r['building'] for r in doc.get('rows', [])}) or sorted(
             {s.split()[0] for m in doc.get('models', {}).values() for s in m['scenarios']})
+        blds = doc.get('buildings_given') or blds
         seeds = ' '.join(str(x) for x in doc['seeds'])
         lines.append(f'.venv/bin/prior-slam experiments {name} --seeds {seeds} --jobs {JOBS} '
                      f'--buildings {" ".join(blds)}')
     return lines + [REAL_COMMAND, '.venv/bin/python scripts/make_results.py']
+
+
+def _shown(path: Path) -> str:
+    """``path`` relative to the repository when it is inside it."""
+    try:
+        return str(path.resolve().relative_to(REPO))
+    except ValueError:
+        return str(path)
 
 
 def machine() -> str:
@@ -418,12 +431,16 @@ def section_informative(doc: dict[str, Any]) -> str:
         af = [r for r in fine if r['building'] == 'arena']
         un_c = unseen_share(ac or coarse)
         un_f = unseen_share(af or fine)
+        where = 'on the arena' if ac else 'over these buildings'
+        sel = ac or coarse
+        below = sum(r['final_misregistered'] < r['final_uninformative'] for r in sel)
         text[-1] += (f'On the 0.1 m grid the exact prior gains {ce:+.3f} points on the final F2 '
-                     f'and the misregistered one {cm:+.3f} (mean over buildings); on the '
-                     'arena the misregistered prior ends below the uninformative one. The '
-                     f'coarse grid takes away what the prior is for: on the arena {un_c:.0f}% '
+                     f'and the misregistered one {cm:+.3f} (mean over buildings); {where} '
+                     f'the misregistered prior ends below the uninformative one in {below} of '
+                     f'{len(sel)} runs. '
+                     f'What the coarse grid does to the prior: {where} {un_c:.0f}% '
                      f'of the true wall cells are never observed at 0.1 m against {un_f:.0f}% '
-                     'at 0.05 m (nearly every 0.1 m wall cell has a face the robot sees), so '
+                     'at 0.05 m; where the robot sees a face of nearly every 0.1 m wall cell, '
                      'the uninformative map recovers nearly every wall, '
                      'while a prior wall placed one cell off behind a seen face is never '
                      'observed and stays a false positive. ')
@@ -581,7 +598,6 @@ def section_localisation(doc: dict[str, Any]) -> str:
 def section_optimise(doc: dict[str, Any]) -> str:
     import matplotlib.pyplot as plt
 
-    grid = np.asarray(doc['grid'])
     text = ['## 4. Choosing (p_wall, p_space) (METHOD section 8)', '',
             f"Every pair of a 0.05 grid over the unit square (441 pairs), scored by final and "
             f"time-averaged F2 on every scenario; seeds {doc['seeds']}; wall time "
@@ -1026,6 +1042,8 @@ def main(argv: list[str] | None = None) -> int:
                     help='the --jobs the experiments were run with (for the text)')
     args = ap.parse_args(argv)
     set_jobs(args.jobs)
+    global IMAGES  # noqa: PLW0603
+    IMAGES = Path(args.doc).resolve().parent / 'images'   # the figures go beside the page
     real_path = Path(args.real)
     real = real_path.read_text(encoding='utf-8') if real_path.is_file() else None
     if args.real_only:
@@ -1056,7 +1074,7 @@ def main(argv: list[str] | None = None) -> int:
              buildings_text(out), '',
              'Each is simulated with `prior-slam simulate --tour --readings-per-pose {1,3} '
              '--seed S` (the options per building are TOUR_ARGS in '
-             'prior_slam/experiments/common.py); bags stay in out/experiments/bags.', '',
+             'prior_slam/experiments/common.py); bags stay in ' f'{_shown(out / "bags")}.', '',
              'Regenerate (runs are cached per configuration and per source '
              'file they depend on, so a re-run only does what changed):', '', '```sh',
              *commands(out), '```', '']

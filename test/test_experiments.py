@@ -209,6 +209,34 @@ def test_cache_key_changes_when_the_source_a_job_runs_changes(tmp_path, monkeypa
     assert code_fingerprint(f'{__name__}:job_raise') == ''
 
 
+def test_cache_key_changes_when_the_drawing_a_job_reads_changes(tmp_path) -> None:
+    from prior_slam.experiments.runner import config_key
+
+    (tmp_path / 'floor.png').write_bytes(b'first drawing')
+    (tmp_path / 'floor.yaml').write_text('image: floor.png\nresolution: 0.02\n'
+                                         'origin: [0, 0, 0]\n')
+    config = {'plan': str(tmp_path / 'floor.yaml'), 'seed': 0}
+    before = config_key('prior_slam.experiments.common:simulate', config)
+    (tmp_path / 'floor.png').write_bytes(b'edited drawing')
+    assert config_key('prior_slam.experiments.common:simulate', config) != before
+
+
+def test_experiments_take_a_users_own_floor_plan_as_a_building(tmp_path) -> None:
+    from prior_slam.errors import ConfigError
+    from prior_slam.experiments import common
+
+    mine = tmp_path / 'levels' / 'floor3.yaml'
+    mine.parent.mkdir()
+    mine.write_text('image: floor3.png\nresolution: 0.02\norigin: [0, 0, 0]\n')
+    opts = common.Options(out=tmp_path / 'out', buildings=['arena', str(mine)])
+    got = common.buildings(opts)
+    assert list(got) == ['arena', 'floor3'] and got['floor3'] == mine.resolve()
+    for bad, why in ((str(tmp_path / 'none.yaml'), 'does not exist'),
+                     ('atlantis', 'or give a floor-plan YAML')):
+        with pytest.raises(ConfigError, match=why):
+            common.buildings(common.Options(out=tmp_path / 'out', buildings=[bad]))
+
+
 def prior_of(spec: GridSpec, walls: np.ndarray):
     from prior_slam.core.prior import PriorGrid
 

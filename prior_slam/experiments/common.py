@@ -93,11 +93,26 @@ def buildings(opts: Options) -> dict[str, Path]:
             write_text_atomic(p, f'image: {wrs}\nresolution: {res!r}\norigin: [0.0, 0.0, 0.0]\n')
             out['wrs_arena'] = p
     if opts.buildings:
-        missing = [b for b in opts.buildings if b not in out]
-        if missing:
-            msg = f'unknown building {missing[0]!r}; have {sorted(out)}'
+        chosen: dict[str, Path] = {}
+        for b in opts.buildings:
+            if b in out:
+                chosen[b] = out[b]
+                continue
+            path = Path(b)
+            if path.suffix.lower() in ('.yaml', '.yml'):
+                # a user's own building: its floor-plan YAML, simulated from its drawing
+                if not path.is_file():
+                    msg = f'building plan {b!r} does not exist'
+                    raise ConfigError(msg)
+                name = path.stem
+                if name in out or name in chosen:
+                    name = f'{path.parent.name}_{path.stem}'
+                chosen[name] = path.resolve()
+                continue
+            msg = (f'unknown building {b!r}; have {sorted(out)}, or give a floor-plan YAML '
+                   f'(your own building)')
             raise ConfigError(msg)
-        out = {k: v for k, v in out.items() if k in opts.buildings}
+        out = chosen
     return out
 
 
@@ -344,6 +359,8 @@ def known_pose_f2(run: Any, prior: Any, truth: np.ndarray, sensor_model: str,
 
 def save_results(opts: Options, name: str, doc: dict[str, Any]) -> Path:
     path = opts.out / name / 'results.json'
+    if opts.buildings:
+        doc = dict(doc, buildings_given=list(opts.buildings))   # names or plan YAMLs, as run
     write_text_atomic(path, json.dumps(doc, indent=1, allow_nan=True))
     return path
 

@@ -132,12 +132,38 @@ def _version_of(func: str) -> str:
     return str(getattr(module, 'VERSION', ''))
 
 
+def plan_fingerprint(config: dict[str, Any]) -> str:
+    """Hash of the floor plan a job reads (``config['plan']``: its YAML and its image), so an
+    edited drawing re-runs what it feeds, as edited code does; '' without one."""
+    plan = config.get('plan')
+    if not isinstance(plan, str) or not plan:
+        return ''
+    path = Path(plan)
+    if not path.is_file():
+        return ''
+    digest = hashlib.sha256(path.read_bytes())
+    try:
+        import yaml
+
+        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
+        image = Path(str(doc.get('image', ''))) if isinstance(doc, dict) else None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        image = None
+    if image is not None and str(image):
+        image = image if image.is_absolute() else path.parent / image
+        if image.is_file():
+            digest.update(image.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def config_key(func: str, config: dict[str, Any]) -> str:
     """Stable hash of a job: the function, its module VERSION, the source of the code it runs
-    (:func:`code_fingerprint`) and the configuration."""
+    (:func:`code_fingerprint`), the floor plan it reads (:func:`plan_fingerprint`) and the
+    configuration."""
     try:
         text = json.dumps({'func': func, 'version': _version_of(func),
-                           'code': code_fingerprint(func), 'config': config},
+                           'code': code_fingerprint(func), 'plan': plan_fingerprint(config),
+                           'config': config},
                           sort_keys=True, separators=(',', ':'), allow_nan=False)
     except (TypeError, ValueError) as err:
         msg = f'job configuration of {func!r} is not JSON-able: {err}'

@@ -11,6 +11,7 @@ depth_to_scan_node:
     camera_height: 0.0        # m, level camera; 0 = use scan_row
     target_height: 1.0        # m, wall band above furniture
     target_distance: 2.0      # m
+    upside_down: false        # camera rolled 180 deg about its optical axis (rows reversed)
     reducer: mean             # mean (thesis) | median | min (depthimage_to_laserscan)
     min_valid: 1              # fewer valid pixels in a column -> NaN (no data)
 

@@ -20,8 +20,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from prior_slam.conversions.pose import (is_base_frame, pose2d_from_pose, yaw_from_quaternion,
-                                         z_axis_down)
+from prior_slam.conversions.pose import (is_base_frame, pose2d_from_pose, turned_over,
+                                         yaw_from_quaternion)
 from prior_slam.conversions.scan import scan_from_msg
 from prior_slam.conversions.time import stamp_to_ns
 from prior_slam.core.fastslam import FastSlam, FastSlamConfig, compose, inverse
@@ -135,7 +135,8 @@ def _pose_of(msg: Any) -> tuple[float, float, float]:
 
 class StaticTransforms(dict):
     """child frame -> (parent frame, planar transform x, y, yaw), and in ``down`` the child
-    frames whose z axis points down in their parent (mounted upside down)."""
+    frames mounted upside down in their parent (conversions/pose.turned_over: a scanner frame
+    whose z axis points down, an optical frame whose y axis points up)."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -174,7 +175,7 @@ def static_transforms(reader: BagReader) -> StaticTransforms:
                 yaw = _forward_yaw(tf.transform.rotation, yaw)
                 out[child] = (str(tf.header.frame_id).lstrip('/'),
                               (float(tr.x), float(tr.y), yaw))
-                if z_axis_down(tf.transform.rotation):
+                if turned_over(tf.transform.rotation):
                     out.down.add(child)
                 else:
                     out.down.discard(child)
@@ -559,8 +560,6 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                 skipped[kind] = skipped.get(kind, 0) + 1
                 reasons.setdefault(kind, f'{err} (bag time {t_bag})')
                 continue
-            if mirrored:
-                scan = scan.mirrored()
             stamp = scan.stamp_ns or t_bag
             try:
                 pose = interpolate_odometry(odom, stamp, max_gap_ns=max_gap_ns)
@@ -589,10 +588,12 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                             f'at the base, facing forward; pass --sensor-pose X Y YAW if it '
                             f'is not there')
                     if mirrored:
-                        warnings.append(f'scanner frame {scan.frame_id!r} is mounted upside '
+                        warnings.append(f'sensor frame {scan.frame_id!r} is mounted upside '
                                         f'down: its scans are turned over')
                 slam = FastSlam(config, np.random.default_rng(config.seed), prior=prior,
                                 initial_pose=initial_pose, sensor_pose=sp or (0.0, 0.0, 0.0))
+            if mirrored:        # from the first scan on: the mounting is known from it
+                scan = scan.mirrored()
             c0 = time.perf_counter()
             try:
                 updated = slam.process(pose, scan)

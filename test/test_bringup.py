@@ -258,6 +258,38 @@ def test_plan_bringup_tells_fastslam_node_of_an_upside_down_scanner(tmp_path):
     assert slam.parameters['sensor_pose'] == pytest.approx([0.1, 0.0, 0.0])
 
 
+def test_plan_bringup_tells_fastslam_node_of_an_upside_down_depth_camera(tmp_path):
+    # a camera rolled 180 deg about its optical axis (its optical y axis up): the scans
+    # depth_to_scan_node makes of it turn clockwise, as an upside-down scanner's
+    import numpy as np
+
+    from prior_slam.bringup import bag_mounting
+    from prior_slam.conversions.family import ROSBAGS
+    from prior_slam.conversions.image import depth_image_msg
+    from prior_slam.conversions.pose import transform_stamped_msg
+    from prior_slam.io.bag import BagWriter
+    from prior_slam.sim_record import optical_rotation
+
+    qx, qy, qz, qw = optical_rotation(0.0)
+    bag = tmp_path / 'camera'
+    with BagWriter(bag) as w:
+        w.add_topic('/tf_static', 'tf2_msgs/msg/TFMessage')
+        w.add_topic('/camera/depth/image_raw', 'sensor_msgs/msg/Image')
+        for name, q in (('optical', (qx, qy, qz, qw)), ('turned', (qy, -qx, qw, -qz))):
+            tf = transform_stamped_msg((-0.087, 0.0, 0.3), q, 'base_link', name, 1, ROSBAGS)
+            w.write('/tf_static', 1, ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
+        w.write('/camera/depth/image_raw', 2, depth_image_msg(
+            np.full((4, 4), 1000, np.uint16), '16UC1', 2, 'turned', ROSBAGS))
+    frame, pose, upside_down = bag_mounting(str(bag), ['/camera/depth/image_raw'])
+    assert frame == 'turned' and upside_down is True
+    assert pose == pytest.approx((-0.087, 0.0, 0.0), abs=1e-9)
+    specs, _ = plan_bringup(REPO / 'config' / 'bringup.yaml', BringupChoices(bag=str(bag)),
+                            ['/camera/depth/image_raw', '/tf_static'],
+                            mounting=lambda t: bag_mounting(str(bag), t))
+    slam = {s.name: s for s in specs}['fastslam_node']
+    assert slam.parameters['sensor_upside_down'] is True
+
+
 def test_plan_bringup_warns_of_a_bag_without_what_a_node_needs(tmp_path):
     # A bag with namespaced topics (/robot1/scan) or no odometry: the nodes would wait for
     # ever and bringup ended with only "no map to save". It says so up front.

@@ -251,3 +251,54 @@ def test_convert_depth_that_converts_no_image_writes_nothing_and_says_why(tmp_pa
     assert "no depth image on '/camera/depth/image_raw' could be converted (3 dropped; first" \
         in err[-1], err
     assert not (tmp_path / 'o').exists()
+
+
+def _upside_down_camera_bag(src, frames) -> None:
+    """The camera's optical frame on /tf_static rolled 180 deg about its optical axis (image
+    turned over: its y axis points up)."""
+    from prior_slam.conversions.pose import transform_stamped_msg
+    from prior_slam.sim_record import optical_rotation
+
+    qx, qy, qz, qw = optical_rotation(0.0)
+    with BagWriter(src) as w:
+        w.add_topic('/tf_static', 'tf2_msgs/msg/TFMessage')
+        w.add_topic('/camera/depth/image_raw', 'sensor_msgs/msg/Image')
+        w.add_topic('/camera/depth/camera_info', 'sensor_msgs/msg/CameraInfo')
+        tf = transform_stamped_msg((0.1, -0.05, 0.3), (qy, -qx, qw, -qz), 'base_link',
+                                   'optical', T0, ROSBAGS)
+        w.write('/tf_static', T0, ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
+        for i, mm in enumerate(frames):
+            t = T0 + (i + 1) * 33_000_000
+            w.write('/camera/depth/camera_info', t, camera_info_msg(INTR, t, 'optical', ROSBAGS))
+            w.write('/camera/depth/image_raw', t, depth_image_msg(mm, '16UC1', t, 'optical',
+                                                                  ROSBAGS))
+
+
+def test_convert_depth_places_an_upside_down_cameras_scans_turned_over(tmp_path) -> None:
+    # The scans of a camera mounted upside down turn clockwise: their frame is added turned
+    # over (z down), so `slam` on the output mirrors them as an upside-down scanner's.
+    from prior_slam.offline import mount_chain, static_transforms
+
+    src, out = tmp_path / 'in', tmp_path / 'out'
+    _upside_down_camera_bag(src, _frames(2))
+    assert main(['convert-depth', str(src), '-o', str(out)]) == 0
+    with BagReader(out) as r:
+        static = static_transforms(r)
+    base, pose, upside_down = mount_chain(static, 'camera_depth_frame')
+    assert base == 'base_link' and upside_down is True
+    assert pose == pytest.approx((0.1, -0.05, 0.0), abs=1e-9)
+
+
+def test_convert_depth_camera_height_counts_rows_from_the_other_side_when_upside_down(
+        tmp_path) -> None:
+    # A level camera 0.3 m up sees a 1 m wall band 2 m away above its centre row (v < cy);
+    # upside down, its image rows are reversed, so the band is below it.
+    src, out = tmp_path / 'in', tmp_path / 'out'
+    mm = np.full((INTR.height, INTR.width), 2500, np.uint16)
+    row = int(round(INTR.cy + INTR.fy * (1.0 - 0.3) / 2.0))       # 51: the band's row, flipped
+    mm[row - 2:row + 3] = 1000
+    _upside_down_camera_bag(src, [mm])
+    assert main(['convert-depth', str(src), '-o', str(out), '--camera-height', '0.3',
+                 '--scan-height', '4']) == 0
+    (_, scan), = _scans(out)
+    np.testing.assert_allclose(np.asarray(scan.ranges).min(), 1.0, rtol=1e-3)

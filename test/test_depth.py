@@ -211,6 +211,14 @@ def test_strip_row_for_height_follows_the_pinhole_model() -> None:
         strip_row_for_height(0.3, 1.0, 0.0, KINECT)
 
 
+def test_strip_row_for_height_of_an_upside_down_camera_is_mirrored_about_cy() -> None:
+    # rolled 180 deg about the optical axis, the image's rows are reversed: the wall band a
+    # low camera sees above cy is below it
+    up = strip_row_for_height(0.3, 1.0, 2.0, KINECT)
+    down = strip_row_for_height(0.3, 1.0, 2.0, KINECT, upside_down=True)
+    assert down == round(239.5 - 525.0 * (0.3 - 1.0) / 2.0) and down > 239.5 > up
+
+
 def test_strip_is_centred_on_the_row() -> None:
     assert strip_rows(DepthScanConfig(), KINECT) == (230, 250)
     assert strip_rows(DepthScanConfig(row=100.0, height=1), KINECT) == (100, 101)

@@ -177,6 +177,29 @@ def test_node_refuses_out_of_range_and_inconsistent_parameters(rig_factory) -> N
     assert node._config.reducer == 'median' and node._config.height == 10
 
 
+def test_node_upside_down_camera_height_counts_the_strip_row_from_the_other_side(
+        ros_context) -> None:
+    from rclpy.parameter import Parameter
+
+    from prior_slam.core.depth import strip_row_for_height
+    from prior_slam.nodes.depth_to_scan_node import DepthToScanNode
+
+    rows = {}
+    for upside_down in (False, True):
+        node = DepthToScanNode(context=ros_context, parameter_overrides=[
+            Parameter('camera_height', value=0.3), Parameter('scan_height', value=4),
+            Parameter('upside_down', value=upside_down)])
+        try:
+            node._intrinsics = INTR
+            conv = node._converter_for(INTR.width, INTR.height)
+            rows[upside_down] = conv.r0 + 2
+        finally:
+            node.destroy_node()
+    assert rows[False] == strip_row_for_height(0.3, 1.0, 2.0, INTR)
+    assert rows[True] == strip_row_for_height(0.3, 1.0, 2.0, INTR, upside_down=True)
+    assert rows[True] > INTR.cy > rows[False]
+
+
 def test_node_refuses_a_bad_configuration_at_start_up(ros_context) -> None:
     from rclpy.parameter import Parameter
 

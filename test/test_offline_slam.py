@@ -573,3 +573,59 @@ def test_slam_odom_max_gap_comes_from_the_config_file_and_is_checked(tmp_path, c
                      '--no-progress']) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ['prior-slam slam: error: odom_max_gap must be a positive number of seconds, got -1.0']
+
+
+def _optical_bag(path, upside_down: bool) -> None:
+    """A still robot whose depth camera (frame 'optical', on /tf_static under base_link) sees a
+    wall 2 m ahead and a box 1 m away on the robot's right; ``upside_down``: the camera is
+    rolled 180 deg about its optical axis, so the box is on the image's left."""
+    from prior_slam.conversions.image import camera_info_msg, depth_image_msg
+    from prior_slam.conversions.pose import transform_stamped_msg
+    from prior_slam.core.depth import Intrinsics
+    from prior_slam.sim_record import optical_rotation
+
+    intr = Intrinsics(fx=60.0, fy=60.0, cx=39.5, cy=29.5, width=80, height=60)
+    qx, qy, qz, qw = optical_rotation(0.0)
+    if upside_down:       # q * (0, 0, 1, 0): half a turn about the optical z axis
+        qx, qy, qz, qw = qy, -qx, qw, -qz
+    img = np.full((intr.height, intr.width), 2000, np.uint16)
+    right = slice(60, 80) if not upside_down else slice(0, 20)
+    img[:, right] = 1000
+    with BagWriter(path, compress=False) as bag:
+        bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        bag.add_topic('/tf_static', 'tf2_msgs/msg/TFMessage')
+        bag.add_topic('/camera/depth/image_raw', 'sensor_msgs/msg/Image')
+        bag.add_topic('/camera/depth/camera_info', 'sensor_msgs/msg/CameraInfo')
+        tf = transform_stamped_msg((0.0, 0.0, 0.3), (qx, qy, qz, qw), 'base_link', 'optical',
+                                   1, ROSBAGS)
+        bag.write('/tf_static', 1, ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
+        for i in range(4):
+            t = 1_000_000_000 + i * 100_000_000
+            od = ROSBAGS.new('nav_msgs/msg/Odometry', header=header(ROSBAGS, t - 1000, 'odom'))
+            fill_pose(od.pose.pose, 0.0, 0.0, 0.0)
+            bag.write('/odom', t - 1000, od)
+            bag.write('/camera/depth/camera_info', t, camera_info_msg(intr, t, 'optical', ROSBAGS))
+            bag.write('/camera/depth/image_raw', t,
+                      depth_image_msg(img, '16UC1', t, 'optical', ROSBAGS))
+
+
+@pytest.mark.parametrize('upside_down', [False, True])
+def test_slam_turns_over_the_scans_of_an_upside_down_depth_camera(tmp_path, upside_down) -> None:
+    # A camera rolled 180 deg about its optical axis sees the robot's right on its image's
+    # left: its scans are mirrored, as an upside-down scanner's, so the box stays on the right.
+    from prior_slam.offline import read_first_scans, run_slam
+
+    bag = tmp_path / 'bag'
+    _optical_bag(bag, upside_down)
+    m = run_slam(bag, tmp_path / 'out').metrics
+    assert m['source'] == 'depth' and m['sensor_upside_down'] is upside_down
+    grid = load_map(tmp_path / 'out' / 'map.yaml')
+    cells = np.argwhere(grid.data > 50)
+    xs = grid.spec.origin_x + (cells[:, 1] + 0.5) * grid.spec.resolution
+    ys = grid.spec.origin_y + (cells[:, 0] + 0.5) * grid.spec.resolution
+    box = (xs > 0.8) & (xs < 1.2)
+    assert box.sum() >= 3 and (ys[box] < 0.0).all(), ys[box]
+    # `register` reads the first scans the same way
+    scans, _ = read_first_scans(str(bag), 1, (0.0, 0.0, 0.0))
+    near = scans[0].angles[np.asarray(scans[0].ranges) < 1.5]
+    assert near.size and (near < 0.0).all()

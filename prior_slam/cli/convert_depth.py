@@ -11,7 +11,10 @@ without camera info is converted with a centred pinhole of ``--fallback-fov`` de
 The output is written beside OUT_BAG and renamed into place when complete. When the bag's
 /tf_static places the images' frame but not the scans' (``--output-frame``), a transform placing
 the scans' frame level at the camera's planar pose is added to /tf_static, so a consumer of the
-scans finds the scanner where the camera is.
+scans finds the scanner where the camera is. A camera mounted upside down (its optical frame
+rolled about the optical axis, y up) makes scans that turn clockwise: their frame is added
+turned over (z down), as an upside-down scanner's is, and ``--camera-height`` counts the strip
+row from the other side of cy.
 """
 from __future__ import annotations
 
@@ -92,25 +95,57 @@ def _config(args: argparse.Namespace) -> DepthScanConfig:
                            depth_scale=args.depth_scale).validate()
 
 
-def _output_frame_mounting(reader: BagReader, depth_topic: str, output_frame: str) -> Any:
-    """A /tf_static message placing the scans' frame, when the bag's static transforms place
-    the depth images' frame but not it (a scan consumer would find the scanner at the robot's
-    origin): level, at the camera's planar pose in the base frame. None otherwise."""
-    from prior_slam.conversions.pose import quaternion_from_yaw, transform_stamped_msg
-    from prior_slam.offline import mounting_from_tf, static_transforms
+def _camera_mounting(reader: BagReader, depth_topic: str) -> tuple[Any, Any]:
+    """(the bag's static transforms, offline.mount_chain of the first depth image's frame:
+    base frame, planar pose, upside down; None when the transforms do not place it)."""
+    from prior_slam.offline import mount_chain, static_transforms
 
     static = static_transforms(reader)
-    if not static or output_frame.lstrip('/') in static:
-        return None
+    if not static:
+        return static, None
     for _, _, msg in reader.messages([depth_topic]):
-        found = mounting_from_tf(static, str(msg.header.frame_id))
-        if found is None:
-            return None
-        base, (x, y, yaw) = found
-        tf = transform_stamped_msg((x, y, 0.0), quaternion_from_yaw(yaw), base,
-                                   output_frame.lstrip('/'), reader.start_time, ROSBAGS)
-        return ROSBAGS.new(TF_MESSAGE, transforms=[tf])
-    return None
+        frame = str(msg.header.frame_id)
+        return static, (mount_chain(static, frame) if frame else None)
+    return static, None
+
+
+def _output_frame_mounting(reader: BagReader, depth_topic: str, output_frame: str,
+                           camera: tuple[Any, Any] | None = None) -> Any:
+    """A /tf_static message placing the scans' frame, when the bag's static transforms place
+    the depth images' frame but not it (a scan consumer would find the scanner at the robot's
+    origin): at the camera's planar pose in the base frame, level, or turned over (z down) when
+    the camera is mounted upside down, so a consumer mirrors the scans as it does an upside-down
+    scanner's. None otherwise. ``camera``: :func:`_camera_mounting`'s result, if known."""
+    from prior_slam.conversions.pose import quaternion_from_yaw, transform_stamped_msg
+
+    static, found = camera if camera is not None else _camera_mounting(reader, depth_topic)
+    if not static or output_frame.lstrip('/') in static or found is None:
+        return None
+    base, (x, y, yaw), upside_down = found
+    # turned over: the heading yaw, then half a turn about the scan's x axis (z down)
+    rotation = ((math.cos(yaw / 2.0), math.sin(yaw / 2.0), 0.0, 0.0) if upside_down
+                else quaternion_from_yaw(yaw))
+    tf = transform_stamped_msg((x, y, 0.0), rotation, base, output_frame.lstrip('/'),
+                               reader.start_time, ROSBAGS)
+    return ROSBAGS.new(TF_MESSAGE, transforms=[tf])
+
+
+def _warn_mirrored_output_frame(camera: tuple[Any, Any], output_frame: str) -> None:
+    """Warn when the bag already places the scans' frame, and one of it and the camera is
+    upside down and the other is not: the scans would be read mirrored."""
+    from prior_slam.offline import mount_chain
+
+    static, found = camera
+    frame = output_frame.lstrip('/')
+    if found is None or frame not in static:
+        return
+    placed = mount_chain(static, frame)
+    if placed is not None and bool(placed[2]) != bool(found[2]):
+        which = 'the camera is upside down and it is not' if found[2] else \
+            'it is upside down and the camera is not'
+        print(f'prior-slam convert-depth: warning: the bag places the scans\' frame '
+              f'{frame!r}, but {which}: the scans will read mirrored; choose another '
+              f'--output-frame', file=sys.stderr)
 
 
 def _add_like(writer: BagWriter, conn: Any) -> None:
@@ -169,10 +204,13 @@ def run(args: argparse.Namespace) -> int:
         if args.camera_height is not None and not (args.camera_height >= 0):
             msg = f'--camera-height must be >= 0 m (0: off, as the node), got {args.camera_height!r}'
             raise ConfigError(msg)
+        camera = _camera_mounting(reader, depth_topic)
+        upside_down = camera[1] is not None and bool(camera[1][2])
         scans = DepthScans(config, intrinsics, camera_height=args.camera_height or None,
                            target_height=args.target_height,
-                           target_distance=args.target_distance)
-        mount = _output_frame_mounting(reader, depth_topic, config.output_frame)
+                           target_distance=args.target_distance, upside_down=upside_down)
+        mount = _output_frame_mounting(reader, depth_topic, config.output_frame, camera)
+        _warn_mirrored_output_frame(camera, config.output_frame)
         written = dropped = 0
         first_drop = ''
         with staged_dir(out) as tmp:

@@ -77,17 +77,20 @@ class DepthScans:
     """One DepthToScan per camera model, built when first needed.
 
     ``camera_height`` (m, level mounting) picks the strip row that sees ``target_height`` at
-    ``target_distance`` instead of ``config.row``. Without camera info, images are converted with
+    ``target_distance`` instead of ``config.row``; ``upside_down``: the camera is rolled 180 deg
+    about its optical axis, so that row is counted from the other side of cy. Without camera info, images are converted with
     a centred pinhole of ``config.fallback_fov_deg`` if ``fallback`` is set, else refused.
     """
 
     def __init__(self, config: DepthScanConfig, intrinsics: Intrinsics | None = None,
                  camera_height: float | None = None, target_height: float = 1.0,
-                 target_distance: float = 2.0, fallback: bool = True) -> None:
+                 target_distance: float = 2.0, fallback: bool = True,
+                 upside_down: bool = False) -> None:
         self.config = config.validate()
         self.intrinsics = intrinsics
         self._strip_for = None if camera_height is None else (
             float(camera_height), float(target_height), float(target_distance))
+        self._upside_down = bool(upside_down)
         self._fallback = fallback
         self._cache: dict[Intrinsics, DepthToScan] = {}
 
@@ -102,7 +105,8 @@ class DepthScans:
             config = self.config
             if self._strip_for is not None:
                 try:
-                    row = strip_row_for_height(*self._strip_for, intrinsics)
+                    row = strip_row_for_height(*self._strip_for, intrinsics,
+                                               upside_down=self._upside_down)
                 except DepthImageError as err:
                     # the geometry is the user's, not this image's: no image would fit it
                     msg = f'{err}: choose another camera or target height'

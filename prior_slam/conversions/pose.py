@@ -27,6 +27,33 @@ def z_axis_down(q: Any) -> bool:
     return 1.0 - 2.0 * (x * x + y * y) / n < -0.5
 
 
+def is_optical(q: Any) -> bool:
+    """Whether a frame with rotation ``q`` has its z axis in its parent's plane: an optical
+    frame (REP 103: z forward, x right, y down), as a camera's is, looks along z."""
+    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    n = x * x + y * y + z * z + w * w
+    if not math.isfinite(n) or n == 0.0:
+        return False
+    return abs(1.0 - 2.0 * (x * x + y * y) / n) < 0.5
+
+
+def turned_over(q: Any) -> bool:
+    """Whether a frame with rotation ``q`` is mounted upside down in its parent, so the planar
+    scan made from it turns clockwise and must be mirrored (Scan.mirrored).
+
+    A scanner frame (z axis out of the parent's plane) is upside down when its z axis points
+    down (:func:`z_axis_down`). An optical frame (:func:`is_optical`) is upside down when its
+    y axis, which points down in an upright camera's image, points up: the camera is rolled
+    about its optical axis and its image is turned over, left-right and top-bottom.
+    """
+    if not is_optical(q):
+        return z_axis_down(q)
+    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    n = x * x + y * y + z * z + w * w
+    # z component of the frame's y axis in the parent
+    return 2.0 * (y * z + w * x) / n > 0.5
+
+
 def yaw_from_quaternion(q: Any, tolerance: float = 0.05) -> float:
     """Yaw of a quaternion message; raises PoseError if it is NaN or far from unit length.
 

@@ -174,13 +174,14 @@ class DepthScanConfig:
 
 
 def strip_row_for_height(camera_height: float, target_height: float, target_distance: float,
-                         intrinsics: Intrinsics) -> int:
+                         intrinsics: Intrinsics, upside_down: bool = False) -> int:
     """The row where a level camera at ``camera_height`` sees ``target_height`` at
     ``target_distance``.
 
     v = cy + fy * (camera_height - target_height) / target_distance (METHOD section 5),
     rounded. A camera mounted low sees walls above its centre row; pick a wall height clear of
-    furniture.
+    furniture. A camera mounted upside down (rolled 180 deg about its optical axis) has its
+    image rows reversed: v = cy - fy * (camera_height - target_height) / target_distance.
     """
     for name, v in (('camera_height', camera_height), ('target_height', target_height)):
         if not math.isfinite(v):
@@ -190,7 +191,8 @@ def strip_row_for_height(camera_height: float, target_height: float, target_dist
         msg = (f"strip geometry field 'target_distance' must be finite and > 0, got "
                f'{target_distance!r}')
         raise ConfigError(msg)
-    v = intrinsics.cy + intrinsics.fy * (camera_height - target_height) / target_distance
+    sign = -1.0 if upside_down else 1.0
+    v = intrinsics.cy + sign * intrinsics.fy * (camera_height - target_height) / target_distance
     row = int(math.floor(v + 0.5))
     if not 0 <= row < intrinsics.height:
         msg = (f'strip row {row} for camera_height {camera_height!r}, target_height '

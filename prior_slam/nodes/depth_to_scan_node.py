@@ -42,6 +42,10 @@ PARAMETERS: dict[str, tuple[Any, str, float | None, float | None]] = {
     'camera_height': (0.0, 'mounting height of a level camera (m); > 0 picks the strip row '
                       'that sees target_height at target_distance (overrides scan_row)', 0.0,
                       100.0),
+    'upside_down': (False, 'the camera is mounted upside down (rolled 180 deg about its '
+                    'optical axis): camera_height counts the strip row from the other side of '
+                    'cy; the scans are as the camera sees them, so place output_frame turned '
+                    'over (z down) in tf', None, None),
     'target_height': (1.0, 'height of the wall band to scan (m), with camera_height', 0.0,
                       100.0),
     'target_distance': (2.0, 'distance at which the strip sees target_height (m)', 0.01, 100.0),
@@ -188,7 +192,8 @@ class DepthToScanNode(Node):
         if cam_h > 0.0:
             row = strip_row_for_height(cam_h, float(self.get_parameter('target_height').value),
                                        float(self.get_parameter('target_distance').value),
-                                       intrinsics)
+                                       intrinsics,
+                                       bool(self.get_parameter('upside_down').value))
             config = DepthScanConfig(**{**config.__dict__, 'row': float(row)})
         # the fallback converter is replaced as soon as camera info arrives
         self._converter = DepthToScan(config, intrinsics)

@@ -261,8 +261,8 @@ def _make_node_class() -> type:
                 'base_frame (used when tf2 is unavailable)', read_only=True)
             p['sensor_upside_down'] = d(
                 self, 'sensor_upside_down', False, 'the scanner is mounted upside down (z axis '
-                'down: its scans turn clockwise); with tf2 the transform says so itself',
-                read_only=True)
+                'down, or a depth camera\'s optical y axis up: its scans turn clockwise); with '
+                'tf2 the transform says so itself', read_only=True)
             p['initial_pose'] = d(
                 self, 'initial_pose', [0.0, 0.0, 0.0], '[x, y, yaw] of the robot in the map '
                 'frame at the first scan (e.g. a saved last_pose.yaml)', read_only=True)
@@ -793,12 +793,12 @@ def _make_node_class() -> type:
                                        f'{self.params["base_frame"]} -> {frame_id}: {err}',
                                        'warn')
                     return None
-                from prior_slam.conversions.pose import z_axis_down
+                from prior_slam.conversions.pose import turned_over
 
                 tr = t.transform
                 self.sensor_pose = (tr.translation.x, tr.translation.y,
                                     yaw_from_quaternion(tr.rotation))
-                self.sensor_upside_down = z_axis_down(tr.rotation)
+                self.sensor_upside_down = turned_over(tr.rotation)
                 return self.sensor_pose
             self.sensor_pose = tuple(float(v) for v in self.params['sensor_pose'])
             self.sensor_upside_down = bool(self.params['sensor_upside_down'])

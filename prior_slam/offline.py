@@ -36,7 +36,7 @@ from prior_slam.io.trajectory import write_tum
 SCAN_TOPIC = '/scan'
 ODOM_TOPIC = '/odom'
 DEPTH_TOPIC = '/camera/depth/image_raw'
-CAMERA_INFO_TOPIC = '/camera/depth/camera_info'
+CAMERA_INFO_TOPIC = '/camera/depth/camera_info'   # found beside the depth topic if not named
 GROUND_TRUTH_TOPIC = '/ground_truth'
 # Two odometry samples further apart than this (s) are not interpolated between: the robot may
 # have turned a corner in the gap, and a straight line would spread the turn over it. As
@@ -365,17 +365,37 @@ class BagScans:
 
 def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str = SCAN_TOPIC,
                odom_topic: str = ODOM_TOPIC, depth_topic: str = DEPTH_TOPIC,
-               camera_info_topic: str = CAMERA_INFO_TOPIC, depth_config: Any = None
+               camera_info_topic: str | None = None, depth_config: Any = None
                ) -> BagScans:
     """The odometry and scans of an open bag. With no ``scan_topic`` but a depth topic and
-    its camera info, the depth core makes the scans. Missing topics or no usable odometry
-    raise a BagError naming them."""
+    its camera info, the depth core makes the scans; the camera info topic is
+    ``camera_info_topic`` when given (it must be in the bag), else the one beside the depth
+    topic, as convert-depth finds it (conversions/depth_scans.pick_info_topic). Missing topics
+    or no usable odometry raise a BagError naming them."""
+    from prior_slam.conversions.depth_scans import CAMERA_INFO, pick_info_topic
+
     topics = reader.topics
     if depth_topic not in topics and f'{depth_topic}/compressedDepth' in topics:
         depth_topic = f'{depth_topic}/compressedDepth'       # as convert-depth takes it
-    use_depth = scan_topic not in topics and depth_topic in topics \
-        and camera_info_topic in topics
-    reader.require_topics([odom_topic] + ([] if use_depth else [scan_topic]))
+    reader.require_topics([odom_topic])
+    info_topic = None
+    if scan_topic not in topics and depth_topic in topics:
+        info_topic = pick_info_topic(topics, depth_topic, camera_info_topic)
+        if info_topic is None:
+            infos = sorted(t for t, ty in topics.items() if ty == CAMERA_INFO)
+            which = (f'none of its CameraInfo topics {infos} is beside it' if infos
+                     else 'the bag has no CameraInfo topic')
+            msg = (f'bag {str(bag)!r} has no topic {scan_topic!r}, and its depth topic '
+                   f'{depth_topic!r} has no camera info ({which}; name one with '
+                   f'--camera-info-topic)')
+            raise BagError(msg)
+    use_depth = info_topic is not None
+    if scan_topic not in topics and not use_depth:
+        have = ', '.join(sorted(topics)) or 'none'
+        msg = (f'bag {str(bag)!r} has no topic {scan_topic!r} and no depth topic '
+               f'{depth_topic!r} (topics: {have}; choose them with --scan-topic, '
+               f'--depth-topic)')
+        raise BagError(msg)
     wanted = [(odom_topic, ODOM_TYPES, '--odom-topic')]
     if not use_depth:
         wanted.append((scan_topic, ('sensor_msgs/msg/LaserScan',), '--scan-topic'))
@@ -414,7 +434,7 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
     odom = np.asarray(rows, dtype=np.float64)
     static = static_transforms(reader)
     if use_depth:
-        source: Iterator[tuple[int, Any]] = _depth_scans(reader, depth_topic, camera_info_topic,
+        source: Iterator[tuple[int, Any]] = _depth_scans(reader, depth_topic, info_topic,
                                                          depth_config)
     else:
         source = ((t, msg) for _, t, msg in reader.messages([scan_topic]))
@@ -426,9 +446,8 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
 
 
 def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, float],
-                     scan_topic: str = '/scan', odom_topic: str = '/odom',
-                     depth_topic: str = '/camera/depth/image_raw',
-                     camera_info_topic: str = '/camera/depth/camera_info',
+                     scan_topic: str = SCAN_TOPIC, odom_topic: str = ODOM_TOPIC,
+                     depth_topic: str = DEPTH_TOPIC, camera_info_topic: str | None = None,
                      sensor_pose: tuple[float, float, float] | None = None,
                      depth_config: Any = None, odom_max_gap: float | None = ODOM_MAX_GAP_S
                      ) -> tuple[list[Any], list[tuple[float, float, float]]]:
@@ -486,7 +505,7 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
              config: FastSlamConfig | None = None, prior: Any = None,
              initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
              scan_topic: str = SCAN_TOPIC, odom_topic: str = ODOM_TOPIC,
-             depth_topic: str = DEPTH_TOPIC, camera_info_topic: str = CAMERA_INFO_TOPIC,
+             depth_topic: str = DEPTH_TOPIC, camera_info_topic: str | None = None,
              ground_truth_topic: str = GROUND_TRUTH_TOPIC,
              sensor_pose: tuple[float, float, float] | None = None,
              depth_config: Any = None, force: bool = False,

@@ -293,10 +293,12 @@ def test_slam_cli_warns_when_a_prior_comes_without_a_start_pose(small_bag, tmp_p
 
 
 def _write_depth_bag(path, images, info_at: int = 0, ros1: bool = False,
-                     compressed: bool = False) -> None:
-    """A bag with odometry and depth images of a wall 2 m ahead; camera info first written
-    with image ``info_at``. ``images`` items: 'mm' (16UC1), 'inf' (32FC1, left half +inf),
-    'rgb' (a colour image on the depth topic)."""
+                     compressed: bool = False, prefix: str = '/camera/depth',
+                     info: bool = True) -> None:
+    """A bag with odometry and depth images of a wall 2 m ahead on ``prefix``/image_raw;
+    camera info (on ``prefix``/camera_info, unless not ``info``) first written with image
+    ``info_at``. ``images`` items: 'mm' (16UC1), 'inf' (32FC1, left half +inf), 'rgb' (a
+    colour image on the depth topic)."""
     from prior_slam.conversions.image import camera_info_msg, depth_image_msg
     from prior_slam.core.depth import Intrinsics
 
@@ -346,10 +348,11 @@ def _write_depth_bag(path, images, info_at: int = 0, ros1: bool = False,
         return
     with BagWriter(path, compress=False) as bag:
         bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
-        depth = '/camera/depth/image_raw' + ('/compressedDepth' if compressed else '')
+        depth = f'{prefix}/image_raw' + ('/compressedDepth' if compressed else '')
         bag.add_topic(depth, 'sensor_msgs/msg/CompressedImage' if compressed
                       else 'sensor_msgs/msg/Image')
-        bag.add_topic('/camera/depth/camera_info', 'sensor_msgs/msg/CameraInfo')
+        if info:
+            bag.add_topic(f'{prefix}/camera_info', 'sensor_msgs/msg/CameraInfo')
         for i, kind in enumerate(images):
             t = 1_000_000_000 + i * 100_000_000
             od = ROSBAGS.new('nav_msgs/msg/Odometry', header=header(ROSBAGS, t - 1000, 'odom'))
@@ -376,8 +379,8 @@ def _write_depth_bag(path, images, info_at: int = 0, ros1: bool = False,
                 img = depth_image_msg(np.full((intr.height, intr.width), 2000, np.uint16),
                                       '16UC1', t, 'base_link', ROSBAGS)
             bag.write(depth, t, img)
-            if i >= info_at:
-                bag.write('/camera/depth/camera_info', t + 1,
+            if info and i >= info_at:
+                bag.write(f'{prefix}/camera_info', t + 1,
                           camera_info_msg(intr, t, 'base_link', ROSBAGS))
 
 
@@ -629,3 +632,32 @@ def test_slam_turns_over_the_scans_of_an_upside_down_depth_camera(tmp_path, upsi
     scans, _ = read_first_scans(str(bag), 1, (0.0, 0.0, 0.0))
     near = scans[0].angles[np.asarray(scans[0].ranges) < 1.5]
     assert near.size and (near < 0.0).all()
+
+
+def test_slam_finds_the_camera_info_beside_a_named_depth_topic(tmp_path, capsys) -> None:
+    # `--depth-topic /kinect/depth/image_raw` without --camera-info-topic: the camera info is
+    # the one beside it, as convert-depth finds it, not the default /camera/depth/camera_info
+    bag = tmp_path / 'bag'
+    _write_depth_bag(bag, ['mm'] * 4, prefix='/kinect/depth')
+    assert cli_main(['slam', str(bag), '-o', str(tmp_path / 'out'), '--no-progress',
+                     '--depth-topic', '/kinect/depth/image_raw']) == 0
+    m = json.loads((tmp_path / 'out' / 'metrics.json').read_text())
+    assert m['source'] == 'depth' and m['scans'] == 4
+    # no camera info anywhere: what is missing is named
+    bare = tmp_path / 'bare'
+    _write_depth_bag(bare, ['mm'] * 2, prefix='/kinect/depth', info=False)
+    capsys.readouterr()
+    assert cli_main(['slam', str(bare), '-o', str(tmp_path / 'o2'), '--no-progress',
+                     '--depth-topic', '/kinect/depth/image_raw']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'/kinect/depth/image_raw' has no camera info" in err[0], err
+    assert '--camera-info-topic' in err[0]
+    # a camera info topic named but not in the bag is named
+    assert cli_main(['slam', str(bag), '-o', str(tmp_path / 'o3'), '--no-progress',
+                     '--depth-topic', '/kinect/depth/image_raw',
+                     '--camera-info-topic', '/nope']) == 2
+    assert "'/nope' is not in the bag" in capsys.readouterr().err
+    # neither a scan topic nor the depth topic
+    assert cli_main(['slam', str(bag), '-o', str(tmp_path / 'o4'), '--no-progress']) == 2
+    err = capsys.readouterr().err
+    assert "no topic '/scan' and no depth topic '/camera/depth/image_raw'" in err, err

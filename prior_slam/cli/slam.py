@@ -14,7 +14,10 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--scan-topic', default='/scan')
     parser.add_argument('--odom-topic', default='/odom')
     parser.add_argument('--depth-topic', default='/camera/depth/image_raw')
-    parser.add_argument('--camera-info-topic', default='/camera/depth/camera_info')
+    parser.add_argument('--camera-info-topic', default=None,
+                        help='CameraInfo topic of the depth images (default: camera_info '
+                        'beside --depth-topic, else /camera/depth/camera_info, else the bag\'s '
+                        'only CameraInfo topic)')
     parser.add_argument('--sensor-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
                         help='sensor pose on the robot (default: from /tf_static, else 0 0 0)')
     from prior_slam.core.depth import REDUCERS, DepthScanConfig

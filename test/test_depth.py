@@ -104,6 +104,33 @@ def test_reducers_differ_as_documented_on_a_mixed_column() -> None:
     assert got['min'] == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize('dtype', [np.uint16, np.float32])
+def test_min_reducer_passes_over_out_of_range_pixels_as_depthimage_to_laserscan(dtype) -> None:
+    # A few 0.30 m speckle pixels (below range_min) in a strip that sees a wall 2 m away:
+    # depthimage_to_laserscan keeps the closest in-range pixel, so every beam sees the wall.
+    mm = np.full((480, 640), 2000, np.uint16)
+    mm[235, 100:110] = 300
+    mm[238, 300:305] = 3500                      # beyond range_max: passed over too
+    depth = mm if dtype == np.uint16 else mm.astype(np.float32) / 1000.0
+    cfg = DepthScanConfig(reducer='min')
+    scan = DepthToScan(cfg, KINECT).convert(depth)
+    assert np.isfinite(scan.ranges).all()
+    assert 2.0 <= scan.ranges.min() and scan.ranges.max() < 2.4     # 2 m along the axis
+    ref = reference_depth_to_scan(depth, cfg, KINECT)
+    np.testing.assert_allclose(scan.ranges, ref.ranges, rtol=1e-5)
+    # a column with no in-range pixel keeps REP 117: too close -inf, too far +inf, and a
+    # column with both is too close
+    intr = Intrinsics(100.0, 100.0, 1.0, 2.0, 3, 5)
+    strip = np.array([[0.2, 5.0, 0.2], [0.3, 4.0, 5.0], [np.nan, np.nan, 4.0],
+                      [0.2, 5.0, np.nan], [0.3, 6.0, 0.3]], dtype=np.float32)
+    cfg = DepthScanConfig(height=5, reducer='min', range_min=0.4, range_max=3.0)
+    conv = DepthToScan(cfg, intr)
+    r = conv.column_ranges(strip)
+    assert r[0] == -np.inf and r[1] == np.inf and r[2] == -np.inf
+    np.testing.assert_array_equal(conv.convert(strip).ranges,
+                                  reference_depth_to_scan(strip, cfg, intr).ranges)
+
+
 def test_ranges_follow_rep_117_outside_limits_and_without_data() -> None:
     intr = Intrinsics(100.0, 100.0, 2.0, 2.0, 5, 5)
     depth = np.ones((5, 5), dtype=np.float32)

@@ -3,7 +3,8 @@
 A depth camera (Kinect) sees the walls in a horizontal band of rows. For each image column u
 the valid depths of a strip of ``height`` rows centred on ``row`` are reduced to one depth z
 (mean of the valid pixels, as in the thesis; median; or min, which is what
-depthimage_to_laserscan does). Depth is along the optical axis, so the range along the ray is
+depthimage_to_laserscan does: the closest pixel whose range is within [range_min, range_max],
+else the closest pixel). Depth is along the optical axis, so the range along the ray is
 
     r = z * sqrt(1 + ((u - cx) / fx)^2),   bearing phi = -atan((u - cx) / fx).
 
@@ -112,7 +113,8 @@ class DepthScanConfig:
 
     row: centre row of the strip (may be fractional); None = the principal point row cy.
     height: number of rows in the strip (the thesis: 20; depthimage_to_laserscan: scan_height).
-    reducer: 'mean' of the valid pixels (the thesis), 'median', or 'min' (the closest).
+    reducer: 'mean' of the valid pixels (the thesis), 'median', or 'min' (the closest within
+        [range_min, range_max], as depthimage_to_laserscan; else the closest).
     min_valid: a column with fewer valid pixels has no reading (NaN).
     range_min, range_max: metres, REP 117 outside them.
     fallback_fov_deg: horizontal field of view used only when no CameraInfo exists.
@@ -314,7 +316,17 @@ class DepthToScan:
             with np.errstate(invalid='ignore', divide='ignore'):
                 z = total / count.astype(np.float32)
         elif cfg.reducer == 'min':
-            z = np.where(valid, strip, big).min(axis=0).astype(np.float32)
+            # as depthimage_to_laserscan: the closest pixel whose range along the ray is within
+            # [range_min, range_max] (a speckle too close to measure is passed over, not kept
+            # as the column's -inf); a column with no such pixel keeps its closest valid one,
+            # which column_ranges makes -inf (too close) or +inf (beyond range_max)
+            pix = np.where(valid, strip, big)
+            with np.errstate(invalid='ignore', over='ignore'):
+                r = pix.astype(np.float32) * scale * self._ray     # as column_ranges computes
+                inside = valid & (r >= cfg.range_min) & (r <= cfg.range_max)
+            closest = pix.min(axis=0)
+            z = np.where(inside.any(axis=0), np.where(inside, pix, big).min(axis=0),
+                         closest).astype(np.float32)
         else:  # median of the valid pixels: sort with invalid pixels last
             srt = np.sort(np.where(valid, strip, big), axis=0)
             lo = np.maximum(count - 1, 0) // 2
@@ -388,7 +400,10 @@ def reference_depth_to_scan(depth: np.ndarray, config: DepthScanConfig,
         if config.reducer == 'mean':
             z = sum(vals) / len(vals)
         elif config.reducer == 'min':
-            z = vals[0]
+            # the closest in-range pixel (vals is sorted), else the closest pixel
+            ray = math.sqrt(1.0 + ((u - intrinsics.cx) / intrinsics.fx) ** 2)
+            inside = [v for v in vals if config.range_min <= v * ray <= config.range_max]
+            z = inside[0] if inside else vals[0]
         else:
             n = len(vals)
             z = vals[n // 2] if n % 2 else 0.5 * (vals[n // 2 - 1] + vals[n // 2])

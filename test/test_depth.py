@@ -425,3 +425,27 @@ def test_a_compressed_image_claiming_a_huge_size_is_refused_before_decoding() ->
         decode_compressed_raw('16UC1; png', bytes(png))
     with pytest.raises(DepthImageError, match='claims 12000 x 12000 pixels'):
         rvl_decode(struct.pack('<II', 12000, 12000) + bytes(16))
+
+
+def test_camera_info_intrinsics_come_from_p_when_usable_else_k() -> None:
+    # image_geometry (so depthimage_to_laserscan) projects with P, which a rectifying driver
+    # sets apart from K; an unset (zero) or non-finite P leaves K in use
+    from prior_slam.conversions.family import ROSBAGS
+    from prior_slam.conversions.image import camera_info_msg, intrinsics_from_camera_info
+
+    msg = camera_info_msg(KINECT, 0, 'optical', ROSBAGS)
+    msg.p = np.array([570.0, 0.0, 314.0, 0.0, 0.0, 571.0, 242.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+    got = intrinsics_from_camera_info(msg)
+    assert (got.fx, got.fy, got.cx, got.cy) == (570.0, 571.0, 314.0, 242.0)
+    msg.binning_x = msg.binning_y = 2                      # ROI and binning apply to P too
+    got = intrinsics_from_camera_info(msg)
+    assert (got.fx, got.cx, got.width) == (285.0, 157.0, 320)
+    msg.binning_x = msg.binning_y = 0
+    for bad in (np.zeros(12), np.r_[np.nan, np.zeros(11)],
+                np.array([570.0, 0, 314, 0, 0, 0.0, 242, 0, 0, 0, 1, 0])):
+        msg.p = bad
+        got = intrinsics_from_camera_info(msg)
+        assert (got.fx, got.fy, got.cx, got.cy) == (525.0, 525.0, 319.5, 239.5)
+    msg.k = np.zeros(9)                                     # uncalibrated: refused
+    with pytest.raises(DepthImageError, match='uncalibrated'):
+        intrinsics_from_camera_info(msg)

@@ -48,11 +48,34 @@ def depth_from_compressed_msg(msg: Any, depth_scale: float = MM) -> np.ndarray:
     return decode_compressed_depth(str(msg.format), msg.data, depth_scale)
 
 
-def intrinsics_from_camera_info(msg: Any) -> Intrinsics:
-    """Intrinsics of the image a CameraInfo describes (K, with its ROI and binning applied).
+def _projection(msg: Any) -> tuple[float, float, float, float] | None:
+    """(fx, fy, cx, cy) of a CameraInfo's projection matrix P (``p``; ROS 1 ``P``) when it is
+    usable: 12 finite values, fx and fy > 0. None otherwise (unset, all zero, malformed)."""
+    p = getattr(msg, 'p', None)
+    if p is None:
+        p = getattr(msg, 'P', None)
+    if p is None:
+        return None
+    try:
+        p = np.asarray(p, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        return None
+    if p.size != 12:
+        return None
+    fx, fy, cx, cy = float(p[0]), float(p[5]), float(p[2]), float(p[6])
+    if not (np.isfinite([fx, fy, cx, cy]).all() and fx > 0.0 and fy > 0.0):
+        return None
+    return fx, fy, cx, cy
 
-    Raises DepthImageError for an uncalibrated camera (K all zero) or a zero image size.
-    A ROS 1 CameraInfo (read from a ROS 1 bag) names the matrix ``K``.
+
+def intrinsics_from_camera_info(msg: Any) -> Intrinsics:
+    """Intrinsics of the image a CameraInfo describes, with its ROI and binning applied.
+
+    fx, fy, cx, cy come from the projection matrix P (of the rectified image), as
+    image_geometry and depthimage_to_laserscan take them, when P is usable (finite, fx and
+    fy > 0); from K otherwise. Raises DepthImageError for an uncalibrated camera (K all zero)
+    or a zero image size. A ROS 1 CameraInfo (read from a ROS 1 bag) names the matrices
+    ``K`` and ``P``.
     """
     k = getattr(msg, 'k', None)
     if k is None:
@@ -66,6 +89,9 @@ def intrinsics_from_camera_info(msg: Any) -> Intrinsics:
     fx, fy, cx, cy = float(k[0]), float(k[4]), float(k[2]), float(k[5])
     if fx == 0.0 and fy == 0.0:
         raise DepthImageError("camera info field 'k' is all zero (the camera is uncalibrated)")
+    projection = _projection(msg)
+    if projection is not None:
+        fx, fy, cx, cy = projection
     width, height = int(msg.width), int(msg.height)
     roi = msg.roi
     if int(roi.width) > 0 and int(roi.height) > 0:

@@ -57,7 +57,7 @@ _HEADER = struct.Struct('<iff')  # compressionFormat (INV_DEPTH = 0), depthParam
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """Pinhole intrinsics of the depth image (from sensor_msgs/CameraInfo K)."""
+    """Pinhole intrinsics of the depth image (from sensor_msgs/CameraInfo P, else K)."""
 
     fx: float
     fy: float

@@ -507,3 +507,60 @@ def test_walls_cli_refuses_a_plan_field_of_the_wrong_type_naming_it(tmp_path: Pa
                        timeout=120)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and repr(field) in lines[0], r.stderr
+
+
+def _score(walls: np.ndarray, truth: np.ndarray, tol: int = 2) -> tuple[float, float]:
+    """(precision, recall) of a wall mask, ``tol`` pixels of slack either way."""
+    k = np.ones((2 * tol + 1, 2 * tol + 1), np.uint8)
+    near_truth = cv2.dilate(truth.astype(np.uint8), k).view(bool)
+    near_walls = cv2.dilate(walls.astype(np.uint8), k).view(bool)
+    precision = np.count_nonzero(walls & near_truth) / max(1, np.count_nonzero(walls))
+    recall = np.count_nonzero(truth.view(bool) & near_walls) / max(1, np.count_nonzero(truth))
+    return precision, recall
+
+
+def _house(outer: float = 0.2, inner: float = 0.12) -> np.ndarray:
+    """True wall mask (uint8 0/1) of a 10 m x 7 m house of four rooms at 1 cm/px, walls of
+    ``outer`` and ``inner`` metres, doorways 0.9 m."""
+    m = np.zeros((800, 1100), np.uint8)
+    e, i = round(outer / RES), round(inner / RES)
+    for x0, y0, x1, y1 in ((50, 50, 1050, 50 + e), (50, 750 - e, 450, 750),
+                           (540, 750 - e, 1050, 750), (50, 50, 50 + e, 750),
+                           (1050 - e, 50, 1050, 750)):
+        m[y0:y1, x0:x1] = 1
+    m[50:300, 500:500 + i] = 1                     # partition with a doorway 300..390
+    m[390:750, 500:500 + i] = 1
+    m[400:400 + i, 50:250] = 1                     # cross wall with a doorway 250..340
+    m[400:400 + i, 340:1050] = 1
+    return m
+
+
+@pytest.mark.parametrize('grey', [180, 220])
+def test_walls_filled_grey_beside_black_text_are_kept(grey: int) -> None:
+    # Architectural drawings often fill their walls grey (poché) and letter the rooms in
+    # black: the ink threshold, set by the black text, must not make the walls paper.
+    truth = _house()
+    img = np.full(truth.shape + (3,), 255, np.uint8)
+    img[truth > 0] = grey
+    for text, (x, y) in (('LIVING', (150, 250)), ('KITCHEN', (650, 200)), ('BED 1', (150, 600)),
+                         ('BATH', (700, 600)), ('HALL', (300, 500)), ('STORE', (850, 500))):
+        cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 1.2, (0, 0, 0), 3,
+                    cv2.LINE_AA)
+    walls = extract_walls(_plan_from_bgr(img))
+    precision, recall = _score(walls, truth)
+    assert recall >= 0.95 and precision >= 0.95, (precision, recall)
+    assert extract_walls(_plan_from_bgr(img), 'as_is')[truth > 0].mean() >= 0.95
+
+
+def test_a_grey_room_and_shaded_paper_are_not_walls() -> None:
+    # A tint wider than any wall (a room shaded grey) and a gradual shading of the sheet
+    # (uneven light on a scan) stay paper; the black walls are kept.
+    truth = _house()
+    img = np.full(truth.shape + (3,), 255, np.uint8)
+    shade = np.linspace(0, 60, truth.shape[1]).astype(np.uint8)
+    img -= shade[None, :, None]
+    img[420:730, 530:1030] = 200                   # one room tinted grey
+    img[truth > 0] = 0
+    cv2.putText(img, 'OFFICE', (150, 250), cv2.FONT_HERSHEY_SIMPLEX, 1.2, (0, 0, 0), 3)
+    precision, recall = _score(extract_walls(_plan_from_bgr(img)), truth)
+    assert recall >= 0.95 and precision >= 0.95, (precision, recall)

@@ -10,7 +10,9 @@ Two modes:
 
     1. binarise the line work: ink strength is the darkest colour channel (so pale and
        coloured strokes on white or transparent paper count), normalised by a high percentile
-       of the drawing's own ink, then a fixed fraction (default) or Otsu threshold;
+       of the drawing's own ink, then a fixed fraction (default) or Otsu threshold; walls
+       filled in a paler tone than that threshold (grey poché in a drawing lettered in black)
+       are line work too (:func:`_pale_fills`);
     2. keep the wall layer (coloured drawings): CAD drawings put walls, furniture, text,
        dimensions and tiles on layers of their own colour. The ink's hues are clustered (plus
        one cluster of black and grey ink); each cluster is scored by the area of thin parallel
@@ -158,6 +160,13 @@ def paper_strength(hist: np.ndarray) -> int:
     return int(np.argmax(hist))
 
 
+def _paper_floor(hist: np.ndarray, config: WallConfig) -> int:
+    """The uint8 strength from which a pixel is ink at all: ``min_ink`` above the sheet."""
+    band = int(math.ceil(config.min_ink * 255.0))
+    paper = paper_strength(hist)
+    return paper + band if paper >= band else band
+
+
 def ink_threshold(strength: np.ndarray, config: WallConfig) -> int:
     """The uint8 strength at and above which a pixel is line work (256: none is).
 
@@ -168,11 +177,7 @@ def ink_threshold(strength: np.ndarray, config: WallConfig) -> int:
     dark (light lines on a dark page) thus has no line work.
     """
     hist = cv2.calcHist([strength], [0], None, [256], [0, 256]).reshape(-1).astype(np.float64)
-    band = int(math.ceil(config.min_ink * 255.0))
-    floor = band
-    paper = paper_strength(hist)
-    if paper >= band:
-        floor = paper + band
+    floor = _paper_floor(hist, config)
     hist[:floor] = 0.0
     total = hist.sum()
     if total == 0:
@@ -192,10 +197,79 @@ def ink_threshold(strength: np.ndarray, config: WallConfig) -> int:
     return max(int(math.ceil(config.ink_fraction * top)), floor)
 
 
-def binarise(rgb: np.ndarray, config: WallConfig) -> np.ndarray:
-    """Bool mask of inked pixels (True = line work), robust to pale and coloured drawings."""
+def _pale_fills(strength: np.ndarray, threshold: int, res: float, config: WallConfig
+                ) -> np.ndarray:
+    """Areas filled in a tone paler than ``threshold`` whose shape is a wall's (poché).
+
+    Drawings often fill their walls grey while the text and symbols are black: the threshold,
+    set by the strongest ink, then falls between the two and the walls would be paper. Ink of
+    any tone above the sheet that stays solid under the opening that keeps walls (at least the
+    opening kernel thick, so no halo of a stroke, scanner speckle or thin grey line) and is no
+    wider than the thickest wall (areas wider than that, a room or a floor tinted grey, are
+    left out) in pieces at least ``min_pair_length`` long is line work too.
+    """
+    empty = np.zeros(strength.shape, dtype=bool)
+    hist = cv2.calcHist([strength], [0], None, [256], [0, 256]).reshape(-1)
+    floor = _paper_floor(hist, config)
+    k = _px(config.opening_fraction * config.min_wall_thickness, res, 2)
+    # Too few pale pixels for one short wall: nothing to look for.
+    if floor >= threshold or float(hist[floor:threshold].sum()) < k * _px(
+            config.min_wall_length, res):
+        return empty
+    # A fill stands out from the paper right beside it (the darkest tone a wall thickness
+    # away); uneven light or a scan's shading changes the sheet's tone only gradually.
+    wide_k = _square(int(math.ceil(config.max_wall_thickness / res)) + 2)
+    # Averaged over the opening kernel, noise (speckle, JPEG blocks) flattens, a fill does not.
+    # Only the pale pixels are looked at: a black stroke's halo is not a fill.
+    smooth = cv2.blur(strength, (k, k))
+    beside = cv2.erode(smooth, _square(2 * wide_k.shape[0] + 1))
+    contrast = 2 * (floor - paper_strength(hist))
+    toned = (cv2.subtract(smooth, beside) >= contrast).view(np.uint8)
+    toned &= ((strength >= floor) & (strength < threshold)).view(np.uint8)
+    solid = cv2.morphologyEx(toned, cv2.MORPH_OPEN, _square(k))
+    if not solid.any():
+        return empty
+    wide = cv2.morphologyEx(solid, cv2.MORPH_OPEN, wide_k)
+    walls = cv2.subtract(solid, wide)
+    walls = cv2.morphologyEx(walls, cv2.MORPH_OPEN, _square(k))   # slivers along tinted areas
+    if not walls.any():
+        return empty
+    # The averaging shaved the fill's edges: grow it back over its own tone.
+    pale = (strength >= floor) & (strength < threshold)
+    walls = _reconstruct(walls.view(bool), pale, k)
+    # Filled walls are as thick as a wall over most of their area and join into long pieces
+    # (across the strokes drawn over them: a door leaf, a window line); a blurred or faded
+    # stroke is thinner, and its pale dashes are short.
+    # (somewhere the whole square of a wall's thickness is of the fill's tone; the square a
+    # pixel less than the thinnest wall, for anti-aliased edges).
+    square = _square(_px(config.min_wall_thickness, res, 2) - 1)
+    core = cv2.erode(cv2.blur(strength, (3, 3)), square)
+    thick = cv2.dilate((cv2.subtract(core, beside) >= contrast).view(np.uint8), square)
+    thick = thick.view(bool) & walls
+    bridge = cv2.dilate(walls.view(np.uint8), _square(
+        2 * _px(0.5 * config.min_wall_thickness, res) + 1))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(bridge, connectivity=8)
+    longest = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
+    keep = longest >= max(config.min_pair_length, config.min_wall_length) / res
+    # Mostly thick: strokes pass the test only where they cross or end in an arrowhead.
+    area = np.bincount(labels[walls], minlength=n)
+    keep &= 2 * np.bincount(labels[thick], minlength=n) >= area
+    keep[0] = False
+    return keep[labels] & walls
+
+
+def binarise(rgb: np.ndarray, config: WallConfig, res: float | None = None) -> np.ndarray:
+    """Bool mask of inked pixels (True = line work), robust to pale and coloured drawings.
+
+    With the drawing's resolution ``res`` (metres per pixel), walls filled in a paler tone
+    than the strongest ink are line work too (:func:`_pale_fills`).
+    """
     s = ink_strength(rgb)
-    return s >= ink_threshold(s, config)
+    t = ink_threshold(s, config)
+    ink = s >= t
+    if res is not None and t < 256:
+        ink |= _pale_fills(s, t, res, config)
+    return ink
 
 
 def _px(metres: float, res: float, minimum: int = 1) -> int:
@@ -764,7 +838,7 @@ def extract_walls(plan: FloorPlan, mode: str = 'extracted',
         raise ConfigError(msg)
     cfg = WallConfig() if config is None else config
     cfg.validate()
-    ink = binarise(plan.rgb, cfg)
+    ink = binarise(plan.rgb, cfg, plan.resolution)
     if not ink.any():
         _no_line_work(plan, cfg)
     if mode == 'as_is':

@@ -564,3 +564,30 @@ def test_a_grey_room_and_shaded_paper_are_not_walls() -> None:
     cv2.putText(img, 'OFFICE', (150, 250), cv2.FONT_HERSHEY_SIMPLEX, 1.2, (0, 0, 0), 3)
     precision, recall = _score(extract_walls(_plan_from_bgr(img)), truth)
     assert recall >= 0.95 and precision >= 0.95, (precision, recall)
+
+
+@pytest.mark.parametrize('field,value', [('min_wall_thickness', 80.0),
+                                         ('max_wall_thickness', 500.0),
+                                         ('single_line_thickness', 100.0),
+                                         ('min_wall_length', 300.0),
+                                         ('max_text_size', 250.0),
+                                         ('min_pair_length', 1000.0)])
+def test_wall_sizes_in_millimetres_are_refused(field: str, value: float) -> None:
+    with pytest.raises(ConfigError, match=f'{field}.*millimetres'):
+        WallConfig(**{field: value}).validate()
+
+
+@pytest.mark.parametrize('how', ['options', 'yaml'])
+def test_walls_cli_refuses_thicknesses_in_millimetres_in_one_line(tmp_path: Path,
+                                                                  how: str) -> None:
+    # Before, this tried to allocate gigabytes (a traceback) or ran for minutes.
+    cv2.imwrite(str(tmp_path / 'p.png'), _room())
+    walls = 'walls: {min_wall_thickness: 100, max_wall_thickness: 200}\n' if how == 'yaml' else ''
+    (tmp_path / 'p.yaml').write_text(f'image: p.png\nresolution: 0.01\n{walls}')
+    opts = ['--min-wall-thickness', '80', '--max-wall-thickness', '500'] if how == 'options' else []
+    r = subprocess.run([sys.executable, '-m', 'prior_slam', 'walls', str(tmp_path / 'p.yaml'),
+                        '-o', str(tmp_path / 'out'), *opts], capture_output=True, text=True,
+                       timeout=120)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and 'millimetres' in lines[0], r.stderr
+    assert not (tmp_path / 'out').exists()

@@ -66,6 +66,8 @@ MIN_CHROMA = 64        # max - min channel (0..255) under which ink counts as ne
 MIN_LAYER_SHARE = 0.01  # colours holding less of the ink are not a layer of their own
 MAX_LAYERS = 10        # the largest colour layers scored (CAD drawings use a handful)
 SCORE_RESOLUTION = 0.02  # metres per pixel colour layers and loose lines are scored at
+MAX_THICKNESS = 5.0    # metres: no wall is thicker (a thickness given in millimetres is refused)
+MAX_LENGTH = 20.0      # metres: bound of the other lengths (text size, wall and pair length)
 
 
 @dataclass
@@ -104,6 +106,19 @@ class WallConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 msg = f'wall config field {name!r} must be a positive number, got {v!r}'
+                raise ConfigError(msg)
+        for name, bound, what in (
+                ('min_wall_thickness', MAX_THICKNESS, 'no wall is that thick'),
+                ('max_wall_thickness', MAX_THICKNESS, 'no wall is that thick'),
+                ('single_line_thickness', MAX_THICKNESS, 'no wall is that thick'),
+                ('min_wall_length', MAX_LENGTH, 'longer than a room'),
+                ('max_text_size', MAX_LENGTH, 'larger than a room'),
+                ('min_pair_length', MAX_LENGTH, 'longer than a room'),
+                ('work_resolution', 1.0, 'coarser than any wall')):
+            v = getattr(self, name)
+            if v > bound:
+                msg = (f'wall config field {name!r} is {v!r} m, more than {bound!r} m ({what}); '
+                       'sizes are in metres, not millimetres')
                 raise ConfigError(msg)
         if self.max_wall_thickness < self.min_wall_thickness:
             msg = (f"wall config field 'max_wall_thickness' ({self.max_wall_thickness!r}) must be "
@@ -337,8 +352,11 @@ def _fill_parallel_pairs_hv(ink: np.ndarray, res: float, cfg: WallConfig
     the short one) are kept where they go on for at least ``min_wall_length`` along the strokes.
     """
     lo = max(2, int(math.floor(cfg.opening_fraction * cfg.min_wall_thickness / res)))
-    hi = int(math.ceil(cfg.max_wall_thickness / res)) + 2
-    run = _px(cfg.min_wall_length, res, 3)
+    # No run of paper is longer than the picture: kernels (and the padding) past its size
+    # change nothing but the memory taken.
+    size = max(ink.shape) + 2
+    hi = min(int(math.ceil(cfg.max_wall_thickness / res)) + 2, size)
+    run = min(_px(cfg.min_wall_length, res, 3), size)
     # Only thin strokes bound an outline wall: a wall already drawn solid next to a parallel
     # dimension line or furniture edge is not the other half of a double line.
     u8 = ink.view(np.uint8)

@@ -591,3 +591,60 @@ def test_walls_cli_refuses_thicknesses_in_millimetres_in_one_line(tmp_path: Path
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and 'millimetres' in lines[0], r.stderr
     assert not (tmp_path / 'out').exists()
+
+
+def _single_line_house() -> tuple[np.ndarray, np.ndarray]:
+    """(BGR drawing, true wall lines) of a house drawn in single 2 px strokes at 1 cm/px,
+    its walls cut by doorways and windows into networks that do not touch: a window next to
+    a corner leaves a 0.6 m stub, and one wall piece stands between two doorways."""
+    lines = np.zeros((1000, 1200), np.uint8)
+    for p0, p1 in (((50, 50), (200, 50)), ((350, 50), (1050, 50)),      # top, window
+                   ((1050, 50), (1050, 110)), ((1050, 300), (1050, 750)),  # right, window
+                   ((50, 50), (50, 750)), ((50, 750), (450, 750)), ((540, 750), (1050, 750)),
+                   ((600, 50), (600, 350)), ((600, 440), (600, 750)),      # partition, door
+                   ((690, 450), (850, 450)), ((940, 450), (1050, 450))):   # two doors
+        cv2.line(lines, p0, p1, 1, 2)
+    img = np.full(lines.shape + (3,), 255, np.uint8)
+    img[lines > 0] = 0
+    for text, (x, y) in (('LIVING', (200, 400)), ('KITCHEN', (700, 250)), ('BED', (750, 600))):
+        cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 0), 2)
+    return img, lines
+
+
+def _single_line_score(img: np.ndarray, lines: np.ndarray) -> tuple[float, float]:
+    walls = extract_walls(_plan_from_bgr(img), config=WallConfig(single_line='on'))
+    band = cv2.dilate(lines, np.ones((15, 15), np.uint8)).view(bool)     # 0.1 m lines + 2 px
+    near = cv2.dilate(walls.view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
+    precision = np.count_nonzero(walls & band) / max(1, np.count_nonzero(walls))
+    return precision, np.count_nonzero(lines.view(bool) & near) / np.count_nonzero(lines)
+
+
+@pytest.mark.parametrize('frame', [False, True])
+def test_single_line_walls_cut_apart_by_openings_are_all_kept(frame: bool) -> None:
+    # Doorways and windows split a single-line plan's walls into separate networks; each is a
+    # wall where it carries on another wall's line across the opening. A sheet frame with
+    # its title block round the drawing is not a wall network that outweighs the building.
+    img, lines = _single_line_house()
+    if frame:
+        cv2.rectangle(img, (10, 10), (1189, 989), (0, 0, 0), 2)
+        cv2.rectangle(img, (700, 850), (1189, 989), (0, 0, 0), 2)
+        cv2.line(img, (700, 910), (1189, 910), (0, 0, 0), 1)
+        cv2.putText(img, 'GROUND FLOOR 1:100', (720, 890), cv2.FONT_HERSHEY_SIMPLEX, 0.7,
+                    (0, 0, 0), 1)
+    precision, recall = _single_line_score(img, lines)
+    assert recall >= 0.95 and precision >= 0.95, (precision, recall)
+
+
+def test_a_closed_single_line_outer_wall_is_not_taken_for_a_sheet_frame() -> None:
+    # A single-line building whose closed outer wall holds everything else (all walls joined
+    # to it, text and a table inside) keeps its walls.
+    lines = np.zeros((700, 900), np.uint8)
+    cv2.rectangle(lines, (20, 20), (879, 679), 1, 2)
+    for p0, p1 in (((400, 20), (400, 300)), ((400, 390), (400, 679)), ((400, 350), (879, 350))):
+        cv2.line(lines, p0, p1, 1, 2)
+    img = np.full(lines.shape + (3,), 255, np.uint8)
+    img[lines > 0] = 0
+    cv2.rectangle(img, (100, 400), (300, 500), (0, 0, 0), 1)              # a table
+    cv2.putText(img, 'OFFICE', (120, 200), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 0), 2)
+    precision, recall = _single_line_score(img, lines)
+    assert recall >= 0.95, (precision, recall)

@@ -68,6 +68,7 @@ MAX_LAYERS = 10        # the largest colour layers scored (CAD drawings use a ha
 SCORE_RESOLUTION = 0.02  # metres per pixel colour layers and loose lines are scored at
 MAX_THICKNESS = 5.0    # metres: no wall is thicker (a thickness given in millimetres is refused)
 MAX_LENGTH = 20.0      # metres: bound of the other lengths (text size, wall and pair length)
+MAX_OPENING = 2.5      # metres: widest doorway or window gap cut in a single-stroke wall
 
 
 @dataclass
@@ -597,12 +598,15 @@ def _segment_pieces(seg: np.ndarray, thin: np.ndarray, solid: np.ndarray, gap: i
 
 
 def _has_arrowhead(lines: np.ndarray, pieces: np.ndarray, x: float, y: float, res: float,
-                   cfg: WallConfig) -> bool:
+                   cfg: WallConfig, other: tuple[float, float] | None = None) -> bool:
     """True when a line ending at (x, y) ends in an arrowhead or tick.
 
     An arrowhead or an architectural tick is line work off the line within a short radius of
     its end. Line work along any straight piece is not: neither the line itself (Hough finds a
-    stroke more than once) nor another wall meeting it at a junction.
+    stroke more than once) nor another wall meeting it at a junction. With the line's
+    ``other`` end given, the line work must lie on both sides of the line, as an arrowhead's
+    barbs and a tick do: a wall turning a corner into a stub shorter than a wall piece (a
+    window or a doorway next to the corner) has it on one side only.
     """
     r = _px(0.5 * cfg.max_text_size, res, 3)
     h, w = lines.shape
@@ -621,20 +625,47 @@ def _has_arrowhead(lines: np.ndarray, pieces: np.ndarray, x: float, y: float, re
     yy, xx = np.mgrid[ya:yb, xa:xb]
     near = (xx - x) ** 2 + (yy - y) ** 2 <= r * r
     extra = lines[ya:yb, xa:xb] & ~along.view(bool) & near
-    return int(np.count_nonzero(extra)) >= r // 2
+    if int(np.count_nonzero(extra)) < r // 2:
+        return False
+    if other is None:
+        return True
+    side = (other[0] - x) * (yy - y) - (other[1] - y) * (xx - x)
+    return bool(min(np.count_nonzero(extra & (side > 0)),
+                    np.count_nonzero(extra & (side < 0))) >= max(1, r // 4))
 
 
-def single_line_walls(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
-    """Walls of a drawing that draws them as single strokes (hand-drawn plans, sketches).
+def _collinear_across(piece: tuple[float, float, float, float],
+                      kept: list[tuple[float, float, float, float]], reach: float,
+                      tol: float) -> bool:
+    """True when ``piece`` continues one of ``kept`` along the same line across a gap of at
+    most ``reach`` pixels (a doorway or a window cut in one wall)."""
+    x0, y0, x1, y1 = piece
+    length = math.hypot(x1 - x0, y1 - y0)
+    if length == 0.0 or not kept:
+        return False
+    ux, uy = (x1 - x0) / length, (y1 - y0) / length
+    k = np.asarray(kept, dtype=np.float64).reshape(-1, 4)
+    kl = np.hypot(k[:, 2] - k[:, 0], k[:, 3] - k[:, 1])
+    ok = kl > 0
+    # Parallel (within about 3 degrees) and on the same line (both ends within tol of it).
+    cross = np.abs(ux * (k[:, 3] - k[:, 1]) - uy * (k[:, 2] - k[:, 0]))
+    ok &= cross <= 0.05 * np.maximum(kl, 1e-9)
+    for c in (0, 2):
+        ok &= np.abs(ux * (k[:, c + 1] - y0) - uy * (k[:, c] - x0)) <= tol
+    # Positions along the piece's line: the piece spans 0..length; the gap between the two
+    # spans is what the opening would be.
+    t0 = ux * (k[:, 0] - x0) + uy * (k[:, 1] - y0)
+    t1 = ux * (k[:, 2] - x0) + uy * (k[:, 3] - y0)
+    lo, hi = np.minimum(t0, t1), np.maximum(t0, t1)
+    gap = np.maximum(lo - length, -hi)
+    ok &= (gap >= -tol) & (gap <= reach)
+    return bool(ok.any())
 
-    Long straight thin strokes (Hough segments of at least ``min_pair_length``, following the
-    line work and passing behind furniture drawn against them, cut at doorways) are walls,
-    except dimension lines (an arrowhead or tick at an end) and pieces that join no wall
-    network (a furniture outline standing in a room). Solid ink is kept only where it is
-    elongated like a wall (long side >= ``min_pair_length``, short side <= the thickest
-    wall): boxes are furniture. Kept lines are drawn ``single_line_thickness`` thick.
-    """
-    ink = _drop_text(ink, res, cfg)
+
+def _single_line_pieces(ink: np.ndarray, res: float, cfg: WallConfig
+                        ) -> tuple[list[tuple[float, float, float, float]], float, np.ndarray]:
+    """(the wall lines of a single-line drawing, the length in metres of its largest wall
+    network, the solid ink as uint8): see :func:`single_line_walls`."""
     k = _px(cfg.opening_fraction * cfg.min_wall_thickness, res, 2)
     solid = cv2.morphologyEx(ink.view(np.uint8), cv2.MORPH_OPEN, _square(k))
     solid_near = cv2.dilate(solid, _square(3)).view(bool)
@@ -643,35 +674,75 @@ def single_line_walls(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarra
     min_len = cfg.min_pair_length / res
     segs = cv2.HoughLinesP(thin.view(np.uint8), 1, math.pi / 360, _px(0.5 * cfg.min_pair_length,
                            res), minLineLength=min_len, maxLineGap=_px(cfg.min_pair_length, res))
+    if segs is None:
+        return [], 0.0, solid
+    gap = _px(0.5 * cfg.min_wall_thickness, res, 2)
+    pieces = [p for s in segs.reshape(-1, 4)
+              for p in _segment_pieces(s, thin_near, solid_near.view(bool), gap, min_len)]
+    walls = []
+    ends = np.asarray(pieces, dtype=np.float64).reshape(-1, 4)
+    for x0, y0, x1, y1 in pieces:
+        if (_has_arrowhead(thin, ends, x0, y0, res, cfg, (x1, y1))
+                or _has_arrowhead(thin, ends, x1, y1, res, cfg, (x0, y0))):
+            continue
+        walls.append((x0, y0, x1, y1, math.hypot(x1 - x0, y1 - y0)))
+    net = np.zeros(ink.shape, np.uint8)
+    for x0, y0, x1, y1, _ in walls:
+        cv2.line(net, (round(x0), round(y0)), (round(x1), round(y1)), 1, 3)
+    n, labels = cv2.connectedComponents(net, connectivity=8)
+    if n <= 1:
+        return [], 0.0, solid
+    ids = [int(labels[round((y0 + y1) / 2), round((x0 + x1) / 2)]) for x0, y0, x1, y1, _ in walls]
+    total = np.zeros(n)
+    for i, (*_, length) in zip(ids, walls):
+        total[i] += length
+    total[0] = 0.0
+    # Walls join into one network; a piece standing apart must be long on its own, or carry
+    # on a kept wall's line across a doorway or window (doorways cut the walls of a plan into
+    # networks of their own: a whole room's walls can hang together only across them).
+    keep = total >= 0.5 * total.max()
+    keep[0] = False
+    reach = MAX_OPENING / res
+    tol = max(2.0, 0.5 * cfg.single_line_thickness / res)
+    while True:
+        kept = [w[:4] for i, w in zip(ids, walls) if keep[i]]
+        more = {i for i, w in zip(ids, walls)
+                if not keep[i] and _collinear_across(w[:4], kept, reach, tol)}
+        if not more:
+            break
+        keep[list(more)] = True
+    lines = [w[:4] for i, w in zip(ids, walls) if keep[i]]
+    return lines, float(total.max()) * res, solid
+
+
+def single_line_walls(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
+    """Walls of a drawing that draws them as single strokes (hand-drawn plans, sketches).
+
+    Long straight thin strokes (Hough segments of at least ``min_pair_length``, following the
+    line work and passing behind furniture drawn against them, cut at doorways) are walls,
+    except dimension lines (an arrowhead or tick at an end) and pieces that join no wall
+    network (a furniture outline standing in a room) and do not carry on a wall's line across
+    an opening up to ``MAX_OPENING`` wide. A thin sheet frame round the drawing (and the title
+    block joined to it) is not a wall when what it holds has a wall network of its own (at
+    least a quarter of the frame's perimeter long: a building's closed outer wall that all
+    walls join stays). Solid ink is kept only where it is elongated like a wall (long side >=
+    ``min_pair_length``, short side <= the thickest wall): boxes are furniture. Kept lines are
+    drawn ``single_line_thickness`` thick.
+    """
+    ink = _drop_text(ink, res, cfg)
+    lines, _, solid = _single_line_pieces(ink, res, cfg)
+    frame = _frame_strokes(ink)
+    if frame is not None:
+        inside = ink & ~frame
+        _, _, (_, _, w, h) = enclosing_rectangle(ink)
+        in_lines, best, in_solid = _single_line_pieces(inside, res, cfg)
+        if best >= 0.25 * 2.0 * (w + h) * res:
+            lines, solid = in_lines, in_solid
     out = np.zeros(ink.shape, np.uint8)
     thick = _px(cfg.single_line_thickness, res)
-    if segs is not None:
-        gap = _px(0.5 * cfg.min_wall_thickness, res, 2)
-        pieces = [p for s in segs.reshape(-1, 4)
-                  for p in _segment_pieces(s, thin_near, solid_near.view(bool), gap, min_len)]
-        walls = []
-        ends = np.asarray(pieces, dtype=np.float64).reshape(-1, 4)
-        for x0, y0, x1, y1 in pieces:
-            if (_has_arrowhead(thin, ends, x0, y0, res, cfg)
-                    or _has_arrowhead(thin, ends, x1, y1, res, cfg)):
-                continue
-            length = math.hypot(x1 - x0, y1 - y0)
-            walls.append((x0, y0, x1, y1, length))
-        net = np.zeros(ink.shape, np.uint8)
-        for x0, y0, x1, y1, _ in walls:
-            cv2.line(net, (round(x0), round(y0)), (round(x1), round(y1)), 1, 3)
-        n, labels = cv2.connectedComponents(net, connectivity=8)
-        if n > 1:
-            total = np.zeros(n)
-            for x0, y0, x1, y1, length in walls:
-                total[labels[round((y0 + y1) / 2), round((x0 + x1) / 2)]] += length
-            total[0] = 0.0
-            # Walls join into one network; a piece standing apart must be long on its own.
-            keep = total >= 0.5 * total.max()
-            keep[0] = False
-            for x0, y0, x1, y1, _ in walls:
-                if keep[labels[round((y0 + y1) / 2), round((x0 + x1) / 2)]]:
-                    cv2.line(out, (round(x0), round(y0)), (round(x1), round(y1)), 1, thick)
+    for x0, y0, x1, y1 in lines:
+        cv2.line(out, (round(x0), round(y0)), (round(x1), round(y1)), 1, thick)
+    min_len = cfg.min_pair_length / res
     n, labels, stats, _ = cv2.connectedComponentsWithStats(solid, connectivity=8)
     long_side = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
     short_side = np.minimum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])

@@ -648,3 +648,17 @@ def test_a_closed_single_line_outer_wall_is_not_taken_for_a_sheet_frame() -> Non
     cv2.putText(img, 'OFFICE', (120, 200), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 0), 2)
     precision, recall = _single_line_score(img, lines)
     assert recall >= 0.95, (precision, recall)
+
+
+def test_a_plan_yamls_walls_section_reads_yaml_on_off_and_exponents() -> None:
+    import yaml
+
+    from prior_slam.core.walls import WallConfig
+
+    doc = yaml.safe_load('walls:\n  single_line: on\n  min_pair_length: 5e-1\n')['walls']
+    assert doc == {'single_line': True, 'min_pair_length': '5e-1'}     # what YAML 1.1 gives
+    cfg = WallConfig.from_mapping(doc)
+    assert cfg.single_line == 'on' and cfg.min_pair_length == 0.5
+    assert WallConfig.from_mapping({'single_line': False}).single_line == 'off'
+    with pytest.raises(ConfigError, match='min_pair_length'):
+        WallConfig.from_mapping({'min_pair_length': 'long'})

@@ -152,6 +152,16 @@ class WallConfig:
         if unknown:
             msg = f'unknown wall config field {unknown[0]!r} (known: {sorted(known)})'
             raise ConfigError(msg)
+        types = {f.name: f.type for f in fields(cls)}
+        values = dict(values)
+        for name, v in values.items():
+            if name == 'single_line' and isinstance(v, bool):
+                values[name] = 'on' if v else 'off'       # YAML 1.1 reads on / off as booleans
+            elif types[name] in ('float', float) and isinstance(v, str):
+                try:
+                    values[name] = float(v)                # YAML 1.1 reads 1e-3 as a string
+                except ValueError:
+                    pass                                   # validate names the field
         cfg = cls(**values)  # type: ignore[arg-type]
         cfg.validate()
         return cfg

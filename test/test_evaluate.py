@@ -643,3 +643,19 @@ def test_relations_across_a_gap_in_the_estimate_are_left_out() -> None:
     assert relations_error(traj, rel).used == 3
     with pytest.raises(TrajectoryError, match='are they on the same clock'):
         relations_error(traj, rel + np.array([1e9, 1e9, 0, 0, 0]))
+
+
+def test_3d_relations_are_compared_in_the_plane_and_said_to_be(tmp_path, capsys) -> None:
+    t = np.arange(0.0, 10.0, 0.5)
+    write_tum(tmp_path / 'est.tum', np.column_stack([t, 0.1 * t, 0 * t, 0 * t]))
+    (tmp_path / 'flat.rel').write_text('1 2 0.1 0 0 0 0 0\n3 4 0.1 0 0 0 0 0\n')
+    (tmp_path / 'tilt.rel').write_text('1 2 0.1 0 0.2 0 0.1 0\n3 4 0.1 0 0 0 0 0\n')
+    for name, warned in (('flat', False), ('tilt', True)):
+        assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'est.tum'), '--relations',
+                         str(tmp_path / f'{name}.rel'), '--json']) == 0
+        out = capsys.readouterr()
+        r = json.loads(out.out)
+        assert r['relations']['trans_mean'] == pytest.approx(0.0, abs=1e-9)
+        assert ('has 3-D relations (|z| up to 0.2 m, roll / pitch up to 5.7 deg)' in out.err) \
+            == warned, out.err
+        assert bool(r['warnings']) == warned

@@ -90,12 +90,14 @@ def run(args: argparse.Namespace) -> int:
 
         est = read_tum(args.estimate)
         ref = read_tum(args.reference) if args.reference else None
-        rel = read_relations(args.relations) if args.relations else None
+        read_warnings: list[str] = []
+        rel = read_relations(args.relations, read_warnings) if args.relations else None
         report = evaluation.evaluate_trajectory(est, reference=ref, relations=rel,
                                                 align=not args.no_align,
                                                 tolerance=args.tolerance,
                                                 max_gap=(math.inf if args.max_gap == 0
                                                          else args.max_gap))
+        report['warnings'] = read_warnings + report.get('warnings', [])
         report['estimate'] = args.estimate
         report['reference' if ref is not None else 'relations_file'] = (args.reference
                                                                        or args.relations)

@@ -106,7 +106,16 @@ def write_tum(path: str | os.PathLike[str], poses: np.ndarray) -> Path:
     return write_text_atomic(path, ''.join(lines))
 
 
-def read_relations(path: str | os.PathLike[str]) -> np.ndarray:
-    """(n, 5) array of t1, t2, dx, dy, dyaw from a relations file (``t1 t2 x y z r p y``)."""
+def read_relations(path: str | os.PathLike[str],
+                   warnings: list[str] | None = None) -> np.ndarray:
+    """(n, 5) array of t1, t2, dx, dy, dyaw from a relations file (``t1 t2 x y z r p y``).
+
+    The evaluation is planar: z, roll and pitch are not compared. When a relation has any
+    (beyond 1 cm / 0.6 deg), a line saying so is added to ``warnings``."""
     a = _read_rows(path, 8, 'relations file')
+    z, tilt = float(np.abs(a[:, 4]).max()), float(np.abs(a[:, 5:7]).max())
+    if warnings is not None and (z > 0.01 or tilt > 0.01):
+        warnings.append(f'relations file {str(path)!r} has 3-D relations (|z| up to {z:.3g} m, '
+                        f'roll / pitch up to {math.degrees(tilt):.2g} deg): only x, y and yaw '
+                        f'are compared')
     return np.column_stack([a[:, 0], a[:, 1], a[:, 2], a[:, 3], a[:, 7]])

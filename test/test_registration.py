@@ -170,6 +170,7 @@ def test_a_drawing_at_the_wrong_scale_is_refused_naming_the_scale(scale: float) 
         register_prior(drawing_prior(), scans, poses)
     # with the check off the drawing is registered as it is (the user's call)
     as_drawn = RegistrationConfig(alternatives=False, min_inlier_fraction=0.0, max_shift=10.0,
+                                  max_near_loss=1.0,
                                   max_sd_shift=10.0, max_sd_yaw=90.0, max_sd_walls=10.0)
     register_prior(drawing_prior(), scans, poses, as_drawn)
 
@@ -441,3 +442,31 @@ def test_a_rotation_too_loose_for_a_large_building_is_refused() -> None:
     assert small.diagnostics['sd_walls'] < 0.2
     with pytest.raises(RegistrationError, match=r'farthest walls .* 0\.[0-9]+ m .*max_sd_walls'):
         register_prior(prior_of_width(30.0), scans, poses)
+
+
+
+def test_a_robot_made_map_placed_right_is_not_called_the_wrong_scale_nor_moved(datasets) -> None:
+    # The TurtleBot 4 bag's building, its own nav2 map as the prior (as_is, as the README
+    # advises for robot-made maps), placed at the bag's start (found by a search independent
+    # of the product: 97.7% of the first scans' end points within 0.1 m of the map's occupied
+    # pixels). A robot-made map's walls are traces around the surfaces, so half the true end
+    # points lie past a trace's middle: the registration must neither call it a drawing at
+    # 1.03 times its scale nor move it off (it moved 0.18 m / 1.4 deg, to a worse fit).
+    from prior_slam.core.prior import PriorConfig, build_prior
+    from prior_slam.io.plan import load_plan
+    from prior_slam.offline import read_first_scans
+
+    from conftest import dataset_file
+
+    root = dataset_file(datasets, 'ros2_bag_turtlebot4_olin_mac')
+    prior = build_prior(load_plan(dataset_file(root, 'maps/mac_1st_floor_9_23.yaml')),
+                        PriorConfig(extraction='as_is'))
+    scans, poses = read_first_scans(str(dataset_file(root, 'bags/macfirst_floor_take_2')), 15,
+                                    (6.445, -8.895, 1.7104))
+    try:
+        reg = register_prior(prior, scans, poses)
+    except RegistrationError as err:
+        assert 'times its scale' not in str(err), err
+        assert 'than the drawing as placed' in str(err), err
+    else:
+        assert math.hypot(reg.dx, reg.dy) < 0.05 and abs(math.degrees(reg.dyaw)) < 0.5

@@ -103,6 +103,9 @@ class RegistrationConfig:
     # try the drawing at other scales, mirrored and turned (ALTERNATIVE_SCALES), and refuse
     # when one of them fits clearly better than the drawing as placed
     alternatives: bool = True
+    # a correction that lowers the share of end points near a wall (whichever face) by more
+    # than this is refused: the fit's optimum is then not where the scans lie on the walls
+    max_near_loss: float = 0.02
 
     def validate(self) -> None:
         for name in ('scans', 'max_points', 'coarse_points', 'min_points', 'max_iterations'):
@@ -111,6 +114,7 @@ class RegistrationConfig:
                 msg = f'registration field {name!r} must be an integer >= 1, got {v!r}'
                 raise ConfigError(msg)
         for name in ('start_shift', 'inlier_distance', 'min_inlier_fraction', 'min_constraint',
+                     'max_near_loss',
                      'max_shift', 'max_yaw', 'point_sigma', 'effective_points', 'max_sd_shift',
                      'max_sd_yaw', 'max_sd_walls',
                      *(f'odometry_alphas[{i}]' for i in range(4))):
@@ -663,27 +667,33 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
     cost = _cost(fine, spec, pts, ctr, p, c_fine, rays)
 
     def stats(at_poses: np.ndarray, par: np.ndarray
-              ) -> tuple[float, float, np.ndarray, np.ndarray]:
+              ) -> tuple[float, float, np.ndarray, np.ndarray, float]:
         at = _pose_points(at_poses, local, idx)
         q, _dq = _moved(at, ctr, par)
         val, gx, gy, inside = sample(fine, spec, q[:, 0], q[:, 1])
+        near = inside & (np.abs(val) <= cfg.inlier_distance)
         if use_rays:
             inside = inside & facing(gx, gy, _rays(at, at_poses, idx), float(par[2]))
         inl = inside & (np.abs(val) <= cfg.inlier_distance)
         frac = float(np.count_nonzero(inl)) / len(at)
         rms = float(np.sqrt(np.mean(val[inl] ** 2))) if inl.any() else float('nan')
-        return frac, rms, inl, np.column_stack([gx, gy])
+        # near: within the distance of a wall whichever face (the facing test set aside)
+        return frac, rms, inl, np.column_stack([gx, gy]), float(np.count_nonzero(near)) / len(at)
 
-    frac0, rms0, _i0, _g0 = stats(poses0, np.zeros(3))
-    frac_r, rms_r, _ir, _gr = stats(poses0, rigid)
-    frac1, rms1, inl, grad = stats(poses, p)
+    frac0, rms0, _i0, _g0, near0 = stats(poses0, np.zeros(3))
+    frac_r, rms_r, _ir, _gr, near_r = stats(poses0, rigid)
+    frac1, rms1, inl, grad, near1 = stats(poses, p)
     # (when no other reading could fit clearly better, there is nothing to try)
     if cfg.alternatives and max(frac_r, frac1) + ALTERNATIVE_MARGIN <= 1.0:
         # from the unshifted starts only (the coarse level's wide basin does the rest)
         alt = _best_alternative(fine, levels, scales, spec, pts0, ctr,
                                 [st for st in starts if not st[0] and not st[1]], cfg,
                                 _rays(pts0, poses0, idx) if use_rays else None)
-        if alt is not None and alt[1] >= max(frac_r, frac1) + ALTERNATIVE_MARGIN:
+        # better by both measures: on faces turned to the sensors, and near a wall at all (a
+        # map whose walls are traces around the surface has half its true end points past
+        # the traces' middle, where the facing test alone prefers a drawing shrunk a little)
+        if alt is not None and alt[1] >= max(frac_r, frac1) + ALTERNATIVE_MARGIN \
+                and alt[3] >= max(near_r, near1) + ALTERNATIVE_MARGIN:
             msg = (f'registration refused: the drawing fits the scans better {alt[0]} '
                    f'({alt[1]:.0%} of the end points within {cfg.inlier_distance} m of a wall, '
                    f'against {max(frac_r, frac1):.0%} as placed); {alt[2]}')
@@ -707,7 +717,8 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
             'iterations_joint': int(it_joint), 'cost': cost,
             'inlier_distance': cfg.inlier_distance,
             'inlier_fraction_before': frac0, 'inlier_fraction_rigid': frac_r,
-            'inlier_fraction_after': frac1,
+            'inlier_fraction_after': frac1, 'near_fraction_before': near0,
+            'near_fraction_after': near1,
             'rms_before': rms0, 'rms_rigid': rms_r, 'rms_after': rms1, 'constraint': constraint,
             'sd_shift': sd_shift, 'sd_yaw_deg': sd_yaw, 'sd_walls': sd_walls,
             'pose_refinement_max_m': float(np.max(np.hypot(moves[:, 0], moves[:, 1]))),
@@ -718,6 +729,14 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
         msg = (f'registration not trustworthy: inlier fraction {shown:.3f} after registration '
                f'is below min_inlier_fraction {cfg.min_inlier_fraction} (end points within '
                f'{cfg.inlier_distance} m of a prior wall)')
+        raise RegistrationError(msg)
+    if near1 < near0 - cfg.max_near_loss:
+        # the fit's optimum is not where the end points lie near walls: the walls are not
+        # drawn where the scans see them (a map's thick traces, thin walls misread), and
+        # moving the drawing there would make it fit worse
+        msg = (f'registration refused: the correction it found leaves fewer end points near '
+               f'a wall ({near1:.0%} within {cfg.inlier_distance} m) than the drawing as '
+               f'placed ({near0:.0%}); if the drawing fits as placed, use it as it is')
         raise RegistrationError(msg)
     if constraint < cfg.min_constraint:
         msg = (f'registration not trustworthy: constraint {constraint:.3f} is below '
@@ -770,13 +789,14 @@ def _alternatives() -> list[tuple[str, np.ndarray, str]]:
 def _best_alternative(fine: np.ndarray, levels: list[np.ndarray], scales: list[float],
                       spec: GridSpec, pts: np.ndarray, ctr: np.ndarray,
                       starts: list[np.ndarray], cfg: RegistrationConfig,
-                      rays: np.ndarray | None) -> tuple[str, float, str] | None:
+                      rays: np.ndarray | None) -> tuple[str, float, str, float] | None:
     """The alternative reading of the drawing (``_alternatives``) whose rigid fit puts most
     end points within ``inlier_distance`` of a wall face: (description, that fraction,
-    advice), or None when there are no points."""
+    advice, the fraction within that distance of a wall whichever face), or None when there
+    are no points."""
     if not len(pts):
         return None
-    best: tuple[str, float, str] | None = None
+    best: tuple[str, float, str, float] | None = None
     for what, lin, advice in _alternatives():
         q = (pts - ctr) @ lin.T + ctr
         r = None
@@ -787,11 +807,12 @@ def _best_alternative(fine: np.ndarray, levels: list[np.ndarray], scales: list[f
                                 cfg.coarse_points, r)
         moved, _dq = _moved(q, ctr, p)
         val, gx, gy, inside = sample(fine, spec, moved[:, 0], moved[:, 1])
+        near = float(np.count_nonzero(inside & (np.abs(val) <= cfg.inlier_distance))) / len(q)
         if r is not None:
             inside = inside & facing(gx, gy, r, float(p[2]))
         frac = float(np.count_nonzero(inside & (np.abs(val) <= cfg.inlier_distance))) / len(q)
         if best is None or frac > best[1]:
-            best = (what, frac, advice)
+            best = (what, frac, advice, near)
     return best
 
 

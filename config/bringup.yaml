@@ -30,8 +30,11 @@ bringup:
       inputs: [/scan, /odom]
       outputs: [/map, /map_probability, /pose, /trajectory, /particles, /map_to_odom]
 
-  # Nodes dropped by --no-depth (the robot or the bag already has /scan).
+  # Nodes dropped by --no-depth (the robot or the bag already has /scan), and with them the
+  # parameters that describe the depth camera (a laser robot's scanner sits elsewhere; left
+  # at its default, fastslam_node warns that the scans' frame is not placed).
   depth_nodes: [depth_to_scan_node]
+  depth_parameters: [fastslam_node.sensor_pose]
 
   # Which parameters the command-line options set ('node.param' takes the option's value,
   # 'node.param=value' a fixed one).

@@ -201,9 +201,29 @@ def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
             inputs=[str(t) for t in entry.get('inputs') or []],
             outputs=[str(t) for t in entry.get('outputs') or []])
     depth_nodes = [str(n) for n in cfg.get('depth_nodes') or ['depth_to_scan_node']]
-    if choices.no_depth:
+    notes: list[str] = []
+    no_depth = choices.no_depth
+    if not no_depth and choices.bag and bag_topics is not None:
+        # a laser robot's bag: scans and no depth images. Started, the depth node would wait
+        # for ever and its /scan would shadow the bag's, so nothing would be mapped.
+        have = set(bag_topics)
+        depth = [specs[n] for n in depth_nodes if n in specs]
+        if depth and not any(t in have or f'{t}/compressedDepth' in have
+                             for s in depth for t in s.inputs[:1]) \
+                and any(t in have for s in depth for t in s.outputs):
+            no_depth = True
+            made = sorted({t for s in depth for t in s.outputs} & have)
+            notes.append(f'bag {choices.bag!r} has {", ".join(made)} and no depth images: '
+                         f'started without {", ".join(s.name for s in depth)} (as --no-depth), '
+                         f'mapping the bag\'s own scans')
+    if no_depth:
         for name in depth_nodes:
             specs.pop(str(name), None)
+        # what describes the depth camera goes with it (the Kinect's mount is not a laser's)
+        for item in cfg.get('depth_parameters') or []:
+            node, _, param = str(item).partition('.')
+            if node in specs:
+                specs[node].parameters.pop(param, None)
     if not specs:
         raise ConfigError(f'bringup config {str(cfg_path)!r} enables no node')
 
@@ -262,7 +282,8 @@ def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
             wanted = sorted({t for s in specs.values() for t in s.inputs} & set(keep))
             if wanted:
                 player.parameters['wait_for_subscribers'] = wanted
-            settings = {**settings, 'warnings': _missing_inputs(specs, bag_topics, choices.bag)}
+            settings = {**settings,
+                        'warnings': notes + _missing_inputs(specs, bag_topics, choices.bag)}
         if mounting is not None and SLAM_NODE in specs:
             # the frame fastslam_node's scans come from: a depth node's image (its scans are
             # that camera's), else the bag's own scans

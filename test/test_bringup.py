@@ -307,3 +307,24 @@ def test_plan_bringup_warns_of_a_bag_without_what_a_node_needs(tmp_path):
         assert len(got) == len(missing), got
         for text, name in zip(got, missing, strict=True):
             assert name in text and 'needs' in text and topics[0] in text
+
+
+def test_plan_bringup_maps_a_laser_bags_own_scans_without_the_kinect_mount(tmp_path):
+    # A laser robot's bag (/scan, /odom, no depth images): started, depth_to_scan_node would
+    # wait for ever and the player would leave the bag's /scan out as "made by a node", and
+    # bringup ended with no map and exit 0. It runs as --no-depth, and says so; the Kinect's
+    # mount from the config is not applied to the laser (nor with --no-depth on the robot).
+    bag = write_bag(tmp_path / 'laser', with_scan=True)
+    cfg = REPO / 'config' / 'bringup.yaml'
+    specs, settings = plan_bringup(cfg, BringupChoices(bag=str(bag)), ['/scan', '/odom'])
+    names = {s.name: s for s in specs}
+    assert 'depth_to_scan_node' not in names
+    assert 'sensor_pose' not in names['fastslam_node'].parameters
+    assert 'topics' not in names['bag_player_node'].parameters       # /scan is played
+    assert any('has /scan and no depth images: started without depth_to_scan_node' in w
+               for w in settings['warnings']), settings
+    live, _ = plan_bringup(cfg, BringupChoices(no_depth=True))
+    assert 'sensor_pose' not in {s.name: s for s in live}['fastslam_node'].parameters
+    kinect, _ = plan_bringup(cfg, BringupChoices())
+    assert {s.name: s for s in kinect}['fastslam_node'].parameters['sensor_pose'] == \
+        pytest.approx([-0.087, 0.0, 0.0])

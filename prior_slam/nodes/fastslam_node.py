@@ -382,10 +382,13 @@ def _make_node_class() -> type:
                 self.prior = load_prior(p['prior_file'])
                 self.get_logger().info(f'prior loaded from {p["prior_file"]}')
                 if not any(self.initial_pose):
-                    self.get_logger().warning(
-                        "initial_pose is [0, 0, 0]: the robot is taken to start at the prior's "
-                        'origin; set initial_pose or publish initialpose (RViz 2D Pose '
-                        'Estimate) if it does not')
+                    self._warn_start_at_origin()
+
+        def _warn_start_at_origin(self) -> None:
+            self.get_logger().warning(
+                "initial_pose is [0, 0, 0]: the robot is taken to start at the prior's "
+                'origin; set initial_pose or publish initialpose (RViz 2D Pose '
+                'Estimate) if it does not')
 
         def _load_resume(self) -> None:
             from prior_slam.io.resume import StartMap, load_resume
@@ -563,6 +566,8 @@ def _make_node_class() -> type:
             self.prior = new_prior
             self.get_logger().info(f'prior {"replaced by a newer one" if replaced else "received"}'
                                    f': {spec.width} x {spec.height} cells at {spec.resolution} m')
+            if not replaced and not any(self.initial_pose) and new_prior.walls.any():
+                self._warn_start_at_origin()
 
         def _on_initial_pose(self, msg: Any) -> None:
             from prior_slam.conversions.slam_msgs import initial_pose_from_msg

@@ -470,3 +470,17 @@ def test_a_robot_made_map_placed_right_is_not_called_the_wrong_scale_nor_moved(d
         assert 'than the drawing as placed' in str(err), err
     else:
         assert math.hypot(reg.dx, reg.dy) < 0.05 and abs(math.degrees(reg.dyaw)) < 0.5
+
+
+@pytest.mark.parametrize('command', ['register', 'slam'])
+def test_an_initial_yaw_in_degrees_is_refused_saying_so(command, tmp_path, capsys) -> None:
+    from prior_slam.cli import main as cli_main
+
+    (tmp_path / 'p.yaml').write_text('image: p.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n')
+    args = ([command, str(tmp_path / 'p.yaml'), str(tmp_path / 'bag')] if command == 'register'
+            else [command, str(tmp_path / 'bag')])
+    code = cli_main(args + ['-o', str(tmp_path / 'out'), '--initial-pose', '7.5', '20', '95'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert '--initial-pose yaw 95 is more than a full turn: it is in radians (if you meant ' \
+        '95 deg, give 1.6581)' in err[0]

@@ -32,6 +32,24 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def check_pose_yaw(pose: Sequence[float], option: str) -> tuple[float, float, float]:
+    """``pose`` (x, y, yaw) as floats; ConfigError when it is not finite or its yaw is more
+    than a full turn (radians are meant; 95 is most likely degrees)."""
+    import math
+
+    from prior_slam.errors import ConfigError
+
+    x, y, yaw = (float(v) for v in pose)
+    if not all(math.isfinite(v) for v in (x, y, yaw)):
+        msg = f'{option} must be finite, got {(x, y, yaw)!r}'
+        raise ConfigError(msg)
+    if abs(yaw) > 2.0 * math.pi + 1e-9:
+        msg = (f'{option} yaw {yaw:g} is more than a full turn: it is in radians (if you meant '
+               f'{yaw:g} deg, give {math.radians(yaw):.4f})')
+        raise ConfigError(msg)
+    return x, y, yaw
+
+
 def one_line(err: BaseException) -> str:
     """The error's text on one line (YAML and schema parsers put newlines in theirs)."""
     return ' '.join(str(err).split()) or type(err).__name__

@@ -75,10 +75,9 @@ def run(args: argparse.Namespace) -> int:
     if args.scans < 1:
         msg = f'--scans must be >= 1, got {args.scans}'
         raise ConfigError(msg)
-    pose = tuple(float(v) for v in args.initial_pose)
-    if not all(math.isfinite(v) for v in pose):
-        msg = f'--initial-pose must be finite, got {pose!r}'
-        raise ConfigError(msg)
+    from prior_slam.cli import check_pose_yaw
+
+    pose = check_pose_yaw(args.initial_pose, '--initial-pose')
     cfg = RegistrationConfig(scans=args.scans, min_inlier_fraction=args.min_inlier_fraction,
                              refine_poses=not args.rigid, max_shift=args.max_shift,
                              max_yaw=args.max_yaw, alternatives=not args.as_drawn)

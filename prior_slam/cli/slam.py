@@ -102,7 +102,12 @@ def run(args: argparse.Namespace) -> int:
         if args.initial_pose is None:
             print('warning: --prior without --initial-pose: the robot is taken to start at '
                   "(0, 0, 0) of the prior's map frame", file=sys.stderr)
-    initial_pose = tuple(args.initial_pose) if args.initial_pose is not None else (0.0, 0.0, 0.0)
+    from prior_slam.cli import check_pose_yaw
+
+    initial_pose = (check_pose_yaw(args.initial_pose, '--initial-pose')
+                    if args.initial_pose is not None else (0.0, 0.0, 0.0))
+    if args.sensor_pose is not None:
+        check_pose_yaw(args.sensor_pose, '--sensor-pose')
     result = run_slam(args.bag, args.output, config=config, prior=prior,
                       initial_pose=initial_pose, scan_topic=args.scan_topic,
                       odom_topic=args.odom_topic, depth_topic=args.depth_topic,

@@ -311,6 +311,11 @@ def _make_node_class() -> type:
                 if len(v) != 3 or not all(math.isfinite(float(x)) for x in v):
                     msg = f'parameter {name!r} must be three finite numbers [x, y, yaw], got {v!r}'
                     raise ConfigError(msg)
+                if abs(float(v[2])) > 2.0 * math.pi + 1e-9:
+                    msg = (f'parameter {name!r} yaw {float(v[2]):g} is more than a full turn: it '
+                           f'is in radians (if you meant {float(v[2]):g} deg, give '
+                           f'{math.radians(float(v[2])):.4f})')
+                    raise ConfigError(msg)
 
         def _check_live(self, new: dict[str, Any]) -> str | None:
             keys = {k: v for k, v in new.items() if k.startswith('discrepancy.')}

@@ -104,7 +104,8 @@ class RegistrationConfig:
     # when one of them fits clearly better than the drawing as placed
     alternatives: bool = True
     # a correction that lowers the share of end points near a wall (whichever face) by more
-    # than this is refused: the fit's optimum is then not where the scans lie on the walls
+    # than this, and does not raise the share on faces turned to the sensors, is refused: the
+    # fit's optimum is then not where the scans lie on the walls
     max_near_loss: float = 0.02
 
     def validate(self) -> None:
@@ -730,10 +731,12 @@ def _register(prior: PriorGrid, local: np.ndarray, idx: np.ndarray, poses0: np.n
                f'is below min_inlier_fraction {cfg.min_inlier_fraction} (end points within '
                f'{cfg.inlier_distance} m of a prior wall)')
         raise RegistrationError(msg)
-    if near1 < near0 - cfg.max_near_loss:
-        # the fit's optimum is not where the end points lie near walls: the walls are not
-        # drawn where the scans see them (a map's thick traces, thin walls misread), and
-        # moving the drawing there would make it fit worse
+    if near1 < near0 - cfg.max_near_loss and frac1 <= frac0:
+        # the fit's optimum is not where the end points lie near walls, and it does not put
+        # more of them on faces turned to their sensors either: the walls are not drawn where
+        # the scans see them (a map's traces around the surfaces), and moving the drawing
+        # there would make it fit worse (a drawing placed a little off can lose a few "near"
+        # points to a correct fit, while its faces fit better: that one is kept)
         msg = (f'registration refused: the correction it found leaves fewer end points near '
                f'a wall ({near1:.0%} within {cfg.inlier_distance} m) than the drawing as '
                f'placed ({near0:.0%}); if the drawing fits as placed, use it as it is')

@@ -180,24 +180,11 @@ def test_convert_depth_writes_the_input_bags_storage(tmp_path) -> None:
 def test_convert_depth_places_the_scans_frame_where_tf_static_places_the_camera(tmp_path) -> None:
     # The bag places the camera's optical frame; the scans' frame (camera_depth_frame) is added
     # level at the camera's planar pose, so `slam` on the output finds the mounting.
-    from prior_slam.conversions.pose import transform_stamped_msg
     from prior_slam.offline import sensor_pose_from_tf, static_transforms
     from prior_slam.sim_record import optical_rotation
 
     src, out = tmp_path / 'in', tmp_path / 'out'
-    frames = _frames(2)
-    with BagWriter(src) as w:
-        w.add_topic('/tf_static', 'tf2_msgs/msg/TFMessage')
-        w.add_topic('/camera/depth/image_raw', 'sensor_msgs/msg/Image')
-        w.add_topic('/camera/depth/camera_info', 'sensor_msgs/msg/CameraInfo')
-        tf = transform_stamped_msg((-0.087, 0.02, 0.3), optical_rotation(0.0), 'base_link',
-                                   'optical', T0, ROSBAGS)
-        w.write('/tf_static', T0, ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
-        for i, mm in enumerate(frames):
-            t = T0 + (i + 1) * 33_000_000
-            w.write('/camera/depth/camera_info', t, camera_info_msg(INTR, t, 'optical', ROSBAGS))
-            w.write('/camera/depth/image_raw', t, depth_image_msg(mm, '16UC1', t, 'optical',
-                                                                  ROSBAGS))
+    _mounted_camera_bag(src, _frames(2), (-0.087, 0.02, 0.3), optical_rotation(0.0))
     assert main(['convert-depth', str(src), '-o', str(out)]) == 0
     with BagReader(out) as r:
         static = static_transforms(r)
@@ -253,25 +240,30 @@ def test_convert_depth_that_converts_no_image_writes_nothing_and_says_why(tmp_pa
     assert not (tmp_path / 'o').exists()
 
 
-def _upside_down_camera_bag(src, frames) -> None:
-    """The camera's optical frame on /tf_static rolled 180 deg about its optical axis (image
-    turned over: its y axis points up)."""
+def _mounted_camera_bag(src, frames, translation, rotation) -> None:
+    """Depth images and camera info of frame 'optical', placed on /tf_static in base_link."""
     from prior_slam.conversions.pose import transform_stamped_msg
-    from prior_slam.sim_record import optical_rotation
 
-    qx, qy, qz, qw = optical_rotation(0.0)
     with BagWriter(src) as w:
         w.add_topic('/tf_static', 'tf2_msgs/msg/TFMessage')
         w.add_topic('/camera/depth/image_raw', 'sensor_msgs/msg/Image')
         w.add_topic('/camera/depth/camera_info', 'sensor_msgs/msg/CameraInfo')
-        tf = transform_stamped_msg((0.1, -0.05, 0.3), (qy, -qx, qw, -qz), 'base_link',
-                                   'optical', T0, ROSBAGS)
+        tf = transform_stamped_msg(translation, rotation, 'base_link', 'optical', T0, ROSBAGS)
         w.write('/tf_static', T0, ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
         for i, mm in enumerate(frames):
             t = T0 + (i + 1) * 33_000_000
             w.write('/camera/depth/camera_info', t, camera_info_msg(INTR, t, 'optical', ROSBAGS))
             w.write('/camera/depth/image_raw', t, depth_image_msg(mm, '16UC1', t, 'optical',
                                                                   ROSBAGS))
+
+
+def _upside_down_camera_bag(src, frames) -> None:
+    """The camera's optical frame on /tf_static rolled 180 deg about its optical axis (image
+    turned over: its y axis points up)."""
+    from prior_slam.sim_record import optical_rotation
+
+    qx, qy, qz, qw = optical_rotation(0.0)
+    _mounted_camera_bag(src, frames, (0.1, -0.05, 0.3), (qy, -qx, qw, -qz))
 
 
 def test_convert_depth_places_an_upside_down_cameras_scans_turned_over(tmp_path) -> None:

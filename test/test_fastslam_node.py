@@ -764,6 +764,13 @@ def test_fastslam_node_maps_on_when_a_replay_restarts_and_time_jumps_back(
         _close(ex, slam, feeder.node)
 
 
+def _queue_scans(slam, feeder, ex, spin_until, spec, occ, steps) -> None:
+    """Publish the scans of path steps ``steps`` one by one, each kept waiting (pending)."""
+    for i, k in enumerate(steps):
+        feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], T0 + k * DT)))
+        assert spin_until(ex, lambda n=i + 1: len(slam.pending) == n), f'scan {k} not kept'
+
+
 @pytest.mark.dds
 def test_fastslam_node_waits_for_late_odometry_without_losing_scans(
         ros_context, spin_until, tmp_path) -> None:
@@ -774,9 +781,7 @@ def test_fastslam_node_waits_for_late_odometry_without_losing_scans(
     try:
         feeder.odom.publish(_odom_msg(_path(60)[0], T0 - DT))   # odometry exists, but lags
         assert spin_until(ex, lambda: len(slam.odom) == 1)
-        for k in range(30):
-            feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], T0 + k * DT)))
-            assert spin_until(ex, lambda: len(slam.pending) == k + 1), f'scan {k} not queued'
+        _queue_scans(slam, feeder, ex, spin_until, spec, occ, range(30))
         for k in range(31):
             feeder.odom.publish(_odom_msg(_path(60)[k], T0 + k * DT))
             assert spin_until(ex, lambda: len(slam.odom) >= 2 and slam.odom.newest_ns
@@ -819,9 +824,7 @@ def test_fastslam_node_judges_a_scan_ahead_of_odometry_only_after_it_has_waited(
         assert spin_until(ex, lambda: len(slam.odom) == 1)
         # stamps 6.0 .. 7.8 s after the newest odometry: far beyond the 5 s timeout
         late = [30 + k for k in range(10)]
-        for i, k in enumerate(late):
-            feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], T0 + k * DT)))
-            assert spin_until(ex, lambda: len(slam.pending) == i + 1), f'scan {k} not kept'
+        _queue_scans(slam, feeder, ex, spin_until, spec, occ, late)
         for k in range(1, late[-1] + 1):
             feeder.odom.publish(_odom_msg(_path(60)[k], T0 + k * DT))
         assert spin_until(ex, lambda: not slam.pending and len(slam.trajectory) == len(late))

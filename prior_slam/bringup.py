@@ -287,9 +287,20 @@ def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
         if mounting is not None and SLAM_NODE in specs:
             # the frame fastslam_node's scans come from: a depth node's image (its scans are
             # that camera's), else the bag's own scans
-            depth_inputs = [s.inputs[0] for n, s in specs.items() if n in depth_nodes and s.inputs]
-            found = mounting(depth_inputs + [t for t in specs[SLAM_NODE].inputs
-                                             if t not in depth_inputs])
+            depth_specs = [s for n, s in specs.items() if n in depth_nodes and s.inputs]
+            depth_inputs = [s.inputs[0] for s in depth_specs]
+            found = None
+            for spec in depth_specs:
+                camera = mounting([spec.inputs[0]])
+                if camera is None:
+                    continue
+                if len(camera) > 2 and camera[2]:
+                    # an upside-down camera's strip row (camera_height) counts from the other
+                    # side of cy
+                    spec.parameters['upside_down'] = True
+                found = camera if found is None else found
+            if found is None:
+                found = mounting([t for t in specs[SLAM_NODE].inputs if t not in depth_inputs])
             if found is not None:
                 specs[SLAM_NODE].parameters['sensor_pose'] = [float(v) for v in found[1]]
                 if len(found) > 2 and found[2]:

@@ -286,8 +286,17 @@ def test_plan_bringup_tells_fastslam_node_of_an_upside_down_depth_camera(tmp_pat
     specs, _ = plan_bringup(REPO / 'config' / 'bringup.yaml', BringupChoices(bag=str(bag)),
                             ['/camera/depth/image_raw', '/tf_static'],
                             mounting=lambda t: bag_mounting(str(bag), t))
-    slam = {s.name: s for s in specs}['fastslam_node']
-    assert slam.parameters['sensor_upside_down'] is True
+    by_name = {s.name: s for s in specs}
+    assert by_name['fastslam_node'].parameters['sensor_upside_down'] is True
+    # the depth node counts a camera_height strip row from the other side of cy
+    assert by_name['depth_to_scan_node'].parameters['upside_down'] is True
+    # a camera the right way up, and --set, leave it as the user's config says
+    specs, _ = plan_bringup(REPO / 'config' / 'bringup.yaml',
+                            BringupChoices(bag=str(bag),
+                                           sets=['depth_to_scan_node.upside_down=false']),
+                            ['/camera/depth/image_raw', '/tf_static'],
+                            mounting=lambda t: bag_mounting(str(bag), t))
+    assert {s.name: s for s in specs}['depth_to_scan_node'].parameters['upside_down'] is False
 
 
 def test_plan_bringup_warns_of_a_bag_without_what_a_node_needs(tmp_path):

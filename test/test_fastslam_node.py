@@ -645,6 +645,38 @@ def test_fastslam_node_warns_when_scans_need_a_mounting_it_cannot_look_up(
             slam.destroy_node()
 
 
+@pytest.mark.dds
+def test_fastslam_node_warns_of_a_start_at_the_priors_origin_from_the_topic_or_a_file(
+        ros_context, tmp_path, capfd) -> None:
+    # initial_pose left at [0, 0, 0] with a prior: the robot is taken to stand at the prior's
+    # origin, often a corner of the drawing outside the building. Whichever way the prior
+    # comes, the user is told how to say where the robot is.
+    from prior_slam.core.prior import PriorGrid
+    from prior_slam.io.prior_file import save_prior
+
+    spec, occ = _room()
+    prior = PriorGrid(np.where(occ, 0.8, 0.1), spec, occ, np.ones_like(occ),
+                      np.zeros_like(occ))
+    saved = save_prior(tmp_path / 'prior', prior)['yaml']
+    for pose, warned in (([0.0, 0.0, 0.0], True), ([1.0, 1.0, 0.0], False)):
+        capfd.readouterr()
+        slam = _slam_node(ros_context, tmp_path, initial_pose=pose)
+        try:
+            slam._on_prior(_prior_msg(spec, occ))
+            assert slam.prior is not None
+            err = capfd.readouterr().err
+            assert ('initialpose' in err) == warned, (pose, err)
+        finally:
+            slam.destroy_node()
+        capfd.readouterr()
+        slam = _slam_node(ros_context, tmp_path, initial_pose=pose, prior_file=str(saved))
+        try:
+            err = capfd.readouterr().err
+            assert ('initialpose' in err) == warned, (pose, err)
+        finally:
+            slam.destroy_node()
+
+
 def _along(x: float) -> tuple[float, float, float]:
     return (x, 1.0, 0.0)
 

@@ -19,6 +19,7 @@ from prior_slam.core.depth import (
     encode_png16,
     nominal_intrinsics,
     reference_depth_to_scan,
+    reference_rvl_decode,
     rvl_decode,
     rvl_encode,
     strip_row_for_height,
@@ -331,6 +332,117 @@ def test_rvl_matches_the_reference_bitstream() -> None:
     big = _random_mm((33, 17), seed=9)
     big[5:9] = 0
     assert np.array_equal(rvl_decode(rvl_encode(big)), big)
+
+
+def _rvl_frames() -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(12)
+    noisy = (rng.uniform(800, 4000, size=(1, 640))
+             + rng.normal(0, 10, size=(480, 640))).astype(np.uint16)
+    noisy[rng.random(noisy.shape) < 0.2] = 0
+    every_other = np.zeros((480, 640), np.uint16)
+    every_other.reshape(-1)[1::2] = rng.integers(1, 65536, size=every_other.size // 2)
+    sparse = np.zeros((61, 77), np.uint16)
+    sparse.reshape(-1)[rng.choice(sparse.size, 40, replace=False)] = rng.integers(1, 65536, 40)
+    corner = np.zeros((480, 640), np.uint16)
+    corner[-1, -1] = 7
+    return {
+        'all invalid': np.zeros((480, 640), np.uint16),
+        'all valid': rng.integers(1, 65536, size=(48, 64)).astype(np.uint16),
+        'all 65535': np.full((33, 17), 65535, np.uint16),
+        '0 and 65535 alternating': np.tile(np.array([0, 65535, 65535, 0, 1], np.uint16), (9, 5)),
+        'sparse': sparse,
+        'one valid pixel': np.array([[4321]], np.uint16),
+        'one invalid pixel': np.array([[0]], np.uint16),
+        'last pixel of a frame': corner,
+        'odd sizes': _random_mm((7, 13)),
+        'one row': _random_mm((1, 641)),
+        'one column': _random_mm((641, 1)),
+        'noisy Kinect frame': noisy,
+        'every other pixel': every_other,
+        'random': rng.integers(0, 65536, size=(127, 93)).astype(np.uint16),
+    }
+
+
+@pytest.mark.parametrize('name', list(_rvl_frames()))
+def test_rvl_decode_gives_the_image_and_the_reference_loops_output(name: str) -> None:
+    img = _rvl_frames()[name]
+    data = rvl_encode(img)
+    got = rvl_decode(data)
+    assert got.dtype == np.uint16 and got.shape == img.shape
+    np.testing.assert_array_equal(got, img)
+    np.testing.assert_array_equal(got, reference_rvl_decode(data))
+    np.testing.assert_array_equal(rvl_decode(np.frombuffer(data, np.uint8)), img)
+
+
+def test_rvl_decode_of_the_real_tum_frame_is_exact(datasets) -> None:
+    import cv2
+
+    from conftest import dataset_file
+
+    path = dataset_file(datasets, 'tum_rgbd_single_frame_open3d/TUM_depth.png')
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    data = rvl_encode(img)
+    np.testing.assert_array_equal(rvl_decode(data), img)
+    np.testing.assert_array_equal(rvl_decode(data), reference_rvl_decode(data))
+
+
+def _outcome(fn, data: bytes) -> np.ndarray | str:
+    try:
+        return fn(data)
+    except DepthImageError as err:
+        return str(err)
+
+
+@pytest.mark.parametrize('shape', [(9, 11), (120, 160)])  # a few runs; thousands of runs
+def test_rvl_decode_fails_as_the_reference_loop_on_truncated_or_corrupt_data(shape) -> None:
+    rng = np.random.default_rng(5)
+    messages = set()
+    for trial in range(60):
+        data = bytearray(rvl_encode(_random_mm(shape, seed=trial)))
+        if trial % 3 == 0:
+            data = data[:int(rng.integers(0, len(data)))]
+        elif trial % 3 == 1:
+            for at in rng.integers(8, len(data), size=3):
+                data[at] = int(rng.integers(0, 256))
+        else:
+            data[8:] = rng.integers(0, 256, size=len(data) - 8, dtype=np.uint8).tobytes()
+        got = _outcome(rvl_decode, bytes(data))
+        want = _outcome(reference_rvl_decode, bytes(data))
+        if isinstance(want, str):
+            assert got == want
+            messages.add(want.split(' at ')[0].split(' after ')[0])
+        else:
+            np.testing.assert_array_equal(got, want)
+    assert len(messages) >= 2  # both "ends after" and "malformed at" were met
+
+
+def _rvl_nibbles(cols: int, rows: int, nibbles: list[int]) -> bytes:
+    nibbles = nibbles + [0] * (-len(nibbles) % 8)
+    words = [sum(n << (28 - 4 * i) for i, n in enumerate(nibbles[j:j + 8]))
+             for j in range(0, len(nibbles), 8)]
+    return struct.pack(f'<II{len(words)}I', cols, rows, *words)
+
+
+@pytest.mark.parametrize('length', [1, 2, 8, 9, 10, 11, 15, 21])
+def test_rvl_decode_reads_overlong_varints_as_the_reference_loop(length: int) -> None:
+    # a count or delta padded with continued zero digits: no encoder writes it, but it is valid
+    def varint(value: int) -> list[int]:
+        digits = [(value >> (3 * i)) & 7 for i in range(length)]
+        return [d | 8 for d in digits[:-1]] + [digits[-1]]
+    # 1 zero, 2 nonzero: zigzag 6 (+3) and 1 (-1)
+    data = _rvl_nibbles(3, 1, varint(1) + varint(2) + varint(6) + varint(1))
+    assert rvl_decode(data).tolist() == [[0, 3, 2]]
+    np.testing.assert_array_equal(rvl_decode(data), reference_rvl_decode(data))
+
+
+def test_rvl_decode_refuses_a_count_past_63_bits() -> None:
+    # 22 nibbles: no encoder writes it, and summed in 64 bits it is negative
+    data = _rvl_nibbles(1, 1, [0xF] * 21 + [0x7, 0x1, 0x2])
+    with pytest.raises(DepthImageError, match='malformed at pixel'):
+        rvl_decode(data)
+    data = _rvl_nibbles(1, 1, [0x0] + [0xF] * 21 + [0x7, 0x2])
+    with pytest.raises(DepthImageError, match='malformed at pixel 0 of 1'):
+        rvl_decode(data)
 
 
 # -- bad input ---------------------------------------------------------------------------------

@@ -741,8 +741,203 @@ def rvl_encode(img: np.ndarray) -> bytes:
     return struct.pack('<II', cols, rows) + words.tobytes()
 
 
+# Varints longer than this many nibbles (63 bits) only come from malformed data; their values
+# are summed as the reference loop sums them (int64, each nibble past the 20th at bit 60).
+_RVL_MAX_NIBBLES = 21
+# Runs followed one by one before the decoder plans how to find the rest (see _rvl_run_starts).
+_RVL_PROBE_RUNS = 512
+# the right shift of a uint64 that keeps its last (most significant) n bytes, n = 0..8
+_KEEP_LAST_BYTES = np.array([0] + [8 * (8 - n) for n in range(1, 9)], dtype=np.uint64)
+# 8 digits a byte -> 4 of 6 bits a uint16 -> 2 of 12 bits a uint32 -> 24 bits
+_DIGIT_MERGES = tuple(tuple(np.uint64(v) for v in step) for step in (
+    (5, 0x00FF00FF00FF00FF, 0x0038003800380038),
+    (10, 0x0000FFFF0000FFFF, 0x00000FC000000FC0),
+    (20, 0x00000000FFFFFFFF, 0x0000000000FFF000)))
+# byte -> its two nibbles as bytes, high one first (a little-endian uint16 per byte)
+_NIBBLE_PAIRS = ((np.arange(256) >> 4) | ((np.arange(256) & 0xF) << 8)).astype('<u2')
+
+
+def _rvl_pack8(window: np.ndarray, ends: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """The values of up to 8 nibbles ending at ``ends`` (longer ones: their last 8), as uint64.
+
+    ``window[i]`` holds the digits (nibbles & 7) i - 7 to i, one a byte, little-endian: the
+    value's own are its last ``length`` bytes, packed 3 bits a digit by shift-and-merge steps.
+    """
+    x = np.take(window, ends)
+    x >>= np.take(_KEEP_LAST_BYTES, lengths, mode='clip')  # clip: 8 bytes at most
+    for shift, keep, moved in _DIGIT_MERGES:
+        low = x & keep
+        x >>= shift
+        x &= moved
+        x |= low
+    return x
+
+
+def _rvl_values(body: np.ndarray) -> np.ndarray:
+    """The varints of an RVL body in order, int32 (int64 past 10 nibbles).
+
+    DepthImageError if it holds no complete value.
+    """
+    whole = body[:body.size - body.size % 4]
+    # each little-endian word's nibbles, most significant first: its bytes in reverse order
+    nib = np.take(_NIBBLE_PAIRS, whole.view('<u4').byteswap().view(np.uint8)).view(np.uint8)
+    ends = np.flatnonzero(nib < 8)
+    if ends.size == 0:
+        msg = f'RVL depth data of {body.size} bytes holds no complete value'
+        raise DepthImageError(msg)
+    lengths = np.diff(ends, prepend=-1)
+    most = int(lengths.max())
+    if most > _RVL_MAX_NIBBLES:
+        starts = ends - lengths + 1
+        nib = nib[:ends[-1] + 1].astype(np.int64)
+        pos = np.minimum(np.arange(nib.size) - np.repeat(starts, lengths), 20)
+        return np.add.reduceat((nib & 7) << (3 * pos), starts)
+    kind = np.int32 if most <= 10 else np.int64  # 10 nibbles: 30 bits
+    padded = np.zeros(8 + nib.size, dtype=np.uint8)  # 8 bytes before the first for the windows
+    digits = np.bitwise_and(nib, 7, out=padded[8:])
+    window = np.ndarray((nib.size,), dtype='<u8', buffer=padded, offset=1, strides=(1,))
+    longer = np.flatnonzero(lengths > 1)
+    if 3 * longer.size < lengths.size:  # mostly one nibble: a real frame's small deltas
+        values = np.take(digits, ends).astype(kind)
+        values[longer] = _rvl_pack8(window, np.take(ends, longer), np.take(lengths, longer))
+    else:
+        values = _rvl_pack8(window, ends, lengths).astype(kind)
+    for more in range(9, most + 1):  # longer ones only in malformed data: one gather a nibble
+        which = np.flatnonzero(lengths == more)
+        first = ends[which] - (more - 1)
+        value = np.zeros(which.size, dtype=kind)
+        for shift in range(more):
+            value |= digits[first + shift].astype(kind) << (3 * shift)
+        values[which] = value
+    return values
+
+
+def _rvl_run_starts(values: np.ndarray) -> np.ndarray:
+    """The indexes into ``values`` of every run header (zero count, nonzero count), in order.
+
+    A run starting at value i is followed by one at i + 2 + values[i + 1] (a negative count is
+    read as 0 here, and refused by the caller); the chain ends at len(values). That chain is
+    sequential, so it is followed in Python, one step per run when the runs are few (a real
+    frame has about a thousand) and 2**k runs a step when they are many (every hole in a noisy
+    frame starts one): the 2**k-step successor of every value comes from k vectorised doublings,
+    and the runs in between are filled in by 2**k - 1 vectorised steps.
+    """
+    nv = values.size
+    heads: list[int] = []
+    add = heads.append
+    seen = memoryview(values)
+    x = 0
+    for _ in range(_RVL_PROBE_RUNS):
+        if x + 1 >= nv:
+            break
+        add(x)
+        x += 2 + max(seen[x + 1], 0)
+    else:
+        if x + 1 < nv:
+            # 2**k ~ 40 * runs left / values: one doubling (a pass over every value) costs
+            # about as much as 40 Python steps per hundred values
+            left = len(heads) * (nv - x) / x
+            k = max(0, round(math.log2(max(1.0, 40.0 * left / nv))))
+            if k == 0:
+                while x + 1 < nv:
+                    add(x)
+                    x += 2 + max(seen[x + 1], 0)
+            else:
+                return _rvl_run_starts_strided(values, np.asarray(heads, dtype=np.int64), x, k)
+    if x < nv:
+        add(x)  # the last value alone: a header without its nonzero count
+    return np.asarray(heads, dtype=np.int64)
+
+
+def _rvl_run_starts_strided(values: np.ndarray, heads: np.ndarray, x: int, k: int) -> np.ndarray:
+    nv = values.size
+    index = np.int32 if nv < (1 << 30) else np.int64
+    nxt = np.full(nv + 1, nv, dtype=index)  # nxt[nv] = nv ends every chain
+    step = np.clip(values[1:], 0, nv).astype(index, copy=False)
+    step += np.arange(2, nv + 1, dtype=index)
+    np.minimum(step, nv, out=nxt[:nv - 1])
+    jump = nxt
+    for _ in range(k):
+        jump = np.take(jump, jump)
+    strided: list[int] = []
+    add = strided.append
+    far = memoryview(jump)
+    while x < nv:
+        add(x)
+        x = far[x]
+    col = np.asarray(strided, dtype=index)
+    cols = [col]
+    for _ in range((1 << k) - 1):
+        col = np.take(nxt, col)
+        cols.append(col)
+    rest = np.stack(cols, axis=1).reshape(-1)
+    return np.concatenate((heads, rest[rest < nv]))
+
+
 def rvl_decode(data: bytes | np.ndarray) -> np.ndarray:
-    """A uint16 image from RVL bytes (with the cols/rows prefix); DepthImageError if malformed."""
+    """A uint16 image from RVL bytes (with the cols/rows prefix); DepthImageError if malformed.
+
+    Vectorised: a 640 x 480 frame takes a few milliseconds, noisy or not (the plain loop,
+    :func:`reference_rvl_decode`, takes tens to hundreds).
+    """
+    buf = _bytes_view(data)
+    if buf.size < 8:
+        msg = f'RVL depth data has {buf.size} bytes, less than its 8-byte size prefix'
+        raise DepthImageError(msg)
+    cols, rows = struct.unpack('<II', buf[:8].tobytes())
+    n = cols * rows
+    if n == 0:
+        msg = f'RVL depth image is empty: cols {cols}, rows {rows}'
+        raise DepthImageError(msg)
+    body = buf[8:]
+    # No bound from the data's length: RVL codes a run of invalid (0) pixels of any length in a
+    # few nibbles, so a frame of open space or a covered lens is tiny.
+    _check_claimed_size(cols, rows, 'RVL depth data')
+    values = _rvl_values(body)
+    nv = values.size
+    # every run the chain reaches, then one more at nv: "no value left"
+    heads = np.append(_rvl_run_starts(values), nv)
+    paired = heads + 1 < nv
+    at = np.where(paired, heads, 0)
+    zeros = np.where(paired, np.clip(values[at], -1, n + 1), 0)
+    nnz = np.where(paired, np.clip(values[np.minimum(at + 1, nv - 1)], -1, n + 1), 0)
+    # pixels before each run; exact up to the first bad run, where the search below stops
+    before = np.cumsum(zeros + nnz) - (zeros + nnz)
+    first_nz = before + zeros
+    bad = paired & ((zeros < 0) | (nnz < 0) | (first_nz + nnz > n) | (heads + 2 + nnz > nv))
+    stop = ~paired | bad | (first_nz + nnz == n)
+    k = int(np.argmax(stop))  # the last run is unpaired, so one stops
+    if not paired[k]:
+        msg = f'RVL depth data ends after {int(before[k])} of {n} pixels'
+        raise DepthImageError(msg)
+    if bad[k]:
+        px = int(before[k]) + int(values[heads[k]])
+        msg = f'RVL depth data is malformed at pixel {px} of {n}'
+        raise DepthImageError(msg)
+    runs = heads[:k + 1]
+    # the pixel values: a running sum of the deltas (0 at the two counts of every run), in
+    # the low 16 bits (uint32 sums are fast and wrap as uint16 ones would)
+    zig = values[:int(runs[-1]) + 2 + int(nnz[k])].astype(np.uint32)
+    level = (zig >> 1) ^ (0 - (zig & 1))
+    level[runs] = 0
+    level[runs + 1] = 0
+    np.cumsum(level, dtype=np.uint32, out=level)
+    # then each value once, but a run's zero count as that many invalid pixels (0) and its
+    # nonzero count as none
+    level[runs] = 0
+    times = np.ones(level.size, dtype=np.intp)
+    times[runs] = zeros[:k + 1]
+    times[runs + 1] = 0
+    out = np.repeat(level.astype(np.uint16), times)
+    return out.reshape(rows, cols)
+
+
+def reference_rvl_decode(data: bytes | np.ndarray) -> np.ndarray:
+    """The plain loop over the runs that :func:`rvl_decode` is checked and timed against.
+
+    Same output and errors on every stream whose counts fit in 63 bits (varints of at most 21
+    nibbles, far beyond any image); it is too slow for a camera (tens of ms a frame).
+    """
     buf = _bytes_view(data)
     if buf.size < 8:
         msg = f'RVL depth data has {buf.size} bytes, less than its 8-byte size prefix'

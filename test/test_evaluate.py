@@ -659,3 +659,36 @@ def test_3d_relations_are_compared_in_the_plane_and_said_to_be(tmp_path, capsys)
         assert ('has 3-D relations (|z| up to 0.2 m, roll / pitch up to 5.7 deg)' in out.err) \
             == warned, out.err
         assert bool(r['warnings']) == warned
+
+
+def test_relations_with_yaw_in_degrees_are_refused_naming_the_line(tmp_path, capsys) -> None:
+    # A relation's yaw is a relative turn in radians: 90 read as radians is scored as an
+    # error of tens of degrees, with exit 0. More than a full turn can only be degrees.
+    t = np.arange(0.0, 10.0, 0.5)
+    yaw = 0.3 * t
+    write_tum(tmp_path / 'est.tum', np.column_stack([t, 0 * t, 0 * t, yaw]))
+    (tmp_path / 'rad.rel').write_text('1 2 0 0 0 0 0 0.3\n3 5 0 0 0 0 0 0.6\n')
+    (tmp_path / 'deg.rel').write_text('# t1 t2 x y z roll pitch yaw\n'
+                                      '1 2 0 0 0 0 0 17.19\n3 5 0 0 0 0 0 34.38\n')
+    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'est.tum'), '--relations',
+                     str(tmp_path / 'rad.rel'), '--json']) == 0
+    assert json.loads(capsys.readouterr().out)['relations']['rot_mean_deg'] == pytest.approx(
+        0.0, abs=1e-6)
+    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'est.tum'), '--relations',
+                     str(tmp_path / 'deg.rel'), '--json']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'line 2: yaw 17.19' in err[0] and 'degrees' in err[0], err
+
+
+def test_trajectories_on_different_clocks_are_refused_with_both_spans(tmp_path,
+                                                                      capsys) -> None:
+    # an estimate stamped in seconds against a reference in nanoseconds
+    t = np.arange(0.0, 10.0, 0.5) + 1.7e9
+    traj = np.column_stack([t, 0.1 * t - 1.7e8, 0 * t, 0 * t])
+    write_tum(tmp_path / 'est.tum', traj)
+    write_tum(tmp_path / 'ref.tum', traj * np.array([1e9, 1, 1, 1]))
+    assert cli_main(['evaluate', 'trajectory', str(tmp_path / 'est.tum'), '--reference',
+                     str(tmp_path / 'ref.tum')]) == 2
+    err = capsys.readouterr().err
+    assert 'share no time span (estimate 1700000000.000 .. 1700000009.500 s, reference' in err
+    assert 'same clock' in err

@@ -118,6 +118,8 @@ def absolute_trajectory_error(estimate: np.ndarray, reference: np.ndarray, align
     """
     ref = _check(reference, 'reference')
     est = _check(estimate, 'estimated')
+    spans = (f'estimate {est[0, 0]:.3f} .. {est[-1, 0]:.3f} s, reference {ref[0, 0]:.3f} .. '
+             f'{ref[-1, 0]:.3f} s')
     if len(est) < len(ref):
         gaps = gap_count(ref, est[:, 0], tolerance, max_gap)
         ref, valid = interpolate_poses(ref, est[:, 0], tolerance, max_gap)
@@ -126,7 +128,10 @@ def absolute_trajectory_error(estimate: np.ndarray, reference: np.ndarray, align
         est, valid = interpolate_poses(est, ref[:, 0], tolerance, max_gap)
     ref, est = ref[valid], est[valid]
     if len(ref) == 0:
-        raise TrajectoryError('the estimate and the reference share no time span')
+        msg = (f'the estimate and the reference share no time span ({spans}'
+               + ('; all fall in gaps of the other' if gaps else '; are they on the same '
+                  'clock, in seconds?') + ')')
+        raise TrajectoryError(msg)
     theta = 0.0
     xy = est[:, 1:3]
     yaw = est[:, 3]

@@ -112,7 +112,17 @@ def read_relations(path: str | os.PathLike[str],
 
     The evaluation is planar: z, roll and pitch are not compared. When a relation has any
     (beyond 1 cm / 0.6 deg), a line saying so is added to ``warnings``."""
-    a = _read_rows(path, 8, 'relations file')
+    linenos: list[int] = []
+    a = _read_rows(path, 8, 'relations file', linenos=linenos)
+    # a relation's yaw is a relative turn in radians, within a turn: a larger one is degrees
+    # (scored as radians, 30 deg would be 4.8 rad, an error of ~80 deg on average)
+    big = np.flatnonzero(np.abs(a[:, 7]) > 2.0 * math.pi)
+    if big.size:
+        k = int(big[0])
+        msg = (f'relations file {str(path)!r} line {linenos[k]}: yaw {a[k, 7]:g} is more than a '
+               f'full turn ({big.size} of {len(a)} relations are); yaw, roll and pitch are '
+               f'radians: are these degrees?')
+        raise TrajectoryError(msg)
     z, tilt = float(np.abs(a[:, 4]).max()), float(np.abs(a[:, 5:7]).max())
     if warnings is not None and (z > 0.01 or tilt > 0.01):
         warnings.append(f'relations file {str(path)!r} has 3-D relations (|z| up to {z:.3g} m, '

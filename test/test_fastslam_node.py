@@ -646,6 +646,105 @@ def test_fastslam_node_warns_when_scans_need_a_mounting_it_cannot_look_up(
 
 
 @pytest.mark.dds
+def test_fastslam_node_keeps_the_odometry_that_came_while_it_was_busy(
+        ros_context, spin_until, tmp_path) -> None:
+    # A 100 Hz base during a one-second update (or a bag replayed fast): the odometry piles up
+    # until the node spins again, and what DDS did not keep is a hole the scans fall into.
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+
+    slam = _slam_node(ros_context, tmp_path, odom_buffer_duration=10.0)
+    pub_node = Node('fast_base', context=ros_context)
+    pub = pub_node.create_publisher(Odometry, 'odom', 1000)
+    ex = _executor(ros_context, slam, pub_node)
+    try:
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0)
+        for k in range(400):                  # 4 s of odometry, the node not spinning
+            pub.publish(_odom_msg((1.0 + 0.001 * k, 1.0, 0.0), T0 + k * 10**7))
+        assert spin_until(ex, lambda: len(slam.odom) >= 400, 10.0), len(slam.odom)
+    finally:
+        _close(ex, slam, pub_node)
+
+
+@pytest.mark.dds
+def test_fastslam_node_hears_odometry_published_best_effort(ros_context, spin_until,
+                                                           tmp_path) -> None:
+    # some bases and bridges publish odometry best effort: a reliable subscription never
+    # matches them, and the node waited for odometry for ever
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+    from rclpy.qos import qos_profile_sensor_data
+
+    slam = _slam_node(ros_context, tmp_path)
+    pub_node = Node('best_effort_base', context=ros_context)
+    pub = pub_node.create_publisher(Odometry, 'odom', qos_profile_sensor_data)
+    ex = _executor(ros_context, slam, pub_node)
+    try:
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0)
+        for k in range(50):                   # best effort: send until one is heard
+            pub.publish(_odom_msg((1.0, 1.0, 0.0), T0 + k * 10**7))
+            if spin_until(ex, lambda: len(slam.odom) > 0, 0.2):
+                break
+        assert len(slam.odom) > 0
+    finally:
+        _close(ex, slam, pub_node)
+
+
+@pytest.mark.dds
+def test_fastslam_node_publishes_no_map_to_odom_before_its_first_processed_scan(
+        ros_context, spin_until, tmp_path) -> None:
+    # A scanner spinning up sends empty scans first: the filter is started, but until a
+    # scan is processed nothing places odom in the map. An identity map -> odom then was
+    # a jump of initial_pose (here 1.4 m) for every TF consumer.
+    from prior_slam.conversions.slam_msgs import map_to_odom
+
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    try:
+        empty = _scan(spec, occ, _path(60)[0], T0)
+        empty.ranges[:] = 0.0                          # below range_min: no usable reading
+        feeder.odom.publish(_odom_msg(_path(60)[0], T0))
+        feeder.scan.publish(scan_to_msg(empty))
+        assert spin_until(ex, lambda: slam.faults.counts.get('process', 0) > 0, 10.0)
+        assert slam.slam is not None and slam._publish_transform_now() is False
+        _feed(ex, spin_until, feeder, slam, 1, spec, occ, start=1)
+        assert slam._publish_transform_now() is True
+        want = map_to_odom(tuple(slam.trajectory[-1][1:]), _path(60)[1])
+        assert slam.last_map_to_odom == pytest.approx(want)
+    finally:
+        _close(ex, slam, feeder.node)
+
+
+@pytest.mark.dds
+def test_fastslam_node_says_when_use_sim_time_has_no_clock(ros_context, spin_until,
+                                                           tmp_path) -> None:
+    # its map and transform timers run on /clock's time: without one they never fire
+    from builtin_interfaces.msg import Time
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock
+
+    slam = _slam_node(ros_context, tmp_path, use_sim_time=True)
+    ex = _executor(ros_context, slam)
+    try:
+        assert spin_until(ex, lambda: slam.clock_missing, 15.0)
+    finally:
+        _close(ex, slam)
+    slam = _slam_node(ros_context, tmp_path, use_sim_time=True)
+    clock_node = Node('clock_pub', context=ros_context)
+    clock = clock_node.create_publisher(Clock, '/clock', 10)
+    ex = _executor(ros_context, slam, clock_node)
+    try:
+        assert spin_until(ex, lambda: clock.get_subscription_count() > 0)
+        clock.publish(Clock(clock=Time(sec=100)))
+        assert spin_until(ex, lambda: slam.get_clock().now().nanoseconds > 0)
+        assert spin_until(ex, lambda: not slam.clock_timer.is_ready() and
+                          slam.clock_timer.is_canceled(), 15.0)
+        assert not slam.clock_missing
+    finally:
+        _close(ex, slam, clock_node)
+
+
+@pytest.mark.dds
 def test_fastslam_node_warns_of_a_start_at_the_priors_origin_from_the_topic_or_a_file(
         ros_context, tmp_path, capfd) -> None:
     # initial_pose left at [0, 0, 0] with a prior: the robot is taken to stand at the prior's

@@ -43,7 +43,12 @@ MAX_PENDING = 1000   # scans that may wait for odometry (over 15 s of a 60 Hz se
 # to build every map_update_interval, and the node fell behind its scans; trajectory.tum keeps
 # every pose.
 PATH_MAX_POSES = 1000
+CLOCK_WAIT_S = 5.0         # s of wall time without /clock, under use_sim_time, before a warning
 SCAN_QUEUE = 50            # scans DDS keeps for the node while it is busy
+# odometry DDS keeps for the node while it is busy: a 100 Hz base (a bag replayed 4x faster
+# sends 400 a second) overflowed 50 in a one-second update, and the scans in the hole were
+# dropped as an odometry gap
+ODOM_QUEUE = 1000
 
 # Descriptions of the filter's parameters (FastSlamConfig fields); their ranges and choices are
 # FastSlamConfig's own. Fields not listed are declared too, described by name.
@@ -358,7 +363,8 @@ def _make_node_class() -> type:
             self.trajectory = RowLog(4)
             self.anchors = RowLog(4)
             self.last_scan_ns: int | None = None
-            self.last_map_to_odom: tuple[float, float, float] = (0.0, 0.0, 0.0)
+            # None until a scan is processed: before it nothing says where odom sits in map
+            self.last_map_to_odom: tuple[float, float, float] | None = None
             self.map_version_published = -1
             self.trajectory_published = 0
             self.initial_pose = tuple(float(v) for v in p['initial_pose'])
@@ -493,7 +499,11 @@ def _make_node_class() -> type:
                                    reliability=qos_profile_sensor_data.reliability,
                                    durability=qos_profile_sensor_data.durability)
             self.create_subscription(LaserScan, 'scan', self._on_scan, scans_qos)
-            self.create_subscription(Odometry, 'odom', self._on_odom, 50)
+            # best effort too: it matches reliable odometry publishers and the best-effort ones
+            # of some bases and bridges (micro-ROS), which a reliable subscription never hears
+            odom_qos = QoSProfile(depth=ODOM_QUEUE, history=HistoryPolicy.KEEP_LAST,
+                                  reliability=ReliabilityPolicy.BEST_EFFORT)
+            self.create_subscription(Odometry, 'odom', self._on_odom, odom_qos)
             self.create_subscription(OccupancyGrid, 'prior_map', self._on_prior, latched)
             self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
                                      self._on_initial_pose, 10)
@@ -502,6 +512,15 @@ def _make_node_class() -> type:
             self.tf_timer = None
             self._restart_map_timer()
             self._restart_tf_timer()
+            # Those timers run on the node's clock: with use_sim_time and no /clock they never
+            # fire, and map, trajectory and map_to_odom are never published. Say so once.
+            self.clock_missing = False
+            self.clock_timer = None
+            if self.get_parameter('use_sim_time').value:
+                from rclpy.clock import Clock, ClockType
+
+                self.clock_timer = self.create_timer(
+                    CLOCK_WAIT_S, self._check_clock, clock=Clock(clock_type=ClockType.STEADY_TIME))
             # Validate first (ranges are rclpy's; cross-field checks here), apply after.
             add_choice_validator(self, {}, self._check_live)
             widen_live_sets(self)
@@ -824,6 +843,15 @@ def _make_node_class() -> type:
             return self.sensor_pose
 
         # ---- publishing ------------------------------------------------------------------
+        def _check_clock(self) -> None:
+            self.clock_timer.cancel()
+            if self.get_clock().now().nanoseconds == 0:
+                self.clock_missing = True
+                self.get_logger().warning(
+                    f'use_sim_time is true but no /clock came in {CLOCK_WAIT_S:g} s: map, '
+                    f'trajectory and map_to_odom are published on /clock\'s time and wait for '
+                    f'it (play the bag with its clock, or set use_sim_time false)')
+
         def _now_ns(self) -> int:
             return int(self.get_clock().now().nanoseconds)
 
@@ -837,20 +865,22 @@ def _make_node_class() -> type:
                 self.pub_particles.publish(pose_array_msg(
                     np.asarray(self.slam.particle_poses), frame, stamp_ns))
 
-        def _publish_transform(self, stamp_ns: int) -> None:
+        def _publish_transform(self, stamp_ns: int) -> bool:
+            """Publish map -> odom; False (nothing sent) until a scan has been processed."""
             from prior_slam.conversions.slam_msgs import transform_msg
 
-            if self.slam is None:
-                return
+            if self.slam is None or self.last_map_to_odom is None:
+                return False
             msg = transform_msg(self.last_map_to_odom, self.params['map_frame'],
                                 self.params['odom_frame'], stamp_ns)
             self.pub_m2o.publish(msg)
             if self.tf_broadcaster is not None:  # pragma: no cover - real ROS 2 only
                 self.tf_broadcaster.sendTransform(msg)
+            return True
 
-        def _publish_transform_now(self) -> None:
+        def _publish_transform_now(self) -> bool:
             # Stamped now, as slam_toolbox does, so TF consumers can use it right away.
-            self._publish_transform(max(self._now_ns(), self.last_scan_ns or 0))
+            return self._publish_transform(max(self._now_ns(), self.last_scan_ns or 0))
 
         def _publish_maps(self) -> None:
             from prior_slam.conversions.grid import grid_to_msg

@@ -470,3 +470,44 @@ def test_a_filter_whose_scans_all_held_nothing_has_a_map_of_its_grids_shape(mode
     m = slam.map
     assert slam.stats['updates'] == 0
     assert m.logodds.shape == m.spec.shape
+
+
+def _fan(occ: np.ndarray, pose: np.ndarray, stamp: int, fan_deg: float,
+         blind: bool = False) -> Scan:
+    angles = np.radians(np.arange(-fan_deg / 2, fan_deg / 2 + 1e-9, 2.0))
+    r = cast_rays(occ, WORLD, pose[0], pose[1], pose[2] + angles, 8.0).astype(np.float32)
+    if blind:
+        r[:] = np.inf
+    return Scan(r, float(angles[0]), math.radians(2.0), 0.05, 8.0, stamp_ns=stamp)
+
+
+@pytest.mark.parametrize('mode', ['shared', 'per_particle'])
+def test_a_wide_scan_with_no_return_inside_mapped_walls_clears_nothing(mode: str) -> None:
+    # A blocked or failing lidar sends +inf on every beam: mapped, those beams cleared every
+    # wall around the robot, the prior's too. A 58 deg depth-camera fan that sees nothing
+    # (open space ahead, or a wall the prior has and the building lacks) is mapped as ever.
+    occ = world()
+    prior = PriorGrid(np.where(occ, 0.8, 0.4), WORLD)
+    truth = path(40)
+    cfg = FastSlamConfig(particles=6, map_mode=mode, seed=4, minimum_travel_distance=0.0,
+                         minimum_travel_heading=0.0)
+    slam = FastSlam(cfg, prior=prior, initial_pose=tuple(truth[0]))
+    for k in range(4):
+        slam.process(tuple(truth[k]), _fan(occ, truth[k], k + 1, 360.0))
+    mapped = slam.map.probability().copy()
+    for k in range(4, 8):
+        with pytest.raises(ScanError, match='blocked or failing scanner'):
+            slam.process(tuple(truth[k]), _fan(occ, truth[k], k + 1, 360.0, blind=True))
+    np.testing.assert_array_equal(slam.map.probability(), mapped)
+    assert math.dist(slam.pose[:2], truth[7][:2]) < 0.25      # odometry followed meanwhile
+    assert slam.process(tuple(truth[8]), _fan(occ, truth[8], 9, 360.0))
+    # the narrow fan is mapped: its free beams lower the occupancy of what they cross
+    before = slam.map.probability().copy()
+    assert slam.process(tuple(truth[9]), _fan(occ, truth[9], 10, 58.0, blind=True))
+    after = slam.map.probability()
+    assert (after < 0.2).sum() > (before < 0.2).sum() + 100
+    # and a wide fan in open space (no wall within its range) too
+    open_cfg = FastSlamConfig(particles=6, map_mode=mode, seed=4, max_laser_range=1.0,
+                              minimum_travel_distance=0.0, minimum_travel_heading=0.0)
+    slam = FastSlam(open_cfg, prior=prior, initial_pose=(0.0, 0.0, 0.0))
+    assert slam.process((0.0, 0.0, 0.0), _fan(occ, np.zeros(3), 1, 360.0, blind=True))

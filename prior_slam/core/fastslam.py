@@ -49,6 +49,10 @@ SCANMATCH_METHODS = ('gauss_newton', 'hill_climb')
 AUTO_RANGE_PERCENTILE = 99.0
 _RANGE_BIN = 0.05                          # m, histogram bin of the hit ranges
 _RANGE_BINS = 20000                        # up to 1 km; longer hits count in the last bin
+# A scan with no return at all is refused as a blocked or failing scanner when its fan spans
+# at least this much and the map holds walls within its range along this share of its beams.
+BLIND_MIN_FAN = math.pi
+BLIND_WALL_FRACTION = 0.5
 
 
 @dataclass
@@ -441,6 +445,7 @@ class FastSlam:
                 raise PoseError(msg)
         try:
             beams = self._prepare(scan)
+            self._check_blind(scan, beams, odom)
         except ScanError:
             # The scan holds nothing (a depth camera facing open space beyond its range), but
             # its odometry is good: keep following it, so the estimate moves on and the next
@@ -562,6 +567,43 @@ class FastSlam:
         cum = np.cumsum(self._range_hist)
         k = int(np.searchsorted(cum, AUTO_RANGE_PERCENTILE / 100.0 * total))
         return min(scan.range_max, (k + 1) * _RANGE_BIN)
+
+    def _check_blind(self, scan: Scan, beams: _Beams, odom: tuple[float, float, float]) -> None:
+        """ScanError for a wide scan with no return at all that the map contradicts.
+
+        A scanner that sees half a turn or more and returns nothing (every beam +inf or beyond
+        range) while the map holds walls within that range along most of its beams is blocked
+        or failing: mapped, its beams would clear every wall around the robot (a lidar blocked
+        for 8 s erased 85% of a prior's walls). A narrow depth-camera fan facing open space,
+        or a wrong wall of the prior, returns nothing legitimately, and stays mapped.
+        """
+        if beams.hit.any() or beams.angles.size == 0:
+            return
+        fan = abs(scan.angle_increment) * (len(scan.ranges) - 1)
+        if fan < BLIND_MIN_FAN:
+            return
+        res = self._map.spec.resolution
+        x, y, yaw = compose(self.propagate(odom), self.sensor_pose)
+        a = even_subset(np.arange(beams.angles.size), int(self.config.beams))
+        angles = beams.angles[a] + yaw
+        r = np.arange(max(scan.range_min, res), beams.max_range, res)
+        if r.size == 0:
+            return
+        px = x + np.cos(angles)[:, None] * r[None, :]
+        py = y + np.sin(angles)[:, None] * r[None, :]
+        if self._pfield is None:
+            d = self._field.distances(px, py)
+        else:
+            pf = self._pfield
+            d = bilinear(pf, pf.spec, px, py, pf.max_dist,
+                         layers=np.full(len(px), self._best, dtype=np.int64))
+        crossed = float((d < res).any(axis=1).mean())
+        if crossed >= BLIND_WALL_FRACTION:
+            msg = (f'scan field \'ranges\' holds no return within range_max '
+                   f'{scan.range_max:g} m over its {math.degrees(fan):.0f} deg, yet the map has '
+                   f'walls within {beams.max_range:.1f} m along {100 * crossed:.0f}% of its '
+                   f'beams: a blocked or failing scanner? Not mapped, so it clears no wall')
+            raise ScanError(msg)
 
     def travel_gate(self, beams: _Beams) -> tuple[float, float]:
         """(m, rad) of odometry that trigger the next update for this scan's sensor."""

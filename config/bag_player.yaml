@@ -1,7 +1,7 @@
 # bag_player_node: replay a rosbag2 (sqlite3 / mcap) or ROS 1 bag over DDS with /clock.
 # Run: bag_player_node --ros-args --params-file config/bag_player.yaml -p bag:=bags/arena_1
 #  or: prior-slam play bags/arena_1 --rate 2
-bag_player_node:
+/**/bag_player_node:
   ros__parameters:
     # --- what to play (bag is set on the command line)
     start_offset: 0.0        # s of the bag to skip; latched messages before it are still sent

@@ -2,7 +2,7 @@
 # Run: depth_to_scan_node --ros-args --params-file config/depth_to_scan.yaml \
 #        -r depth/image_raw:=/camera/depth/image_raw \
 #        -r depth/camera_info:=/camera/depth/camera_info
-depth_to_scan_node:
+/**/depth_to_scan_node:
   ros__parameters:
     # --- the strip of rows reduced to one range per column ---
     scan_row: -1              # centre row (pixels); -1 = principal point row cy

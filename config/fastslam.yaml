@@ -1,6 +1,6 @@
 # FastSLAM core parameters (prior_slam.core.fastslam.FastSlamConfig).
 # `prior-slam slam --config` reads the same file; keys the core does not know are node keys.
-fastslam_node:
+/**/fastslam_node:
   ros__parameters:
     # Particles and proposal
     particles: 30

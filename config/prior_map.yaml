@@ -1,7 +1,7 @@
 # prior_map_node: publishes the floor plan's informative prior as a latched OccupancyGrid.
 # Paths are relative to the working directory the node starts in (the repository root for
 # `make demo`); give an absolute path on a robot. Set exactly one of `plan` or `prior`.
-prior_map_node:
+/**/prior_map_node:
   ros__parameters:
     # --- input
     plan: config/plans/arena.yaml        # floor-plan YAML: image, resolution, origin [x, y, yaw]

@@ -45,10 +45,18 @@ ODOM_MAX_GAP_S = 1.0
 
 
 def _node_parameters(path: str | os.PathLike[str], node: str) -> dict[str, Any]:
-    """The ``node: ros__parameters:`` mapping of a parameter file (ConfigError if none)."""
+    """The ``node: ros__parameters:`` mapping of a parameter file (ConfigError if none).
+
+    The sections that name the node in any namespace (``node``, ``/node``, ``/**/node``) or
+    every node (``/**``) are merged in file order, as rcl does."""
     doc = read_yaml_mapping(path, 'fastslam parameter file')
-    section = doc.get(node, doc.get(f'/{node}', doc.get('/**')))
-    params = section.get('ros__parameters') if isinstance(section, dict) else None
+    names = (node, f'/{node}', f'/**/{node}', '/**')
+    sections = [v.get('ros__parameters') for k, v in doc.items()
+                if k in names and isinstance(v, dict)]
+    params = None
+    for part in sections:
+        if isinstance(part, dict):
+            params = {**(params or {}), **part}
     if not isinstance(params, dict):
         msg = (f'fastslam parameter file {str(path)!r} has no {node}: ros__parameters: '
                f'section')

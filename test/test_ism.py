@@ -7,7 +7,8 @@ import pytest
 
 from prior_slam.core.grid import GridSpec, logit
 from prior_slam.core.ism import OccupancyGridMap
-from prior_slam.core.particle_maps import PatchedGrids
+from prior_slam.core.measurement import distance_transform
+from prior_slam.core.particle_maps import PatchedField, PatchedGrids
 from prior_slam.core.scan import Scan
 from prior_slam.errors import ConfigError
 
@@ -106,6 +107,22 @@ def test_copy_on_write_never_changes_another_particles_map() -> None:
     assert grids.dense(1)[40, 40] == pytest.approx(1.0)   # untouched patch still shared
     assert grids.stored_patches() == stored + 1           # exactly one patch was copied
     assert grids.patch_bytes() < grids.full_copy_bytes() / 4
+
+
+def test_the_per_particle_field_keeps_the_prior_field_once_not_beside_its_patches() -> None:
+    spec = GridSpec(0.05, 512, 384)
+    l0 = np.zeros(spec.shape)
+    l0[100:104, 50:300] = 2.0                     # a prior wall
+    grids = PatchedGrids(spec, 4, l0, patch=32)
+    field = PatchedField(grids, 0.5, -1.0)
+    want = distance_transform(l0 > 0.0, spec.resolution, 0.5)
+    np.testing.assert_array_equal(field.base, want)
+    np.testing.assert_array_equal(field.dense(2), want)
+    # a grid-sized field is held once (its patches in the pool), not again as a dense array:
+    # on a large map every byte per cell counts
+    dense = sum(v.nbytes for v in vars(field).values()
+                if isinstance(v, np.ndarray) and v.size >= spec.width * spec.height)
+    assert dense == 0
 
 
 @pytest.mark.parametrize('sensor_model', ['accurate', 'thesis_exact'])

@@ -374,17 +374,26 @@ class PatchedField:
         self.distinct = 0                    # of them, distinct blocks transformed
 
     def _base_from_prior(self) -> None:
-        self.base = distance_transform(self.grids.l0 > 0.0, self.spec.resolution,
-                                       self.max_dist)
-        # The base is also kept as patches in the pool (held for good, not counted as
-        # stored), so a lookup reads every particle's field, written or not, from one array.
+        base = distance_transform(self.grids.l0 > 0.0, self.spec.resolution, self.max_dist)
+        # The base is kept only as patches in the pool (held for good, not counted as
+        # stored), so a lookup reads every particle's field, written or not, from one array,
+        # and no second copy of a grid-sized field is held beside them.
         if self._base_ids.size:
             self._pool.release(self._base_ids.ravel())
         p = self.patch
-        ph, pw = self.base.shape[0] // p, self.base.shape[1] // p
+        ph, pw = base.shape[0] // p, base.shape[1] // p
         ids = self._pool.alloc(ph * pw)
-        self._pool.data[ids] = _blocks(self.base, p).reshape(-1, p, p)
+        self._pool.data[ids] = _blocks(base, p).reshape(-1, p, p)
         self._base_ids = ids.reshape(ph, pw)
+
+    @property
+    def base(self) -> np.ndarray:
+        """The prior's field over the whole grid (float32), read from its patches."""
+        return self._tiled(self._base_ids)
+
+    def _tiled(self, ids: np.ndarray) -> np.ndarray:
+        """The dense grid of the pool patches ``ids`` (one per patch of the grid)."""
+        return self._pool.data[ids].transpose(0, 2, 1, 3).reshape(self.spec.shape)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -620,4 +629,5 @@ class PatchedField:
 
     def dense(self, j: int) -> np.ndarray:
         """Particle ``j``'s whole field (float32)."""
-        return _assemble(self.tables[j], self._pool.data, self.base, self.patch)
+        table = self.tables[j]
+        return self._tiled(np.where(table >= 0, table, self._base_ids))

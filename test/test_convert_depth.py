@@ -175,6 +175,20 @@ def test_convert_depth_writes_the_input_bags_storage(tmp_path) -> None:
         assert r.storage == 'mcap'
     assert sorted(p.name for p in out.iterdir()) == ['metadata.yaml', 'out.mcap']
     assert len(_scans(out)) == 2
+    # the .mcap file given directly is read as the bag it belongs to (its messages are
+    # compressed, which only the metadata says), and the output keeps mcap
+    data, out2 = next(src.glob('*.mcap')), tmp_path / 'out2'
+    assert main(['convert-depth', str(data), '-o', str(out2)]) == 0
+    with BagReader(out2) as r:
+        assert r.storage == 'mcap'
+    assert len(_scans(out2)) == 2
+    # an uncompressed bag's .mcap alone (its metadata.yaml lost) keeps mcap too
+    plain = tmp_path / 'plain'
+    with BagWriter(plain, storage='mcap', compress=False) as w:
+        w.add_topic('/scan', 'sensor_msgs/msg/LaserScan')
+    (plain / 'metadata.yaml').unlink()
+    with BagReader(next(plain.glob('*.mcap'))) as r:
+        assert r.storage == 'mcap'
 
 
 def test_convert_depth_places_the_scans_frame_where_tf_static_places_the_camera(tmp_path) -> None:

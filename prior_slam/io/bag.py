@@ -48,13 +48,21 @@ class BagReader:
         if not self.path.exists():
             msg = f'bag {str(self.path)!r} does not exist'
             raise BagError(msg)
+        if (self.path.is_file() and self.path.suffix in ('.db3', '.mcap')
+                and (self.path.parent / 'metadata.yaml').is_file()):
+            # a data file of a rosbag2 bag: read the bag it belongs to, all its split files
+            # and its compression (a message-compressed file alone does not decode)
+            self.path = self.path.parent
         if self.path.is_dir() and not (self.path / 'metadata.yaml').exists():
             files = sorted(p.name for p in self.path.iterdir()
                            if p.suffix in ('.db3', '.mcap'))
             msg = (f'bag {str(self.path)!r} has no metadata.yaml (a recording still running, '
                    f'or stopped before it was written?)'
-                   + (f'; its data file can be read directly: {files[0]}' if files else
-                      '; it holds no .db3 or .mcap file either'))
+                   + (f'; its data file can be read directly: {files[0]}' if len(files) == 1
+                      else f'; each of its {len(files)} data files ({", ".join(files)}) can be '
+                      f'read directly, one part at a time' if files else
+                      '; it holds no .db3 or .mcap file either')
+                   + ' (`ros2 bag reindex` rebuilds the metadata on a ROS 2 install)')
             raise BagError(msg)
         try:
             self._reader = AnyReader([self.path], default_typestore=typestore())
@@ -89,6 +97,8 @@ class BagReader:
         """'mcap' or 'sqlite3' for a rosbag2 bag (as its metadata says), '' for ROS 1."""
         if not self._reader.is2:
             return ''
+        if self.path.is_file():         # a data file read directly: its own format
+            return 'mcap' if self.path.suffix == '.mcap' else 'sqlite3'
         meta = self.path / 'metadata.yaml' if self.path.is_dir() else None
         if meta is not None and meta.is_file():
             import yaml

@@ -662,3 +662,52 @@ def test_a_plan_yamls_walls_section_reads_yaml_on_off_and_exponents() -> None:
     assert WallConfig.from_mapping({'single_line': False}).single_line == 'off'
     with pytest.raises(ConfigError, match='min_pair_length'):
         WallConfig.from_mapping({'min_pair_length': 'long'})
+
+
+def _outlined(truth: np.ndarray) -> np.ndarray:
+    """A BGR drawing of the walls in ``truth`` as 2 px outlines (CAD style), rooms lettered."""
+    edge = truth - cv2.erode(truth, np.ones((5, 5), np.uint8))
+    img = np.full(truth.shape + (3,), 255, np.uint8)
+    img[edge > 0] = 0
+    for text, (x, y) in (('LIVING 24 m2', (200, 260)), ('KITCHEN', (650, 250)),
+                         ('BED 1', (200, 600)), ('BATH', (700, 600))):
+        cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    return img
+
+
+@pytest.mark.parametrize('outer', [0.6, 0.8])
+@pytest.mark.parametrize('shrink', [1, 2])
+def test_an_outlined_outer_wall_thicker_than_max_wall_thickness_is_filled(outer: float,
+                                                                          shrink: int) -> None:
+    # Masonry outer walls of 0.6 - 0.8 m drawn as outlines round 0.15 m partitions: the hollow
+    # of the outer wall (joined to the partitions' hollows) is wider than max_wall_thickness
+    # (0.5 m), and left unfilled the drawing read as single strokes (precision 0.73, recall
+    # 0.14 at 0.6 m).
+    truth = _house(outer=outer, inner=0.15)
+    img = _outlined(truth)
+    if shrink > 1:
+        size = (truth.shape[1] // shrink, truth.shape[0] // shrink)
+        img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        truth = cv2.resize(truth, size, interpolation=cv2.INTER_NEAREST)
+    walls = extract_walls(_plan_from_bgr(img, RES * shrink))
+    precision, recall = _score(walls, truth)
+    assert precision >= 0.95 and recall >= 0.95, (precision, recall)
+
+
+def test_a_long_strip_between_two_lines_does_not_pass_for_a_thick_wall() -> None:
+    # A sheet frame and a dimension line 0.7 m apart enclose a long strip as thin as a thick
+    # wall's hollow, but it holds no rooms: max_wall_thickness stays as set.
+    from prior_slam.core.walls import outlined_thickness
+
+    def ink_of(truth: np.ndarray) -> np.ndarray:
+        return binarise(_plan_from_bgr(_outlined(truth)).rgb, WallConfig(), RES)
+
+    sheet = np.pad(_house(outer=0.3, inner=0.15), 100)
+    frame = np.zeros(sheet.shape, np.uint8)
+    h, w = sheet.shape
+    cv2.rectangle(frame, (5, 5), (w - 6, h - 6), 1, 2)
+    cv2.line(frame, (5, 80), (w - 6, 80), 1, 1)          # a dimension line across the sheet
+    ink = ink_of(sheet) | frame.view(bool)
+    assert outlined_thickness(ink, RES, WallConfig()) == 0.0
+    thick = ink_of(np.pad(_house(outer=0.7, inner=0.15), 100)) | frame.view(bool)
+    assert 0.6 <= outlined_thickness(thick, RES, WallConfig()) <= 0.75

@@ -29,7 +29,9 @@ Two modes:
        farther than half the maximum wall thickness from a stroke, and axis-parallel stroke
        pairs whose distance fits a wall thickness are filled over their common length even
        when the outline is not closed; fills that merge into areas wider than any wall (tiled
-       floors, packed furniture) are rejected;
+       floors, packed furniture) are rejected. A building's outline drawn thicker than
+       ``max_wall_thickness`` (a masonry outer wall round thin partitions) widens it for the
+       drawing (:func:`outlined_thickness`, up to ``MAX_AUTO_THICKNESS``);
     4. morphological opening with a square kernel thinner than the thinnest wall and thicker
        than annotation strokes removes text, arcs, door leaves, dimension lines and furniture
        outlines;
@@ -69,6 +71,10 @@ SCORE_RESOLUTION = 0.02  # metres per pixel colour layers and loose lines are sc
 MAX_THICKNESS = 5.0    # metres: no wall is thicker (a thickness given in millimetres is refused)
 MAX_LENGTH = 20.0      # metres: bound of the other lengths (text size, wall and pair length)
 MAX_OPENING = 2.5      # metres: widest doorway or window gap cut in a single-stroke wall
+MAX_AUTO_THICKNESS = 1.0  # metres: thickest outlined wall read past max_wall_thickness unasked
+HOLLOW_ELONGATION = 8.0  # an outlined wall's hollow is at least this many widths long
+HOLLOW_SPREAD = 2.5    # ... and spread round the rooms: its convex hull this many times its area
+CORNER_WIDENING = 1.25  # the corners of a wall's hollow are up to this much wider than it
 
 
 @dataclass
@@ -313,39 +319,117 @@ def _line_kernel(size: tuple[int, int]) -> np.ndarray:
     return np.ones(tuple(v | 1 for v in size[::-1]), np.uint8)
 
 
-def _fill_enclosed_thin(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
-    """Paper regions enclosed by ink and nowhere wider than the thickest wall."""
+def _enclosed_paper(ink: np.ndarray, res: float, cfg: WallConfig
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                               np.ndarray] | None:
+    """(labels of the paper regions; each region's width, common width and area in pixels;
+    whether it can be the inside of an outlined wall at all), or None without paper.
+
+    A region's width is twice the largest distance of its paper from a stroke; its common
+    width is the width it keeps along at least ``min_pair_length`` of its middle line (the
+    corners and junctions of a wall's hollow are wider than the wall). Label 0 (ink), the
+    paper round the drawing and gaps against a wall already drawn solid (between it and a
+    dimension line, a door leaf or a cupboard) cannot be a wall's inside.
+    """
     paper = (~ink).astype(np.uint8)
     n, labels = cv2.connectedComponents(paper, connectivity=4)
     if n <= 1:
-        return np.zeros(ink.shape, dtype=bool)
-    # Paper farther than half a max wall thickness from every stroke is not inside a wall.
+        return None
     dist = cv2.distanceTransform(paper, cv2.DIST_L2, 3)
-    wide = dist > 0.5 * cfg.max_wall_thickness / res + 1.0
-    bad = np.bincount(labels[wide], minlength=n) > 0
-    # A gap against a wall already drawn solid (between it and a dimension line, a door leaf
-    # or a cupboard) is not the inside of an outlined wall.
+    maxd = np.zeros(n, dtype=np.float64)
+    np.maximum.at(maxd, labels.ravel(), dist.ravel())
+    area = np.bincount(labels.ravel(), minlength=n).astype(np.float64)
+    # The middle line: paper at least as far from the strokes as its neighbours.
+    ridge = (dist > 0) & (dist >= cv2.dilate(dist, _square(3)) - 1e-3)
+    lab, d = labels[ridge], dist[ridge]
+    order = np.lexsort((-d, lab))
+    lab, d = lab[order], d[order]
+    count = np.bincount(lab, minlength=n)
+    has = count > 0
+    pick = np.searchsorted(lab, np.arange(n)) + np.minimum(count, _px(cfg.min_pair_length, res))
+    common = np.zeros(n, dtype=np.float64)
+    common[has] = d[pick[has] - 1]
+    ok = np.ones(n, dtype=bool)
     lo = max(2, int(math.floor(cfg.opening_fraction * cfg.min_wall_thickness / res)))
     thick = cv2.morphologyEx(ink.view(np.uint8), cv2.MORPH_OPEN, _square(lo))
+    # Solid ink shorter than a wall (where the strokes of a letter cross, a letter written
+    # over an outline at a coarse resolution) is no wall drawn solid.
+    thick = _drop_short(thick.view(bool), res, cfg).view(np.uint8)
     if thick.any():
         touch = cv2.dilate(thick, _square(3)).view(bool) & ~ink
-        bad |= np.bincount(labels[touch], minlength=n) > 0
-    bad[0] = True                                     # label 0 is ink
+        ok &= np.bincount(labels[touch], minlength=n) == 0
+    ok[0] = False                                     # label 0 is ink
     border = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
-    bad[border] = True                                # the paper around the drawing
+    ok[border] = False                                # the paper around the drawing
+    return labels, 2.0 * maxd + 1.0, 2.0 * common + 1.0, area, ok
+
+
+def _one_width(width: np.ndarray, common: np.ndarray) -> np.ndarray:
+    """Regions as wide as their common width but at corners and junctions (pixels)."""
+    return width <= CORNER_WIDENING * common + 3.0
+
+
+def _long_hollow(among: np.ndarray, labels: np.ndarray, width: np.ndarray,
+                 common: np.ndarray, area: np.ndarray, res: float, cfg: WallConfig
+                 ) -> np.ndarray:
+    """The regions of ``among`` long and thin like the hollow of a building's outlined walls:
+    of one width but at corners and junctions, many times longer than wide, several metres
+    long, and round the rooms (its convex hull at least :data:`HOLLOW_SPREAD` times its own
+    area, though a doorway cuts the ring; a strip between a sheet's frame and a dimension
+    line, or between the rows of a title block, holds nothing)."""
+    out = (among & _one_width(width, common)
+           & (area >= HOLLOW_ELONGATION * common * common)
+           & (area / np.maximum(common, 1.0) * res >= 4.0 * cfg.min_pair_length))
+    out[0] = False
+    for i in np.flatnonzero(out):
+        points = cv2.findNonZero((labels == i).view(np.uint8))
+        out[i] = cv2.contourArea(cv2.convexHull(points)) >= HOLLOW_SPREAD * area[i]
+    return out
+
+
+def _fill_enclosed_thin(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
+    """Paper regions enclosed by ink and nowhere wider than the thickest wall (but at the
+    corners and junctions of a long wall's hollow)."""
+    found = _enclosed_paper(ink, res, cfg)
+    if found is None:
+        return np.zeros(ink.shape, dtype=bool)
+    labels, width, common, area, ok = found
+    # Paper farther than half a max wall thickness from every stroke is not inside a wall.
+    top = cfg.max_wall_thickness / res + 3.0
+    # The corners and junctions of a wall's hollow are wider than the wall.
+    wide = ok & (width > top)
+    corners = wide & (common <= top) & _one_width(width, common)
+    ok &= ~wide | corners
+    width = np.where(corners, common, width)
     # What is left is thin. Keep the long ones (the inside of an outlined wall) and the small
     # cells of a hatching; a compact pocket (between a door leaf, its arc and a dimension line)
     # is not a wall.
-    cand = ~bad[labels]
-    lab = labels[cand]
-    maxd = np.zeros(n, dtype=np.float64)
-    np.maximum.at(maxd, lab, dist[cand])
-    area = np.bincount(lab, minlength=n).astype(np.float64)
-    width = 2.0 * maxd + 1.0
     hatch_cell = width <= cfg.min_wall_thickness / res
     long_thin = area >= 2.0 * width * width
-    bad |= ~(hatch_cell | long_thin)
-    return ~bad[labels]
+    ok &= hatch_cell | long_thin
+    return ok[labels]
+
+
+def outlined_thickness(ink: np.ndarray, res: float, cfg: WallConfig) -> float:
+    """Metres: the thickest wall drawn as an outline, when thicker than ``max_wall_thickness``
+    (up to :data:`MAX_AUTO_THICKNESS`), else 0.
+
+    The hollow of an outlined wall is a paper region enclosed by strokes, as wide as the wall
+    and many times longer (a building's outline: tens of metres; the hollows of the walls
+    that join it make one region with it). A thick masonry outer wall drawn so is wider than
+    the thin partitions ``max_wall_thickness`` is set for, and without this its hollow (and
+    every hollow joined to it) would be left unfilled. Rooms and corridors are wider or far
+    less elongated, and strips between parallel lines (a frame and a dimension line) do not
+    spread round rooms.
+    """
+    found = _enclosed_paper(ink, res, cfg)
+    if found is None:
+        return 0.0
+    labels, width, common, area, ok = found
+    metres = common * res
+    thicker = ok & (metres > cfg.max_wall_thickness) & (metres <= MAX_AUTO_THICKNESS)
+    wall = _long_hollow(thicker, labels, width, common, area, res, cfg)
+    return float(metres[wall].max()) if wall.any() else 0.0
 
 
 def _fill_parallel_pairs(ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
@@ -870,6 +954,11 @@ def extract_walls_from_ink(ink: np.ndarray, res: float, config: WallConfig) -> n
     ink = _drop_text(ink, res, config)
     if config.single_line == 'on':
         return single_line_walls(ink, res, config)
+    if config.fill_outlines:
+        thickest = outlined_thickness(ink, res, config)
+        if thickest > 0.0:
+            # The strokes of the outline are part of the wall.
+            config = replace(config, max_wall_thickness=thickest + 2.0 * res)
     walls = _double_line_walls(ink, res, config)
     if config.single_line != 'auto':
         return walls

@@ -2,7 +2,9 @@
 
 Written topics, stamped with the log's ipc timestamps (bag time = stamp):
 
-- ``/scan`` (sensor_msgs/LaserScan, frame ``laser``): every FLASER / ROBOTLASER1 line. Readings
+- ``/scan`` (sensor_msgs/LaserScan, frame ``laser``): every FLASER / ROBOTLASER1 line, FLASER
+  over the field of view ``--fov`` or the log's ``PARAM laser_front_laser_fov`` give (180 deg
+  for 180, 181, 360 or 361 beams without either; other counts are refused). Readings
   at or beyond the no-return range (``--max-range``, or the ROBOTLASER1 line's own maximum) are
   +inf, negative ones NaN (REP 117). ``range_max`` is that limit.
 - ``/odom`` (nav_msgs/Odometry, odom -> base_link): the ODOM lines when the log has them (with
@@ -39,6 +41,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'odometry then comes from the laser lines)')
     parser.add_argument('--period', type=float, default=0.1,
                         help='s between consecutive laser lines with --stamps order (0.1)')
+    parser.add_argument('--fov', type=float, default=None, metavar='DEG',
+                        help="the FLASER lines' field of view, deg, centred ahead (default: "
+                             "the log's PARAM laser_front_laser_fov, else 180 for 180, 181, "
+                             '360 or 361 beams)')
     parser.add_argument('--laser-frame', default='laser')
     parser.add_argument('--quiet', action='store_true')
 
@@ -116,8 +122,11 @@ def run(args: argparse.Namespace) -> int:
     if not args.laser_frame.strip('/') or args.laser_frame != args.laser_frame.strip():
         msg = f'--laser-frame must be a frame name, got {args.laser_frame!r}'
         raise ConfigError(msg)
+    if args.fov is not None and not (math.isfinite(args.fov) and 0 < args.fov <= 360):
+        msg = f'--fov must be in (0, 360] deg, got {args.fov!r}'
+        raise ConfigError(msg)
     bag = refuse_existing_bag(args.output, args.force, what='bag')
-    log = read_carmen(args.log, no_return_range=args.max_range)
+    log = read_carmen(args.log, no_return_range=args.max_range, fov=args.fov)
     if args.stamps == 'order':
         if not (math.isfinite(args.period) and args.period > 0):
             msg = f'--period must be > 0 s, got {args.period!r}'

@@ -1,20 +1,26 @@
 """CARMEN laser logs (``.clf``, ``.log``, optionally gzip-compressed) as plain records.
 
-Understood lines (other message types, ``PARAM`` and comments are skipped):
+Understood lines (other message types and comments are skipped):
 
 - ``FLASER n r_1..r_n x y theta odom_x odom_y odom_theta ipc_timestamp host logger_timestamp``:
-  ``n`` beams spread evenly over 180 deg from -90 deg (right) to +90 deg (left). 180 or 360 beams
-  are 1 or 0.5 deg steps starting at -90 deg; 181 or 361 beams include both ends.
+  ``n`` beams spread evenly over the front laser's field of view, centred ahead: the ``fov``
+  argument (deg), else the log's ``PARAM laser_front_laser_fov`` (deg; a value of at most
+  2 pi is rad, as older CARMEN writes it: ``3.14159``) with ``laser_front_laser_resolution``
+  (deg), else 180 deg when ``n`` is 180, 181, 360 or 361 (1 or 0.5 deg steps from -90 deg; an
+  odd count includes both ends). Any other count without a field of view is refused rather
+  than guessed.
 - ``ROBOTLASER1 type start_angle fov resolution max_range accuracy remission_mode n r_1..r_n
   m rem_1..rem_m laser_x laser_y laser_theta robot_x robot_y robot_theta tv rv fwd side turn
   ipc_timestamp host logger_timestamp``: angles from the line itself.
 - ``ODOM x y theta tv rv accel ipc_timestamp host logger_timestamp``.
+- ``PARAM name value ...``: kept in ``CarmenLog.params`` (the laser's field of view).
 
 CARMEN marks "no return" with the scanner's maximum reading (81.83 m, 81.91 m, ...): readings
 at or above ``no_return_range`` become +inf (REP 117). Negative readings become NaN (no data).
 """
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import math
 import os
@@ -65,15 +71,72 @@ class CarmenLog:
     scans: list[CarmenScan] = field(default_factory=list)
     odometry: list[CarmenOdometry] = field(default_factory=list)
     skipped: dict[str, int] = field(default_factory=dict)   # message type -> lines skipped
+    params: dict[str, str] = field(default_factory=dict)    # PARAM name -> value (the last)
 
 
-def flaser_angles(n: int) -> tuple[float, float]:
-    """(angle_min, angle_increment) of an ``n``-beam FLASER line (180 deg field of view)."""
+# Beam counts a 180 deg FLASER fan explains (1 or 0.5 deg steps, with or without the last end).
+FAN_180_BEAMS = (180, 181, 360, 361)
+FRONT_FOV = 'laser_front_laser_fov'
+FRONT_RESOLUTION = 'laser_front_laser_resolution'
+
+
+def flaser_angles(n: int, fov_deg: float = 180.0, resolution_deg: float | None = None
+                  ) -> tuple[float, float]:
+    """(angle_min, angle_increment) of an ``n``-beam FLASER line over ``fov_deg``, centred.
+
+    The step is the field of view over ``n`` beams (even ``n``) or ``n - 1`` steps (odd ``n``,
+    both ends included). A ``resolution_deg`` whose ``n`` or ``n - 1`` steps span the field of
+    view to half a step fixes it instead, and the field of view is those steps (a log's
+    ``3.14159`` rad with 0.5 deg steps is 180 deg).
+    """
     if n < 2:
         msg = f'FLASER field num_readings must be at least 2, got {n}'
         raise LogFileError(msg)
-    inc = math.pi / n if n % 2 == 0 else math.pi / (n - 1)
-    return -math.pi / 2.0, inc
+    span = math.radians(fov_deg)
+    steps = n if n % 2 == 0 else n - 1
+    if resolution_deg is not None and resolution_deg > 0:
+        res = math.radians(resolution_deg)
+        near = min((n, n - 1), key=lambda k: abs(res * k - span))
+        if abs(res * near - span) <= 0.5 * res:
+            steps, span = near, math.radians(resolution_deg * near)
+    return -span / 2.0, span / steps
+
+
+def _param_float(log: CarmenLog, name: str, source: str) -> float | None:
+    if name not in log.params:
+        return None
+    try:
+        v = float(log.params[name])
+    except ValueError:
+        v = math.nan
+    if not math.isfinite(v):
+        msg = f'{source}: PARAM {name} is not a number ({log.params[name]!r})'
+        raise LogFileError(msg)
+    return v
+
+
+def _place_flaser(log: CarmenLog, fov_deg: float | None, source: str) -> None:
+    """Give the FLASER scans their angles, from ``fov_deg`` or the log's PARAM lines."""
+    res = None
+    if fov_deg is None:
+        fov_deg = _param_float(log, FRONT_FOV, source)
+        res = _param_float(log, FRONT_RESOLUTION, source)
+        if fov_deg is not None and 0 < fov_deg <= 2 * math.pi + 1e-3:
+            fov_deg = math.degrees(fov_deg)    # older CARMEN writes it in rad (3.14159)
+    if fov_deg is not None and not 0 < fov_deg <= 360:
+        msg = f'{source}: the front laser field of view must be in (0, 360] deg, got {fov_deg!r}'
+        raise LogFileError(msg)
+    for i, s in enumerate(log.scans):
+        if s.kind != 'FLASER':
+            continue
+        n = len(s.ranges)
+        if fov_deg is None and n not in FAN_180_BEAMS:
+            msg = (f'{source} line {s.lineno}: FLASER with {n} readings and no PARAM '
+                   f'{FRONT_FOV}: its field of view is unknown (a 180 deg fan has '
+                   f'{", ".join(map(str, FAN_180_BEAMS))}); give it with --fov DEG')
+            raise LogFileError(msg)
+        a0, inc = flaser_angles(n, 180.0 if fov_deg is None else fov_deg, res)
+        log.scans[i] = dataclasses.replace(s, angle_min=a0, angle_increment=inc)
 
 
 def _floats(parts: list[str], what: str, lineno: int, source: str) -> list[float]:
@@ -232,11 +295,15 @@ def out_of_time(stamps: Sequence[float], log_has_positive: bool | None = None
 
 
 def read_carmen(path: str | os.PathLike[str],
-                no_return_range: float = NO_RETURN_RANGE) -> CarmenLog:
+                no_return_range: float = NO_RETURN_RANGE,
+                fov: float | None = None) -> CarmenLog:
     """Parse a CARMEN log into scans and odometry records, in file order.
 
-    Raises LogFileError naming the file and line on a malformed FLASER / ROBOTLASER1 / ODOM line,
-    or when the file is missing, unreadable or holds no laser reading.
+    ``fov`` (deg) is the FLASER lines' field of view, over the log's PARAM lines.
+
+    Raises LogFileError naming the file and line on a malformed FLASER / ROBOTLASER1 / ODOM
+    line, a FLASER line whose field of view is unknown, or when the file is missing,
+    unreadable or holds no laser reading.
     """
     p = Path(path)
     source = f'CARMEN log {str(p)!r}'
@@ -264,6 +331,9 @@ def read_carmen(path: str | os.PathLike[str],
                     log.scans.append(_parse_robotlaser(parts, lineno, source, no_return_range))
                 elif kind == 'ODOM':
                     log.odometry.append(_parse_odom(parts, lineno, source))
+                elif kind == 'PARAM' and len(parts) >= 3:
+                    log.params[parts[1]] = parts[2]
+                    log.skipped[kind] = log.skipped.get(kind, 0) + 1
                 else:
                     log.skipped[kind] = log.skipped.get(kind, 0) + 1
     except (OSError, EOFError, gzip.BadGzipFile) as err:
@@ -272,4 +342,5 @@ def read_carmen(path: str | os.PathLike[str],
     if not log.scans:
         msg = f'{source} holds no FLASER or ROBOTLASER1 line'
         raise LogFileError(msg)
+    _place_flaser(log, fov, source)
     return log

@@ -318,3 +318,32 @@ def test_an_unexplained_flaser_beam_count_is_refused_unless_fov_is_given(tmp_pat
     scan = _bag(out)['/scan'][0][1]
     assert scan.angle_min == pytest.approx(math.radians(-135))
     assert scan.angle_increment == pytest.approx(math.radians(0.5))
+
+
+def test_flaser_mounting_comes_from_the_offset_params_and_the_option_wins(tmp_path) -> None:
+    log = tmp_path / 'off.log'
+    log.write_text('PARAM robot_frontlaser_offset 0.2 nohost 0\n'
+                   'PARAM robot_frontlaser_side_offset -0.05 nohost 0\n'
+                   'PARAM robot_frontlaser_angular_offset 0.1 nohost 0\n'
+                   + _flaser(180, 1.0, (0, 0, 0)) + _flaser(180, 1.1, (0.1, 0, 0)))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
+    (_, msg), = _bag(tmp_path / 'b')['/tf_static']
+    tf = msg.transforms[0]
+    assert (tf.header.frame_id, tf.child_frame_id) == ('base_link', 'laser')
+    assert (tf.transform.translation.x, tf.transform.translation.y) == pytest.approx((0.2, -0.05))
+    assert 2 * math.atan2(tf.transform.rotation.z, tf.transform.rotation.w) == pytest.approx(0.1)
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'c'), '--quiet',
+                     '--laser-offset', '0.3', '0', '90']) == 0
+    tf = _bag(tmp_path / 'c')['/tf_static'][0][1].transforms[0]
+    assert (tf.transform.translation.x, tf.transform.translation.y) == pytest.approx((0.3, 0.0))
+    assert 2 * math.atan2(tf.transform.rotation.z, tf.transform.rotation.w) == pytest.approx(
+        math.pi / 2)
+
+
+def test_a_zero_offset_param_still_places_the_laser(tmp_path) -> None:
+    # as the Intel log: PARAM robot_frontlaser_offset 0.0
+    log = tmp_path / 'zero.log'
+    log.write_text('PARAM robot_frontlaser_offset 0.0 nohost 0\n' + _flaser(180, 1.0, (0, 0, 0)))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
+    tf = _bag(tmp_path / 'b')['/tf_static'][0][1].transforms[0]
+    assert (tf.transform.translation.x, tf.transform.translation.y) == (0.0, 0.0)

@@ -9,8 +9,10 @@ Written topics, stamped with the log's ipc timestamps (bag time = stamp):
   +inf, negative ones NaN (REP 117). ``range_max`` is that limit.
 - ``/odom`` (nav_msgs/Odometry, odom -> base_link): the ODOM lines when the log has them (with
   their velocities), otherwise the odometry pose each laser line carries.
-- ``/tf_static`` (base_link -> laser): when ROBOTLASER1 lines give the laser's pose and the
-  robot's, their median offset (the mounting).
+- ``/tf_static`` (base_link -> laser): the mounting: ``--laser-offset``, else, when ROBOTLASER1
+  lines give the laser's pose and the robot's, their median offset, else, for FLASER
+  lines, the log's ``PARAM robot_frontlaser_offset`` (``_side_offset``,
+  ``_angular_offset``), 0 included. A log with none of these has no /tf_static.
 """
 from __future__ import annotations
 
@@ -45,6 +47,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the FLASER lines' field of view, deg, centred ahead (default: "
                              "the log's PARAM laser_front_laser_fov, else 180 for 180, 181, "
                              '360 or 361 beams)')
+    parser.add_argument('--laser-offset', type=float, nargs=3, default=None,
+                        metavar=('X', 'Y', 'YAW'),
+                        help='the laser on the robot: m forward, m left, deg (default: the '
+                             "ROBOTLASER1 lines' poses, else the log's PARAM "
+                             'robot_frontlaser_offset / _side_offset / _angular_offset)')
     parser.add_argument('--laser-frame', default='laser')
     parser.add_argument('--quiet', action='store_true')
 
@@ -114,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     from prior_slam.errors import ConfigError
     from prior_slam.io.atomic import refuse_existing_bag, staged_dir
     from prior_slam.io.bag import BagWriter
-    from prior_slam.io.carmen import read_carmen
+    from prior_slam.io.carmen import front_laser_mount, read_carmen
 
     if not (math.isfinite(args.max_range) and args.max_range > 0):
         msg = f'--max-range must be > 0 m, got {args.max_range!r}'
@@ -124,6 +131,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(msg)
     if args.fov is not None and not (math.isfinite(args.fov) and 0 < args.fov <= 360):
         msg = f'--fov must be in (0, 360] deg, got {args.fov!r}'
+        raise ConfigError(msg)
+    if args.laser_offset is not None and not all(math.isfinite(v) for v in args.laser_offset):
+        msg = f'--laser-offset must be three numbers, got {args.laser_offset!r}'
         raise ConfigError(msg)
     bag = refuse_existing_bag(args.output, args.force, what='bag')
     log = read_carmen(args.log, no_return_range=args.max_range, fov=args.fov)
@@ -184,7 +194,13 @@ def run(args: argparse.Namespace) -> int:
     else:
         events.extend((ns(s.stamp), 0, -1 - i) for i, s in enumerate(log.scans))
     events.sort(key=lambda e: (e[0], e[1]))
-    mounting = laser_mounting(log.scans)
+    if args.laser_offset is not None:
+        x, y, yaw = args.laser_offset
+        mounting: tuple[float, float, float] | None = (x, y, math.radians(yaw))
+    else:
+        mounting = laser_mounting(log.scans)
+        if mounting is None and any(s.kind != 'ROBOTLASER1' for s in log.scans):
+            mounting = front_laser_mount(log, f'CARMEN log {args.log!r}')
     frame = args.laser_frame
     counts = {'/scan': 0, '/odom': 0, '/tf_static': 0}
     with staged_dir(bag) as tmp:

@@ -13,7 +13,8 @@ Understood lines (other message types and comments are skipped):
   m rem_1..rem_m laser_x laser_y laser_theta robot_x robot_y robot_theta tv rv fwd side turn
   ipc_timestamp host logger_timestamp``: angles from the line itself.
 - ``ODOM x y theta tv rv accel ipc_timestamp host logger_timestamp``.
-- ``PARAM name value ...``: kept in ``CarmenLog.params`` (the laser's field of view).
+- ``PARAM name value ...``: kept in ``CarmenLog.params`` (the laser's field of view, and its
+  mounting ``robot_frontlaser_offset`` / ``_side_offset`` (m) / ``_angular_offset`` (rad)).
 
 CARMEN marks "no return" with the scanner's maximum reading (81.83 m, 81.91 m, ...): readings
 at or above ``no_return_range`` become +inf (REP 117). Negative readings become NaN (no data).
@@ -78,6 +79,8 @@ class CarmenLog:
 FAN_180_BEAMS = (180, 181, 360, 361)
 FRONT_FOV = 'laser_front_laser_fov'
 FRONT_RESOLUTION = 'laser_front_laser_resolution'
+FRONT_MOUNT = ('robot_frontlaser_offset', 'robot_frontlaser_side_offset',
+               'robot_frontlaser_angular_offset')
 
 
 def flaser_angles(n: int, fov_deg: float = 180.0, resolution_deg: float | None = None
@@ -113,6 +116,16 @@ def _param_float(log: CarmenLog, name: str, source: str) -> float | None:
         msg = f'{source}: PARAM {name} is not a number ({log.params[name]!r})'
         raise LogFileError(msg)
     return v
+
+
+def front_laser_mount(log: CarmenLog, source: str = 'CARMEN log'
+                      ) -> tuple[float, float, float] | None:
+    """The front laser's pose on the robot (x forward m, y left m, yaw rad) from the log's
+    ``PARAM robot_frontlaser_*offset`` lines (missing ones 0), or None without any."""
+    vals = [_param_float(log, name, source) for name in FRONT_MOUNT]
+    if all(v is None for v in vals):
+        return None
+    return tuple(0.0 if v is None else v for v in vals)  # type: ignore[return-value]
 
 
 def _place_flaser(log: CarmenLog, fov_deg: float | None, source: str) -> None:

@@ -347,3 +347,54 @@ def test_a_zero_offset_param_still_places_the_laser(tmp_path) -> None:
     assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
     tf = _bag(tmp_path / 'b')['/tf_static'][0][1].transforms[0]
     assert (tf.transform.translation.x, tf.transform.translation.y) == (0.0, 0.0)
+
+
+def _rawlaser(stamp: float, n: int = 241) -> str:
+    ranges = ' '.join(['2.00'] * n)
+    # 240 deg at 1 deg from -120 deg, 5.6 m max range
+    return (f'RAWLASER1 0 -2.094395 4.188790 0.017453 5.6 0.01 0 {n} {ranges} 0 '
+            f'{stamp:.6f} host {stamp:.6f}\n')
+
+
+def test_a_log_of_rawlaser1_and_odom_lines_is_imported(tmp_path) -> None:
+    log = tmp_path / 'raw.log'
+    log.write_text('PARAM robot_frontlaser_offset 0.1 nohost 0\n'
+                   'ODOM 0.0 0.0 0.0 0.0 0.0 0.0 1.000000 host 1.0\n' + _rawlaser(1.05)
+                   + 'ODOM 0.1 0.0 0.0 0.0 0.0 0.0 1.100000 host 1.1\n' + _rawlaser(1.15))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
+    msgs = _bag(tmp_path / 'b')
+    assert [t for t, _ in msgs['/scan']] == [1_050_000_000, 1_150_000_000]
+    assert [t for t, _ in msgs['/odom']] == [1_000_000_000, 1_100_000_000]
+    scan = msgs['/scan'][0][1]
+    assert len(scan.ranges) == 241 and scan.range_max == pytest.approx(5.6)
+    assert scan.angle_min == pytest.approx(math.radians(-120), abs=1e-5)
+    assert scan.angle_increment == pytest.approx(math.radians(1), abs=1e-6)
+    assert msgs['/tf_static'][0][1].transforms[0].transform.translation.x == pytest.approx(0.1)
+
+
+def test_rawlaser1_without_odom_lines_is_refused(tmp_path, capsys) -> None:
+    log = tmp_path / 'raw.log'
+    log.write_text(_rawlaser(1.05) + _rawlaser(1.15))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'RAWLASER1' in err[0] and 'ODOM' in err[0]
+
+
+def test_rawlaser1_lines_beside_flaser_lines_are_skipped(tmp_path, capsys) -> None:
+    log = tmp_path / 'both.log'
+    log.write_text(_rawlaser(1.0) + _flaser(180, 1.0, (0, 0, 0))
+                   + _rawlaser(1.1) + _flaser(180, 1.1, (0.1, 0, 0)))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b')]) == 0
+    assert len(_bag(tmp_path / 'b')['/scan']) == 2
+    assert 'RAWLASER1 2' in capsys.readouterr().err
+
+
+def test_a_log_without_laser_lines_says_what_it_holds(tmp_path, capsys) -> None:
+    log = tmp_path / 'odom.log'
+    log.write_text('PARAM robot_frontlaser_offset 0.0 nohost 0\n'
+                   'ODOM 0.0 0.0 0.0 0.0 0.0 0.0 1.000000 host 1.0\n'
+                   'ODOM 0.1 0.0 0.0 0.0 0.0 0.0 1.100000 host 1.1\n'
+                   'NEFF 30 1.1 host 1.1\n')
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'ODOM 2' in err[0] and 'NEFF 1' in err[0] and 'PARAM 1' in err[0]

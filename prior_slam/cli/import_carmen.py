@@ -2,16 +2,17 @@
 
 Written topics, stamped with the log's ipc timestamps (bag time = stamp):
 
-- ``/scan`` (sensor_msgs/LaserScan, frame ``laser``): every FLASER / ROBOTLASER1 line, FLASER
-  over the field of view ``--fov`` or the log's ``PARAM laser_front_laser_fov`` give (180 deg
-  for 180, 181, 360 or 361 beams without either; other counts are refused). Readings
+- ``/scan`` (sensor_msgs/LaserScan, frame ``laser``): every FLASER / ROBOTLASER1 line (the
+  RAWLASER1 lines of a log without those), FLASER over the field of view ``--fov`` or the
+  log's ``PARAM laser_front_laser_fov`` give (180 deg for 180, 181, 360 or 361 beams without
+  either; other counts are refused). Readings
   at or beyond the no-return range (``--max-range``, or the ROBOTLASER1 line's own maximum) are
   +inf, negative ones NaN (REP 117). ``range_max`` is that limit.
 - ``/odom`` (nav_msgs/Odometry, odom -> base_link): the ODOM lines when the log has them (with
   their velocities), otherwise the odometry pose each laser line carries.
 - ``/tf_static`` (base_link -> laser): the mounting: ``--laser-offset``, else, when ROBOTLASER1
-  lines give the laser's pose and the robot's, their median offset, else, for FLASER
-  lines, the log's ``PARAM robot_frontlaser_offset`` (``_side_offset``,
+  lines give the laser's pose and the robot's, their median offset, else, for FLASER /
+  RAWLASER1 lines, the log's ``PARAM robot_frontlaser_offset`` (``_side_offset``,
   ``_angular_offset``), 0 included. A log with none of these has no /tf_static.
 """
 from __future__ import annotations
@@ -137,6 +138,14 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(msg)
     bag = refuse_existing_bag(args.output, args.force, what='bag')
     log = read_carmen(args.log, no_return_range=args.max_range, fov=args.fov)
+    raw_only = log.scans[0].kind == 'RAWLASER1'
+    if raw_only and (args.odom_source == 'laser' or args.stamps == 'order'
+                     or not log.odometry):
+        msg = (f'CARMEN log {args.log!r}: its laser lines are RAWLASER1, which carry no '
+               'odometry: it needs its ODOM lines (and their timestamps); '
+               + ('it has none' if not log.odometry else
+                  'drop --odom-source laser / --stamps order'))
+        raise LogFileError(msg)
     if args.stamps == 'order':
         if not (math.isfinite(args.period) and args.period > 0):
             msg = f'--period must be > 0 s, got {args.period!r}'

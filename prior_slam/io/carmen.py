@@ -9,6 +9,9 @@ Understood lines (other message types and comments are skipped):
   (deg), else 180 deg when ``n`` is 180, 181, 360 or 361 (1 or 0.5 deg steps from -90 deg; an
   odd count includes both ends). Any other count without a field of view is refused rather
   than guessed.
+- ``RAWLASER1 type start_angle fov resolution max_range accuracy remission_mode n r_1..r_n
+  m rem_1..rem_m ipc_timestamp host logger_timestamp``: angles from the line; no pose (the
+  odometry comes from the ODOM lines).
 - ``ROBOTLASER1 type start_angle fov resolution max_range accuracy remission_mode n r_1..r_n
   m rem_1..rem_m laser_x laser_y laser_theta robot_x robot_y robot_theta tv rv fwd side turn
   ipc_timestamp host logger_timestamp``: angles from the line itself.
@@ -192,36 +195,41 @@ def _parse_flaser(parts: list[str], lineno: int, source: str,
 
 
 def _parse_robotlaser(parts: list[str], lineno: int, source: str,
-                      no_return_range: float) -> CarmenScan:
+                      no_return_range: float, kind: str = 'ROBOTLASER1') -> CarmenScan:
+    """A ROBOTLASER1 line, or (``kind`` RAWLASER1) the same laser fields without the poses."""
+    n_tail = 12 if kind == 'ROBOTLASER1' else 1     # the poses and velocities, or the stamp
     try:
-        head = _floats(parts[2:7], 'a ROBOTLASER1 header field', lineno, source)
+        head = _floats(parts[2:7], f'a {kind} header field', lineno, source)
         n = int(parts[8])
         m = int(parts[9 + n])
     except (IndexError, ValueError) as err:
-        msg = f'{source} line {lineno}: ROBOTLASER1 header or reading counts are malformed'
+        msg = f'{source} line {lineno}: {kind} header or reading counts are malformed'
         raise LogFileError(msg) from err
     rest = 10 + n + m
-    if len(parts) < rest + 12:
-        msg = (f'{source} line {lineno}: ROBOTLASER1 with {n} readings needs {rest + 12} '
+    if len(parts) < rest + n_tail:
+        msg = (f'{source} line {lineno}: {kind} with {n} readings needs {rest + n_tail} '
                f'fields, got {len(parts)}')
         raise LogFileError(msg)
     start, fov, res, max_range = head[0], head[1], head[2], head[3]
-    ranges = _floats(parts[9:9 + n], 'a ROBOTLASER1 reading', lineno, source)
-    tail = _floats(parts[rest:rest + 12], 'a ROBOTLASER1 pose field', lineno, source)
+    ranges = _floats(parts[9:9 + n], f'a {kind} reading', lineno, source)
+    tail = _floats(parts[rest:rest + n_tail], f'a {kind} pose field', lineno, source)
     if n > 1:
         inc = fov / (n - 1) if abs(res * (n - 1) - fov) < abs(res * n - fov) else fov / n
     else:
         inc = res
     if not (math.isfinite(inc) and inc > 0):
-        msg = f'{source} line {lineno}: ROBOTLASER1 angular_resolution must be > 0, got {res!r}'
+        msg = f'{source} line {lineno}: {kind} angular_resolution must be > 0, got {res!r}'
         raise LogFileError(msg)
     limit = min(no_return_range, max_range) if max_range > 0 else no_return_range
-    host = parts[rest + 12] if len(parts) > rest + 12 else ''
-    logger = (_floats(parts[rest + 13:rest + 14], 'the ROBOTLASER1 logger_timestamp', lineno,
-                      source)[0] if len(parts) > rest + 13 else 0.0)
-    return CarmenScan(stamp=tail[11], ranges=_ranges(ranges, limit), angle_min=start,
-                      angle_increment=inc, odometry=tuple(tail[3:6]),  # type: ignore[arg-type]
-                      laser_pose=tuple(tail[0:3]), kind='ROBOTLASER1',  # type: ignore[arg-type]
+    host = parts[rest + n_tail] if len(parts) > rest + n_tail else ''
+    logger = (_floats(parts[rest + n_tail + 1:rest + n_tail + 2], f'the {kind} logger_timestamp',
+                      lineno, source)[0] if len(parts) > rest + n_tail + 1 else 0.0)
+    nan3 = (math.nan, math.nan, math.nan)
+    odom = tuple(tail[3:6]) if kind == 'ROBOTLASER1' else nan3
+    pose = tuple(tail[0:3]) if kind == 'ROBOTLASER1' else nan3
+    return CarmenScan(stamp=tail[-1], ranges=_ranges(ranges, limit), angle_min=start,
+                      angle_increment=inc, odometry=odom,  # type: ignore[arg-type]
+                      laser_pose=pose, kind=kind,  # type: ignore[arg-type]
                       max_range=max_range if max_range > 0 else math.inf, host=host,
                       logger_stamp=logger, lineno=lineno)
 
@@ -312,11 +320,13 @@ def read_carmen(path: str | os.PathLike[str],
                 fov: float | None = None) -> CarmenLog:
     """Parse a CARMEN log into scans and odometry records, in file order.
 
-    ``fov`` (deg) is the FLASER lines' field of view, over the log's PARAM lines.
+    ``fov`` (deg) is the FLASER lines' field of view, over the log's PARAM lines. RAWLASER1
+    lines are the scans only of a log without FLASER and ROBOTLASER1 lines (they are the same
+    laser's readings without the poses); otherwise they are skipped.
 
-    Raises LogFileError naming the file and line on a malformed FLASER / ROBOTLASER1 / ODOM
-    line, a FLASER line whose field of view is unknown, or when the file is missing,
-    unreadable or holds no laser reading.
+    Raises LogFileError naming the file and line on a malformed FLASER / ROBOTLASER1 /
+    RAWLASER1 / ODOM line, a FLASER line whose field of view is unknown, or when the file is
+    missing, unreadable or holds no laser reading.
     """
     p = Path(path)
     source = f'CARMEN log {str(p)!r}'
@@ -324,6 +334,7 @@ def read_carmen(path: str | os.PathLike[str],
         msg = f'{source} does not exist'
         raise LogFileError(msg)
     log = CarmenLog()
+    raw: list[CarmenScan] = []
     try:
         with open(p, 'rb') as handle:
             compressed = handle.read(2) == b'\x1f\x8b'   # gzip's magic, whatever the name
@@ -344,6 +355,9 @@ def read_carmen(path: str | os.PathLike[str],
                     log.scans.append(_parse_robotlaser(parts, lineno, source, no_return_range))
                 elif kind == 'ODOM':
                     log.odometry.append(_parse_odom(parts, lineno, source))
+                elif kind == 'RAWLASER1':
+                    raw.append(_parse_robotlaser(parts, lineno, source, no_return_range,
+                                                 kind='RAWLASER1'))
                 elif kind == 'PARAM' and len(parts) >= 3:
                     log.params[parts[1]] = parts[2]
                     log.skipped[kind] = log.skipped.get(kind, 0) + 1
@@ -353,7 +367,14 @@ def read_carmen(path: str | os.PathLike[str],
         msg = f'{source} cannot be read: {err}'
         raise LogFileError(msg) from err
     if not log.scans:
-        msg = f'{source} holds no FLASER or ROBOTLASER1 line'
+        log.scans = raw
+    elif raw:
+        log.skipped['RAWLASER1'] = len(raw)
+    if not log.scans:
+        held = {**log.skipped, **({'ODOM': len(log.odometry)} if log.odometry else {})}
+        what = (', '.join(f'{k} {v}' for k, v in sorted(held.items())) if held
+                else 'no message line')
+        msg = f'{source} holds no FLASER, ROBOTLASER1 or RAWLASER1 line (it holds: {what})'
         raise LogFileError(msg)
     _place_flaser(log, fov, source)
     return log

@@ -324,9 +324,11 @@ def test_per_particle_fields_equal_a_fresh_transform_of_each_particles_map() -> 
     occ = world()
     truth = path(10)
     prior = PriorGrid(np.where(occ, 0.7, 0.4), WORLD)     # walls and mildly free rooms
+    # a wide motion model, so the particles' weights part and resampling runs
     cfg = FastSlamConfig(particles=6, map_mode='per_particle', seed=4, patch_size=16,
                          minimum_travel_distance=0.0, minimum_travel_heading=0.0,
-                         resample_threshold=0.9)
+                         resample_threshold=0.9, alpha1=0.02, alpha2=0.0025, alpha3=0.01,
+                         alpha4=0.0025)
     slam = FastSlam(cfg, prior=prior, initial_pose=tuple(truth[0]))
     for k, pose in enumerate(truth):
         slam.process(tuple(pose), scan_at(occ, pose, k + 1))
@@ -511,3 +513,36 @@ def test_a_wide_scan_with_no_return_inside_mapped_walls_clears_nothing(mode: str
                               minimum_travel_distance=0.0, minimum_travel_heading=0.0)
     slam = FastSlam(open_cfg, prior=prior, initial_pose=(0.0, 0.0, 0.0))
     assert slam.process((0.0, 0.0, 0.0), _fan(occ, np.zeros(3), 1, 360.0, blind=True))
+
+
+def test_exact_odometry_and_narrow_scans_without_a_prior_keep_the_path_near_it() -> None:
+    """A 58 deg, 3 m depth-camera scan fixes little of the pose, so every update of the best
+    particle's path keeps most of its motion-noise draw: the default motion model must not be
+    much wider than a good odometry's error, or the path random-walks away from an exact one
+    (mean worst error over four seeds: 0.34 m with the defaults, 0.79 m with a model 4x wider,
+    alpha 0.02 / 0.0025 / 0.01 / 0.0025)."""
+    occ = world()
+
+    def kinect(pose: np.ndarray, stamp: int) -> Scan:
+        a = np.radians(np.linspace(-29.0, 29.0, 120))
+        r = cast_rays(occ, WORLD, pose[0], pose[1], pose[2] + a, 3.0)
+        r = np.where(r >= 3.0, np.inf, r)
+        return Scan(r.astype(np.float32), float(a[0]), float(a[1] - a[0]), 0.4, 3.0,
+                    stamp_ns=stamp)
+
+    truth = path(60)
+    worst = []
+    for seed in range(4):
+        slam = FastSlam(FastSlamConfig(seed=seed, proposal='motion'),
+                        initial_pose=tuple(truth[0]))
+        rows, anchors = [], []
+        for k, pose in enumerate(truth):
+            try:
+                slam.process(tuple(pose), kinect(pose, k + 1))
+            except ScanError:
+                pass                                     # facing open space: nothing in range
+            rows.append((k, *slam.pose))
+            anchors.append(slam.anchor(tuple(pose)))
+        est = slam.lineage_trajectory(np.array(rows), anchors)
+        worst.append(np.hypot(est[:, 1] - truth[:, 0], est[:, 2] - truth[:, 1]).max())
+    assert np.mean(worst) < 0.5

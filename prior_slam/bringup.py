@@ -511,23 +511,24 @@ def bag_mounting(bag: str, topics: Sequence[str]
                  ) -> tuple[str, tuple[float, float, float], bool] | None:
     """(frame, planar pose in the base frame, whether it is upside down) of the first of
     ``topics`` in ``bag`` whose first message's frame the bag's transforms place; None if
-    none."""
+    none. The base frame is the child frame of the bag's odometry (the first Odometry topic of
+    ``topics``, else /odom) when it names one, else base_link or base_footprint."""
     from prior_slam.io.bag import BagReader
-    from prior_slam.offline import mount_chain, static_transforms
+    from prior_slam.offline import (ODOM_TOPIC, ODOM_TYPES, first_frame, mount_chain,
+                                    odometry_child_frame, static_transforms)
 
     with BagReader(bag) as reader:
-        static = static_transforms(reader)
+        have = reader.topics
+        odom = [t for t in (*topics, ODOM_TOPIC) if have.get(t) == ODOM_TYPES[0]]
+        base = odometry_child_frame(reader, odom[0]) if odom else None
+        frames = [(t, first_frame(reader, t)) for t in topics if t in have]
+        static = static_transforms(reader, tuple(f for _, f in frames), base)
         if not static:
             return None
-        for topic in topics:
-            if topic not in reader.topics:
-                continue
-            for _, _, msg in reader.messages([topic]):
-                frame = str(getattr(getattr(msg, 'header', None), 'frame_id', '') or '')
-                found = mount_chain(static, frame) if frame else None
-                if found is not None:
-                    return frame, found[1], found[2]
-                break
+        for _, frame in frames:
+            found = mount_chain(static, frame, base) if frame else None
+            if found is not None:
+                return frame, found[1], found[2]
     return None
 
 

@@ -151,42 +151,67 @@ class StaticTransforms(dict):
         self.down: set[str] = set()
 
 
-# /tf messages read for a mounting /tf_static lacks (a ROS 1 static_transform_publisher sends
-# it on /tf, again and again): the first ones are enough.
-TF_FALLBACK_MESSAGES = 200
+# Bag time (s) from the first /tf message within which a mounting /tf_static lacks is looked for
+# on /tf (a ROS 1 static_transform_publisher sends it there, again and again, from when it was
+# started): reading stops earlier once the frames asked for are placed.
+TF_FALLBACK_SECONDS = 60.0
 
 
-def static_transforms(reader: BagReader) -> StaticTransforms:
+def _tf_topics(topics: dict[str, str]) -> list[str]:
+    """The bag's /tf topics (also namespaced ones, ``/robot1/tf``)."""
+    return [t for t in topics if t == '/tf' or t.endswith('/tf')]
+
+
+def _add_transform(out: StaticTransforms, tf: Any) -> None:
+    child = str(tf.child_frame_id).lstrip('/')
+    tr = tf.transform.translation
+    try:
+        yaw = yaw_from_quaternion(tf.transform.rotation)
+    except PoseError:
+        return
+    yaw = _forward_yaw(tf.transform.rotation, yaw)
+    out[child] = (str(tf.header.frame_id).lstrip('/'), (float(tr.x), float(tr.y), yaw))
+    if turned_over(tf.transform.rotation):
+        out.down.add(child)
+    else:
+        out.down.discard(child)
+
+
+def static_transforms(reader: BagReader, frames: tuple[str, ...] = (),
+                      base: str | None = None) -> StaticTransforms:
     """child frame -> (parent frame, planar transform) from the bag's /tf_static topics (also
-    namespaced ones, ``/robot1/tf_static``), then for frames they lack, from the first
-    messages of its /tf topics (a ROS 1 static_transform_publisher, or a driver that sends
-    its mounting on /tf)."""
+    namespaced ones, ``/robot1/tf_static``), then for frames they lack, from its /tf topics (a
+    ROS 1 static_transform_publisher, or a driver that sends its mounting on /tf): the first
+    TF_FALLBACK_SECONDS of them, or fewer once every one of ``frames`` is placed on the base
+    (:func:`mount_chain` with ``base``)."""
     out = StaticTransforms()
     topics = list(reader.topics)
     statics = [t for t in topics if t == '/tf_static' or t.endswith('/tf_static')]
-    dynamic = [t for t in topics if t == '/tf' or t.endswith('/tf')]
-    for group, limit in ((statics, None), (dynamic, TF_FALLBACK_MESSAGES)):
-        if not group:
-            continue
-        for n, (_, _, msg) in enumerate(reader.messages(group)):
-            if limit is not None and n >= limit:
-                break
+    if statics:
+        for _, _, msg in reader.messages(statics):
             for tf in getattr(msg, 'transforms', ()):
-                child = str(tf.child_frame_id).lstrip('/')
-                if limit is not None and child in out:    # /tf: only what /tf_static lacks
-                    continue
-                tr = tf.transform.translation
-                try:
-                    yaw = yaw_from_quaternion(tf.transform.rotation)
-                except PoseError:
-                    continue
-                yaw = _forward_yaw(tf.transform.rotation, yaw)
-                out[child] = (str(tf.header.frame_id).lstrip('/'),
-                              (float(tr.x), float(tr.y), yaw))
-                if turned_over(tf.transform.rotation):
-                    out.down.add(child)
-                else:
-                    out.down.discard(child)
+                _add_transform(out, tf)
+    wanted = [f for f in frames if f]
+
+    def placed() -> bool:
+        return bool(wanted) and all(mount_chain(out, f, base) is not None for f in wanted)
+
+    dynamic = _tf_topics(reader.topics)
+    if not dynamic or placed():
+        return out
+    stop = None
+    for _, t, msg in reader.messages(dynamic):
+        if stop is None:
+            stop = t + int(TF_FALLBACK_SECONDS * 1e9)
+        if t > stop:
+            break
+        new = False
+        for tf in getattr(msg, 'transforms', ()):
+            if str(tf.child_frame_id).lstrip('/') not in out:    # only what /tf_static lacks
+                _add_transform(out, tf)
+                new = True
+        if new and placed():
+            break
     return out
 
 
@@ -208,45 +233,61 @@ def _forward_yaw(q: Any, yaw: float) -> float:
 
 
 def sensor_pose_from_tf(static: dict[str, tuple[str, tuple[float, float, float]]],
-                        frame: str) -> tuple[float, float, float] | None:
+                        frame: str, base: str | None = None
+                        ) -> tuple[float, float, float] | None:
     """The pose of ``frame`` in the robot's base frame by chaining static transforms."""
-    found = mounting_from_tf(static, frame)
+    found = mounting_from_tf(static, frame, base)
     return None if found is None else found[1]
 
 
-def mounting_from_tf(static: dict[str, tuple[str, tuple[float, float, float]]], frame: str
+def mounting_from_tf(static: dict[str, tuple[str, tuple[float, float, float]]], frame: str,
+                     base: str | None = None
                      ) -> tuple[str, tuple[float, float, float]] | None:
     """(the base frame, planar pose of ``frame`` in it) by chaining static transforms."""
-    found = mount_chain(static, frame)
+    found = mount_chain(static, frame, base)
     return None if found is None else (found[0], found[1])
 
 
-def mount_chain(static: dict[str, tuple[str, tuple[float, float, float]]], frame: str
+def mount_chain(static: dict[str, tuple[str, tuple[float, float, float]]], frame: str,
+                base: str | None = None
                 ) -> tuple[str, tuple[float, float, float], bool] | None:
     """(the base frame, planar pose of ``frame`` in it, whether ``frame`` is upside down in
-    it) by chaining static transforms up to a body frame (``is_base_frame``); a link of a
-    StaticTransforms' ``down`` set turns what is below it over."""
+    it) by chaining static transforms up to the robot's base: ``base`` (the odometry's child
+    frame) when the chain reaches it, else the first body frame (``is_base_frame``) on it; a
+    link of a StaticTransforms' ``down`` set turns what is below it over."""
     frame = frame.lstrip('/')
-    if is_base_frame(frame):
+    base = (base or '').lstrip('/') or None
+    if frame == base or is_base_frame(frame):
         return frame, (0.0, 0.0, 0.0), False
     down = getattr(static, 'down', set())
     chain = []
     cur = frame
+    end = None                  # links up to the first body frame
     for _ in range(32):
         if cur not in static:
-            return None
+            break
         parent, tf = static[cur]
         chain.append((tf, cur in down))
-        if is_base_frame(parent):
-            pose, flip = (0.0, 0.0, 0.0), 1.0
-            for (x, y, yaw), turned in reversed(chain):
-                # below a frame that is turned over, y and yaw run the other way
-                pose = compose(pose, (x, flip * y, flip * yaw))
-                if turned:
-                    flip = -flip
-            return parent, pose, flip < 0
+        if parent == base:
+            end = len(chain)
+            break
+        if end is None and is_base_frame(parent):
+            end = len(chain)
+            if base is None:
+                break
         cur = parent
-    return None
+    if end is None:
+        return None
+    pose, flip = (0.0, 0.0, 0.0), 1.0
+    for (x, y, yaw), turned in reversed(chain[:end]):
+        # below a frame that is turned over, y and yaw run the other way
+        pose = compose(pose, (x, flip * y, flip * yaw))
+        if turned:
+            flip = -flip
+    top = frame
+    for _ in range(end):
+        top = static[top][0]
+    return top, pose, flip < 0
 
 
 @dataclass
@@ -369,6 +410,7 @@ class BagScans:
     source: Iterator[tuple[int, Any]]
     use_depth: bool
     odom_dropped: dict[str, int] = field(default_factory=dict)  # kind -> messages left out
+    base_frame: str | None = None       # the odometry's child frame, when it names one
 
 
 def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str = SCAN_TOPIC,
@@ -416,7 +458,10 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
     backwards = unusable = 0
     first_refusal = ''
     read = []
+    base_frame = None
     for _, t, msg in reader.messages([odom_topic]):
+        if base_frame is None:
+            base_frame = str(getattr(msg, 'child_frame_id', '') or '').lstrip('/') or None
         try:
             x, y, yaw = _pose_of(msg)
         except PriorSlamError as err:
@@ -440,7 +485,8 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
                + (f' (first refused: {first_refusal})' if first_refusal else ''))
         raise BagError(msg)
     odom = np.asarray(rows, dtype=np.float64)
-    static = static_transforms(reader)
+    static = static_transforms(reader, (first_frame(reader, depth_topic if use_depth
+                                                     else scan_topic),), base_frame)
     if use_depth:
         source: Iterator[tuple[int, Any]] = _depth_scans(reader, depth_topic, info_topic,
                                                          depth_config)
@@ -450,7 +496,21 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
                     {k: v for k, v in (('odometry_backwards', backwards),
                                        ('odometry_unusable', unusable),
                                        ('odometry_stamp_far_from_recording', int(far.sum())))
-                     if v})
+                     if v}, base_frame)
+
+
+def first_frame(reader: BagReader, topic: str) -> str:
+    """The frame of the first message on ``topic`` ('' if none)."""
+    for _, _, msg in reader.messages([topic]):
+        return str(getattr(getattr(msg, 'header', None), 'frame_id', '') or '').lstrip('/')
+    return ''
+
+
+def odometry_child_frame(reader: BagReader, topic: str) -> str | None:
+    """The child frame (the robot's base) of the first message on an odometry ``topic``."""
+    for _, _, msg in reader.messages([topic]):
+        return str(getattr(msg, 'child_frame_id', '') or '').lstrip('/') or None
+    return None
 
 
 def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, float],
@@ -491,7 +551,8 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
             if first_odom is None:
                 first_odom = pose
                 if mount is None:
-                    found = mount_chain(static, scan.frame_id) if scan.frame_id else None
+                    found = (mount_chain(static, scan.frame_id, bag_scans.base_frame)
+                             if scan.frame_id else None)
                     mount = (0.0, 0.0, 0.0) if found is None else found[1]
                     upside_down = found is not None and found[2]
             if upside_down:
@@ -603,11 +664,12 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
             if slam is None:
                 sp = sensor_pose
                 if sp is None:
-                    found = mount_chain(static, scan.frame_id) if scan.frame_id else None
+                    found = (mount_chain(static, scan.frame_id, scans_in.base_frame)
+                             if scan.frame_id else None)
                     sp = None if found is None else found[1]
                     mirrored = found is not None and found[2]
                     sensor_source = ('none' if sp is None else 'base frame'
-                                     if is_base_frame(scan.frame_id) else 'tf')
+                                     if found[0] == scan.frame_id.lstrip('/') else 'tf')
                     if found is None and scan.frame_id and not is_base_frame(scan.frame_id):
                         warnings.append(
                             f'scans are in frame {scan.frame_id!r} and the bag\'s transforms '

@@ -318,6 +318,33 @@ def test_plan_bringup_warns_of_a_bag_without_what_a_node_needs(tmp_path):
             assert name in text and 'needs' in text and topics[0] in text
 
 
+def test_bag_mounting_places_the_scanner_on_the_odometrys_child_frame(tmp_path):
+    # a robot whose base frame is 'chassis' (its odometry's child_frame_id), the lidar on it
+    import math
+
+    import numpy as np
+
+    from prior_slam.bringup import bag_mounting
+    from prior_slam.conversions.pose import quaternion_from_yaw, transform_stamped_msg
+
+    bag = tmp_path / 'chassis'
+    with BagWriter(bag) as w:
+        w.add_topic('/tf_static', 'tf2_msgs/msg/TFMessage')
+        w.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        w.add_topic('/scan', 'sensor_msgs/msg/LaserScan')
+        tf = transform_stamped_msg((0.2, 0.05, 0.3), quaternion_from_yaw(math.pi / 2),
+                                   'chassis', 'laser', 1, ROSBAGS)
+        w.write('/tf_static', 1, ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
+        w.write('/odom', 2, ROSBAGS.new('nav_msgs/msg/Odometry', header=header(ROSBAGS, 2, 'odom'),
+                                        child_frame_id='chassis'))
+        w.write('/scan', 3, ROSBAGS.new('sensor_msgs/msg/LaserScan',
+                                        header=header(ROSBAGS, 3, 'laser'),
+                                        ranges=np.ones(4, np.float32)))
+    frame, pose, upside_down = bag_mounting(str(bag), ['/scan', '/odom'])
+    assert frame == 'laser' and not upside_down
+    assert pose == pytest.approx((0.2, 0.05, math.pi / 2))
+
+
 def test_plan_bringup_maps_a_laser_bags_own_scans_without_the_kinect_mount(tmp_path):
     # A laser robot's bag (/scan, /odom, no depth images): started, depth_to_scan_node would
     # wait for ever and the player would leave the bag's /scan out as "made by a node", and

@@ -172,21 +172,34 @@ def test_sensor_pose_of_an_optical_frame_looks_along_its_z_axis() -> None:
 
 
 def _mounted_bag(path, rotation, parent='base_link', tf_topic='/tf_static',
-                 turn: float = 0.0, flip: bool = False) -> None:
+                 turn: float = 0.0, flip: bool = False, odom_topic: str = '/odom',
+                 base: str = '', busy: int = 0) -> None:
     """write_bag's room and drive, the scanner in frame 'laser' mounted by ``rotation`` (a
     quaternion x, y, z, w) under ``parent`` on ``tf_topic`` (None: no transform); its beams
-    are where such a scanner sees: turned by ``turn`` and, when ``flip``, clockwise."""
-    from prior_slam.conversions.pose import transform_stamped_msg
+    are where such a scanner sees: turned by ``turn`` and, when ``flip``, clockwise.
+
+    The odometry of the robot's ``base`` frame (its child_frame_id; '' leaves it unset) is on
+    ``odom_topic``, or as odom -> ``base`` transforms when that is '/tf'. ``busy`` /tf
+    messages (odom -> base_link, 1 ms apart) come before the mounting."""
+    from prior_slam.conversions.pose import quaternion_from_yaw, transform_stamped_msg
 
     occ = room()
     angles = np.radians(np.arange(-90, 90, 2.0))
     with BagWriter(path, compress=False) as bag:
         bag.add_topic('/scan', 'sensor_msgs/msg/LaserScan')
-        bag.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        if odom_topic != '/tf':
+            bag.add_topic(odom_topic, 'nav_msgs/msg/Odometry')
+        for topic in {tf_topic, '/tf' if busy or odom_topic == '/tf' else None} - {None}:
+            bag.add_topic(topic, 'tf2_msgs/msg/TFMessage')
+        for k in range(busy):
+            tf = transform_stamped_msg((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), 'odom',
+                                       'base_link', 1 + k * 1_000_000, ROSBAGS)
+            bag.write('/tf', 1 + k * 1_000_000, ROSBAGS.new('tf2_msgs/msg/TFMessage',
+                                                            transforms=[tf]))
         if tf_topic:
-            bag.add_topic(tf_topic, 'tf2_msgs/msg/TFMessage')
-            tf = transform_stamped_msg((0.0, 0.0, 0.2), rotation, parent, 'laser', 1, ROSBAGS)
-            bag.write(tf_topic, 1, ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
+            at = 1 + busy * 1_000_000
+            tf = transform_stamped_msg((0.0, 0.0, 0.2), rotation, parent, 'laser', at, ROSBAGS)
+            bag.write(tf_topic, at, ROSBAGS.new('tf2_msgs/msg/TFMessage', transforms=[tf]))
         for k in range(16):
             t = 1_000_000_000 + k * 200_000_000
             x, y, yaw = -1.5 + 0.2 * k, 0.1 * math.sin(k / 3), 0.02 * k
@@ -196,20 +209,30 @@ def _mounted_bag(path, rotation, parent='base_link', tf_topic='/tf_static',
                                angle_min=float(angles[0]), angle_max=float(angles[-1]),
                                angle_increment=math.radians(2.0), range_min=0.05,
                                range_max=6.0, ranges=r)
-            od = ROSBAGS.new('nav_msgs/msg/Odometry', header=header(ROSBAGS, t - 1000, 'odom'))
-            fill_pose(od.pose.pose, x, y, yaw)
-            bag.write('/odom', t - 1000, od)
+            if odom_topic == '/tf':
+                tf = transform_stamped_msg((x, y, 0.0), quaternion_from_yaw(yaw), 'odom', base,
+                                           t - 1000, ROSBAGS)
+                bag.write('/tf', t - 1000, ROSBAGS.new('tf2_msgs/msg/TFMessage',
+                                                       transforms=[tf]))
+            else:
+                od = ROSBAGS.new('nav_msgs/msg/Odometry',
+                                 header=header(ROSBAGS, t - 1000, 'odom'), child_frame_id=base)
+                fill_pose(od.pose.pose, x, y, yaw)
+                bag.write(odom_topic, t - 1000, od)
             bag.write('/scan', t, scan)
     return occ
 
 
-@pytest.mark.parametrize('case', ['upright', 'upside_down', 'namespaced', 'on_tf', 'unplaced'])
+@pytest.mark.parametrize('case', ['upright', 'upside_down', 'namespaced', 'on_tf', 'unplaced',
+                                  'chassis', 'on_busy_tf'])
 def test_slam_takes_the_scanners_mount_from_wherever_the_bag_has_it(tmp_path, capsys,
                                                                      case) -> None:
     # An upside-down lidar (roll pi), a TurtleBot 4's namespaced /robot1/tf_static with a
     # lidar turned 90 deg under robot1/base_link, and a mount sent on /tf (ROS 1's
     # static_transform_publisher) all map the room where it is; a mount the bag does not
-    # have is mapped at the base, with a warning.
+    # have is mapped at the base, with a warning. So does a lidar on a base frame named
+    # otherwise (the odometry's child frame), and a mount sent on /tf after 300 other
+    # /tf messages.
     half = math.sqrt(0.5)
     bag = tmp_path / case
     kwargs = {'upright': dict(rotation=(0.0, 0.0, 0.0, 1.0)),
@@ -217,7 +240,11 @@ def test_slam_takes_the_scanners_mount_from_wherever_the_bag_has_it(tmp_path, ca
               'namespaced': dict(rotation=(0.0, 0.0, half, half), turn=math.pi / 2,
                                  parent='robot1/base_link', tf_topic='/robot1/tf_static'),
               'on_tf': dict(rotation=(0.0, 0.0, half, half), turn=math.pi / 2, tf_topic='/tf'),
-              'unplaced': dict(rotation=(0.0, 0.0, 0.0, 1.0), tf_topic=None)}[case]
+              'unplaced': dict(rotation=(0.0, 0.0, 0.0, 1.0), tf_topic=None),
+              'chassis': dict(rotation=(0.0, 0.0, half, half), turn=math.pi / 2,
+                              parent='chassis', base='chassis'),
+              'on_busy_tf': dict(rotation=(0.0, 0.0, half, half), turn=math.pi / 2,
+                                 tf_topic='/tf', busy=300)}[case]
     occ = _mounted_bag(bag, **kwargs)
     out = tmp_path / 'out'
     assert cli_main(['slam', str(bag), '-o', str(out), '--no-progress']) == 0

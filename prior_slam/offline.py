@@ -290,6 +290,16 @@ def mount_chain(static: dict[str, tuple[str, tuple[float, float, float]]], frame
     return top, pose, flip < 0
 
 
+def unplaced_frame_warning(frame: str) -> str | None:
+    """The warning for scans in ``frame`` when the bag's transforms do not place it on the
+    robot's base (None for no frame or a body frame: the scanner is at the base)."""
+    if not frame or is_base_frame(frame):
+        return None
+    return (f'scans are in frame {frame!r} and the bag\'s transforms do not place it on the '
+            f'robot\'s base: mapping with the scanner at the base, facing forward; pass '
+            f'--sensor-pose X Y YAW if it is not there')
+
+
 @dataclass
 class SlamResult:
     out_dir: Path
@@ -517,11 +527,15 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
                      scan_topic: str = SCAN_TOPIC, odom_topic: str = ODOM_TOPIC,
                      depth_topic: str = DEPTH_TOPIC, camera_info_topic: str | None = None,
                      sensor_pose: tuple[float, float, float] | None = None,
-                     depth_config: Any = None, odom_max_gap: float | None = ODOM_MAX_GAP_S
+                     depth_config: Any = None, odom_max_gap: float | None = ODOM_MAX_GAP_S,
+                     warnings: list[str] | None = None
                      ) -> tuple[list[Any], list[tuple[float, float, float]]]:
     """The first ``count`` scans of a bag that hold a hit (made from depth images when it has
     no scan topic, as `prior-slam slam` does) and the sensor's map-frame pose at each: the
-    odometry moved so that the first scan's robot pose is ``initial_pose``."""
+    odometry moved so that the first scan's robot pose is ``initial_pose``.
+
+    ``warnings``, when given, receives what `prior-slam slam` would warn of the same bag: a
+    scan frame the transforms do not place (:func:`unplaced_frame_warning`)."""
     from prior_slam.core.ism import usable_beams
 
     if not Path(bag).exists():
@@ -555,6 +569,9 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
                              if scan.frame_id else None)
                     mount = (0.0, 0.0, 0.0) if found is None else found[1]
                     upside_down = found is not None and found[2]
+                    unplaced = unplaced_frame_warning(scan.frame_id) if found is None else None
+                    if unplaced and warnings is not None:
+                        warnings.append(unplaced)
             if upside_down:
                 scan = scan.mirrored()
             base = compose(initial_pose, compose(inverse(first_odom), pose))
@@ -670,12 +687,9 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                     mirrored = found is not None and found[2]
                     sensor_source = ('none' if sp is None else 'base frame'
                                      if found[0] == scan.frame_id.lstrip('/') else 'tf')
-                    if found is None and scan.frame_id and not is_base_frame(scan.frame_id):
-                        warnings.append(
-                            f'scans are in frame {scan.frame_id!r} and the bag\'s transforms '
-                            f'do not place it on the robot\'s base: mapping with the scanner '
-                            f'at the base, facing forward; pass --sensor-pose X Y YAW if it '
-                            f'is not there')
+                    unplaced = unplaced_frame_warning(scan.frame_id) if found is None else None
+                    if unplaced:
+                        warnings.append(unplaced)
                     if mirrored:
                         warnings.append(f'sensor frame {scan.frame_id!r} is mounted upside '
                                         f'down: its scans are turned over')

@@ -274,6 +274,38 @@ def test_slam_takes_the_scanners_mount_from_wherever_the_bag_has_it(tmp_path, ca
         assert 'do not place it' not in err
 
 
+def _room_prior(tmp_path):
+    """WORLD's room as a prior file, in the room's frame."""
+    from prior_slam.core.prior import PriorGrid
+    from prior_slam.io.prior_file import save_prior
+
+    occ = room()
+    prior = PriorGrid(p_occ=np.where(occ, 0.9, 0.2), spec=WORLD, walls=occ,
+                      inside=np.ones(WORLD.shape, bool), unknown=np.zeros(WORLD.shape, bool))
+    save_prior(tmp_path / 'room_prior', prior)
+    return tmp_path / 'room_prior.yaml'
+
+
+def test_register_warns_of_an_unplaced_scanner_and_says_so_when_it_refuses(tmp_path,
+                                                                           capsys) -> None:
+    # a lidar turned 90 deg that the bag does not place: the scans look turned, and the
+    # refusal names the mounting, not only the drawing
+    prior = _room_prior(tmp_path)
+    bag = tmp_path / 'unplaced'
+    _mounted_bag(bag, (0.0, 0.0, 0.0, 1.0), tf_topic=None, turn=math.pi / 2)
+    argv = ['register', str(prior), str(bag), '-o', str(tmp_path / 'reg.yaml'),
+            '--initial-pose', '-1.5', '0', '0']
+    assert cli_main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2, err
+    assert err[0].startswith('warning: ') and "frame 'laser'" in err[0]
+    assert 'registration' in err[1] and "check the scanner's mounting" in err[1]
+    assert "frame 'laser'" in err[1] and '--sensor-pose' in err[1]
+    # placed by hand, it registers, and nothing is said of the mounting
+    assert cli_main([*argv, '--sensor-pose', '0', '0', str(math.pi / 2)]) == 0
+    assert 'laser' not in capsys.readouterr().err
+
+
 def test_slam_warns_when_the_first_scans_miss_the_priors_walls(tmp_path, capsys) -> None:
     # The arena drawing where it belongs fits the bag's first scans; placed a metre off (or at
     # the wrong scale, or another floor's) it would pull the filter to its walls: warned.

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -66,8 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from prior_slam.cli.slam import depth_config as depth_options
-    from prior_slam.core.registration import (RegistrationConfig, apply_correction,
-                                              register_prior)
+    from prior_slam.core.registration import (RegistrationConfig, RegistrationError,
+                                              apply_correction, register_prior)
     from prior_slam.io.atomic import refuse_existing, write_text_atomic
     from prior_slam.io.prior_file import load_prior, prior_paths, save_prior
     from prior_slam.offline import read_first_scans
@@ -104,11 +105,21 @@ def run(args: argparse.Namespace) -> int:
             msg = (f'--fit-prior {str(args.fit_prior)!r} covers {overlap:.0%} of the prior\'s '
                    f'area: it is not the same drawing in the same place')
             raise ConfigError(msg)
+    warnings: list[str] = []
     scans, poses = read_first_scans(args.bag, args.scans, pose, args.scan_topic,
                                     args.odom_topic, args.depth_topic, args.camera_info_topic,
                                     tuple(args.sensor_pose) if args.sensor_pose else None,
-                                    depth_config=depth_options(args))
-    reg = register_prior(fit, scans, poses, cfg)
+                                    depth_config=depth_options(args), warnings=warnings)
+    for warning in warnings:
+        print(f'warning: {warning}', file=sys.stderr)
+    try:
+        reg = register_prior(fit, scans, poses, cfg)
+    except RegistrationError as err:
+        if not warnings:
+            raise
+        # the fit sees the scans where the assumed mounting puts them: say so with the refusal
+        msg = f'{err}; but first check the scanner\'s mounting: {"; ".join(warnings)}'
+        raise RegistrationError(msg) from err
     save_prior(args.output, apply_correction(prior, reg))
     if plan is not None:
         write_text_atomic(paths['plan'], _moved_plan(*plan, reg))

@@ -503,8 +503,23 @@ def _missing_inputs(specs: dict[str, ProcessSpec], bag_topics: Sequence[str], ba
             makers = [s.name for s in specs.values() if topic in s.outputs]
             out.append(f'bag {bag!r} has no {topic!r}, which {spec.name} needs (it will wait '
                        f'for it)' + (f'; {", ".join(makers)} would make it' if makers else '')
-                       + f'; the bag\'s topics: {", ".join(sorted(have)) or "none"}')
+                       + f'; the bag\'s topics: {", ".join(sorted(have)) or "none"}'
+                       + (_odometry_hint(have, spec.name) if topic.endswith('odom') else ''))
     return out
+
+
+def _odometry_hint(have: set[str], node: str) -> str:
+    """How to give a node the odometry of a bag without its odometry topic: another topic
+    named like one (remapped to), or, for odometry sent only on /tf, `prior-slam slam`."""
+    others = sorted(t for t in have if 'odom' in t.rsplit('/', 1)[-1])
+    if others:
+        return (f'; if {", ".join(repr(t) for t in others)} is the odometry, remap to it in '
+                f'{node}\'s remap: of the bringup config')
+    if any(t == '/tf' or t.endswith('/tf') for t in have):
+        return (f'; if the odometry is only on /tf (odom -> base transforms), {node} cannot '
+                f'read it: map the bag offline with `prior-slam slam BAG` (it reads /tf '
+                f'odometry)')
+    return ''
 
 
 def bag_mounting(bag: str, topics: Sequence[str]

@@ -421,6 +421,8 @@ class BagScans:
     use_depth: bool
     odom_dropped: dict[str, int] = field(default_factory=dict)  # kind -> messages left out
     base_frame: str | None = None       # the odometry's child frame, when it names one
+    notes: list[str] = field(default_factory=list)   # where the odometry came from, if not
+                                                     # the topic asked for
 
 
 def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str = SCAN_TOPIC,
@@ -431,13 +433,36 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
     its camera info, the depth core makes the scans; the camera info topic is
     ``camera_info_topic`` when given (it must be in the bag), else the one beside the depth
     topic, as convert-depth finds it (conversions/depth_scans.pick_info_topic). Missing topics
-    or no usable odometry raise a BagError naming them."""
+    or no usable odometry raise a BagError naming them.
+
+    ``odom_topic`` may be a /tf topic: the odometry is then its odom -> base transforms
+    (:func:`tf_odometry`); so it is too, with a note, when the default ODOM_TOPIC is missing
+    and the bag has no other Odometry topic (one it has is named in the refusal)."""
     from prior_slam.conversions.depth_scans import CAMERA_INFO, pick_info_topic
 
     topics = reader.topics
     if depth_topic not in topics and f'{depth_topic}/compressedDepth' in topics:
         depth_topic = f'{depth_topic}/compressedDepth'       # as convert-depth takes it
-    reader.require_topics([odom_topic])
+    notes: list[str] = []
+    use_tf = odom_topic in _tf_topics(topics)
+    tf_found = None
+    if odom_topic not in topics:
+        others = sorted(t for t, ty in topics.items()
+                        if ty == ODOM_TYPES[0] and 'truth' not in t.lower())
+        tf_rows = tf_odometry(reader) if odom_topic == ODOM_TOPIC and _tf_topics(topics) \
+            else None
+        if others:
+            also = (f', or --odom-topic {tf_rows[0]} for its {tf_rows[1]} -> {tf_rows[2]} '
+                    f'transforms' if tf_rows else '')
+            which = (f'its Odometry topic is {others[0]!r}: pass --odom-topic {others[0]}'
+                     if len(others) == 1 else
+                     f'its Odometry topics are {", ".join(others)}: choose one with '
+                     f'--odom-topic')
+            msg = f'bag {str(bag)!r} has no topic {odom_topic!r}; {which}{also}'
+            raise BagError(msg)
+        if tf_rows is None:
+            reader.require_topics([odom_topic])
+        use_tf, tf_found, odom_topic = True, tf_rows, tf_rows[0]
     info_topic = None
     if scan_topic not in topics and depth_topic in topics:
         info_topic = pick_info_topic(topics, depth_topic, camera_info_topic)
@@ -456,7 +481,7 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
                f'{depth_topic!r} (topics: {have}; choose them with --scan-topic, '
                f'--depth-topic)')
         raise BagError(msg)
-    wanted = [(odom_topic, ODOM_TYPES, '--odom-topic')]
+    wanted = [] if use_tf else [(odom_topic, ODOM_TYPES, '--odom-topic')]
     if not use_depth:
         wanted.append((scan_topic, ('sensor_msgs/msg/LaserScan',), '--scan-topic'))
     for topic, types, option in wanted:
@@ -469,16 +494,26 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
     first_refusal = ''
     read = []
     base_frame = None
-    for _, t, msg in reader.messages([odom_topic]):
-        if base_frame is None:
-            base_frame = str(getattr(msg, 'child_frame_id', '') or '').lstrip('/') or None
-        try:
-            x, y, yaw = _pose_of(msg)
-        except PriorSlamError as err:
-            unusable += 1
-            first_refusal = first_refusal or str(err)
-            continue
-        read.append((stamp_to_ns(msg.header.stamp) or t, t, x, y, yaw))
+    if use_tf:
+        found = tf_found or tf_odometry(reader, [odom_topic])
+        if found is None:
+            msg = (f'bag {str(bag)!r}: topic {odom_topic!r} holds no odom -> base transforms '
+                   f'to take as odometry')
+            raise BagError(msg)
+        _, parent, base_frame, read, unusable, first_refusal = found
+        notes.append(f'odometry: the {parent} -> {base_frame} transforms on {odom_topic}'
+                     + (f' (the bag has no Odometry topic {ODOM_TOPIC!r})' if tf_found else ''))
+    else:
+        for _, t, msg in reader.messages([odom_topic]):
+            if base_frame is None:
+                base_frame = str(getattr(msg, 'child_frame_id', '') or '').lstrip('/') or None
+            try:
+                x, y, yaw = _pose_of(msg)
+            except PriorSlamError as err:
+                unusable += 1
+                first_refusal = first_refusal or str(err)
+                continue
+            read.append((stamp_to_ns(msg.header.stamp) or t, t, x, y, yaw))
     stamped = np.array([[r[0], r[1]] for r in read], dtype=np.int64).reshape(-1, 2)
     far = far_from_recording(stamped[:, 0] - stamped[:, 1])
     for (stamp, _t, x, y, yaw), off in zip(read, far, strict=True):
@@ -506,7 +541,7 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
                     {k: v for k, v in (('odometry_backwards', backwards),
                                        ('odometry_unusable', unusable),
                                        ('odometry_stamp_far_from_recording', int(far.sum())))
-                     if v}, base_frame)
+                     if v}, base_frame, notes)
 
 
 def first_frame(reader: BagReader, topic: str) -> str:
@@ -523,19 +558,62 @@ def odometry_child_frame(reader: BagReader, topic: str) -> str | None:
     return None
 
 
+def _is_odom_frame(frame: str) -> bool:
+    """Whether ``frame`` is an odometry frame (REP 105 ``odom``, namespaced or not, or a
+    variant such as ``odom_combined``)."""
+    return frame.strip('/').rsplit('/', 1)[-1].startswith('odom')
+
+
+def tf_odometry(reader: BagReader, topics: list[str] | None = None
+                ) -> tuple[str, str, str, list[tuple[int, int, float, float, float]], int,
+                           str] | None:
+    """The odometry a bag sends only on /tf (a TurtleBot's odom -> base_footprint): (its
+    topic, the odom frame, the base frame, rows (stamp ns, bag ns, x, y, yaw), transforms
+    refused, the first refusal), from the transforms of ``topics`` (default: the bag's /tf
+    topics) whose parent is an odometry frame, to a body frame (``is_base_frame``) if one is
+    there; of several, the one sent most often. None if there is none."""
+    topics = topics if topics is not None else _tf_topics(reader.topics)
+    if not topics:
+        return None
+    pairs: dict[tuple[str, str, str], list[Any]] = {}
+    refused: dict[tuple[str, str, str], list[str]] = {}
+    for topic, t, msg in reader.messages(topics):
+        for tf in getattr(msg, 'transforms', ()):
+            parent = str(tf.header.frame_id).lstrip('/')
+            if not _is_odom_frame(parent):
+                continue
+            key = (topic, parent, str(tf.child_frame_id).lstrip('/'))
+            rows = pairs.setdefault(key, [])
+            try:
+                x, y = float(tf.transform.translation.x), float(tf.transform.translation.y)
+                yaw = yaw_from_quaternion(tf.transform.rotation)
+                if not (math.isfinite(x) and math.isfinite(y)):
+                    raise PoseError(f'transform translation must be finite, got ({x!r}, {y!r})')
+            except PoseError as err:
+                refused.setdefault(key, []).append(str(err))
+                continue
+            rows.append((stamp_to_ns(tf.header.stamp) or t, t, x, y, yaw))
+    if not pairs:
+        return None
+    key = max(pairs, key=lambda k: (is_base_frame(k[2]), len(pairs[k]) + len(refused.get(k, ()))))
+    bad = refused.get(key, [])
+    return (*key, pairs[key], len(bad), bad[0] if bad else '')
+
+
 def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, float],
                      scan_topic: str = SCAN_TOPIC, odom_topic: str = ODOM_TOPIC,
                      depth_topic: str = DEPTH_TOPIC, camera_info_topic: str | None = None,
                      sensor_pose: tuple[float, float, float] | None = None,
                      depth_config: Any = None, odom_max_gap: float | None = ODOM_MAX_GAP_S,
-                     warnings: list[str] | None = None
+                     warnings: list[str] | None = None, notes: list[str] | None = None
                      ) -> tuple[list[Any], list[tuple[float, float, float]]]:
     """The first ``count`` scans of a bag that hold a hit (made from depth images when it has
     no scan topic, as `prior-slam slam` does) and the sensor's map-frame pose at each: the
     odometry moved so that the first scan's robot pose is ``initial_pose``.
 
-    ``warnings``, when given, receives what `prior-slam slam` would warn of the same bag: a
-    scan frame the transforms do not place (:func:`unplaced_frame_warning`)."""
+    ``warnings`` and ``notes``, when given, receive what `prior-slam slam` would say of the
+    same bag: a scan frame the transforms do not place (:func:`unplaced_frame_warning`), and
+    where the odometry came from when not from the topic asked for (BagScans.notes)."""
     from prior_slam.core.ism import usable_beams
 
     if not Path(bag).exists():
@@ -545,6 +623,8 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
         bag_scans = open_scans(reader, bag, scan_topic, odom_topic, depth_topic,
                                camera_info_topic, depth_config=depth_config)
         odom, static, source = bag_scans.odom, bag_scans.static, bag_scans.source
+        if notes is not None:
+            notes.extend(bag_scans.notes)
         scans: list[Scan] = []
         poses: list[tuple[float, float, float]] = []
         first_odom = None
@@ -756,7 +836,7 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
         'skip_reasons': reasons,
         'blind_moves': int(slam.stats['blind_moves']),
         'sensor_pose': list(slam.sensor_pose), 'sensor_pose_source': sensor_source,
-        'sensor_upside_down': mirrored, 'warnings': warnings,
+        'sensor_upside_down': mirrored, 'warnings': warnings, 'notes': scans_in.notes,
         'map_size_cells': [m.spec.width, m.spec.height], 'resolution': m.spec.resolution,
         'core_seconds': round(t_core, 3),
         'ms_per_update': round(1000.0 * t_core / max(1, slam.stats['updates']), 3),

@@ -318,6 +318,20 @@ def test_plan_bringup_warns_of_a_bag_without_what_a_node_needs(tmp_path):
             assert name in text and 'needs' in text and topics[0] in text
 
 
+def test_plan_bringup_says_where_a_bag_without_odom_has_its_odometry(tmp_path):
+    # odometry under another name is named (remap to it); odometry only on /tf (a TurtleBot's
+    # odom -> base_footprint), which fastslam_node cannot read, points to `prior-slam slam`
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    cfg = REPO / 'config' / 'bringup.yaml'
+    for topics, hint in ((['/scan', '/wheel/odom', '/tf'], "'/wheel/odom' is the odometry"),
+                         (['/scan', '/tf', '/tf_static'], 'prior-slam slam')):
+        _specs, settings = plan_bringup(cfg, BringupChoices(bag=str(bag), no_depth=True),
+                                        topics)
+        got = settings.get('warnings', [])
+        assert len(got) == 1 and "no '/odom'" in got[0] and hint in got[0], got
+
+
 def test_bag_mounting_places_the_scanner_on_the_odometrys_child_frame(tmp_path):
     # a robot whose base frame is 'chassis' (its odometry's child_frame_id), the lidar on it
     import math

@@ -224,15 +224,15 @@ def _mounted_bag(path, rotation, parent='base_link', tf_topic='/tf_static',
 
 
 @pytest.mark.parametrize('case', ['upright', 'upside_down', 'namespaced', 'on_tf', 'unplaced',
-                                  'chassis', 'on_busy_tf'])
+                                  'chassis', 'on_busy_tf', 'odom_on_tf'])
 def test_slam_takes_the_scanners_mount_from_wherever_the_bag_has_it(tmp_path, capsys,
                                                                      case) -> None:
     # An upside-down lidar (roll pi), a TurtleBot 4's namespaced /robot1/tf_static with a
     # lidar turned 90 deg under robot1/base_link, and a mount sent on /tf (ROS 1's
     # static_transform_publisher) all map the room where it is; a mount the bag does not
     # have is mapped at the base, with a warning. So does a lidar on a base frame named
-    # otherwise (the odometry's child frame), and a mount sent on /tf after 300 other
-    # /tf messages.
+    # otherwise (the odometry's child frame), a mount sent on /tf after 300 other /tf
+    # messages, and a robot whose odometry is only on /tf (odom -> base_footprint).
     half = math.sqrt(0.5)
     bag = tmp_path / case
     kwargs = {'upright': dict(rotation=(0.0, 0.0, 0.0, 1.0)),
@@ -244,7 +244,10 @@ def test_slam_takes_the_scanners_mount_from_wherever_the_bag_has_it(tmp_path, ca
               'chassis': dict(rotation=(0.0, 0.0, half, half), turn=math.pi / 2,
                               parent='chassis', base='chassis'),
               'on_busy_tf': dict(rotation=(0.0, 0.0, half, half), turn=math.pi / 2,
-                                 tf_topic='/tf', busy=300)}[case]
+                                 tf_topic='/tf', busy=300),
+              'odom_on_tf': dict(rotation=(0.0, 0.0, half, half), turn=math.pi / 2,
+                                 parent='base_footprint', odom_topic='/tf',
+                                 base='base_footprint')}[case]
     occ = _mounted_bag(bag, **kwargs)
     out = tmp_path / 'out'
     assert cli_main(['slam', str(bag), '-o', str(out), '--no-progress']) == 0
@@ -272,6 +275,32 @@ def test_slam_takes_the_scanners_mount_from_wherever_the_bag_has_it(tmp_path, ca
         assert near.mean() > 0.9, (case, near.mean())
         assert metrics['sensor_pose_source'] == 'tf'
         assert 'do not place it' not in err
+    note = 'odometry: the odom -> base_footprint transforms on /tf'
+    assert (note in err) is (case == 'odom_on_tf')
+
+
+def test_slam_names_the_odometry_topic_the_bag_has_instead_of_odom(tmp_path, capsys) -> None:
+    # one Odometry topic under another name (a ground truth is not one): named, not guessed
+    bag = tmp_path / 'wheel'
+    _mounted_bag(bag, (0.0, 0.0, 0.0, 1.0), odom_topic='/wheel/odom')
+    assert cli_main(['slam', str(bag), '-o', str(tmp_path / 'out'), '--no-progress']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no topic '/odom'" in err[0], err
+    assert '--odom-topic /wheel/odom' in err[0]
+    assert not (tmp_path / 'out').exists()
+
+
+def test_slam_reads_odometry_from_tf_when_asked(tmp_path, capsys) -> None:
+    # --odom-topic /tf takes the odom -> base transforms even when the bag has an /odom
+    bag = tmp_path / 'both'
+    _mounted_bag(bag, (0.0, 0.0, 0.0, 1.0), odom_topic='/tf', base='base_link')
+    out = tmp_path / 'out'
+    assert cli_main(['slam', str(bag), '-o', str(out), '--no-progress',
+                     '--odom-topic', '/tf']) == 0
+    err = capsys.readouterr().err
+    assert 'odometry: the odom -> base_link transforms on /tf' in err
+    assert 'no Odometry topic' not in err
+    assert json.loads((out / 'metrics.json').read_text())['scans'] == 16
 
 
 def _room_prior(tmp_path):

@@ -106,10 +106,14 @@ def run(args: argparse.Namespace) -> int:
                    f'area: it is not the same drawing in the same place')
             raise ConfigError(msg)
     warnings: list[str] = []
+    notes: list[str] = []
     scans, poses = read_first_scans(args.bag, args.scans, pose, args.scan_topic,
                                     args.odom_topic, args.depth_topic, args.camera_info_topic,
                                     tuple(args.sensor_pose) if args.sensor_pose else None,
-                                    depth_config=depth_options(args), warnings=warnings)
+                                    depth_config=depth_options(args), warnings=warnings,
+                                    notes=notes)
+    for note in notes:
+        print(f'note: {note}', file=sys.stderr)
     for warning in warnings:
         print(f'warning: {warning}', file=sys.stderr)
     try:

@@ -12,7 +12,9 @@ def add_bag_arguments(parser: argparse.ArgumentParser) -> None:
     """The topics a bag's scans and odometry are read from, and the sensor's pose on the
     robot (shared by every command that reads them as `prior-slam slam` does)."""
     parser.add_argument('--scan-topic', default='/scan')
-    parser.add_argument('--odom-topic', default='/odom')
+    parser.add_argument('--odom-topic', default='/odom',
+                        help='odometry topic (Odometry or PoseStamped); /tf: the odom -> base '
+                        'transforms, which are also used when the bag has no Odometry topic')
     parser.add_argument('--depth-topic', default='/camera/depth/image_raw')
     parser.add_argument('--camera-info-topic', default=None,
                         help='CameraInfo topic of the depth images (default: camera_info '
@@ -124,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
     print(line)
     if m.get('skipped'):
         print('skipped: ' + json.dumps(m['skipped']), file=sys.stderr)
+    for note in m.get('notes', []):
+        print(f'note: {note}', file=sys.stderr)
     for warning in m.get('warnings', []):
         print(f'warning: {warning}', file=sys.stderr)
     return 0

@@ -874,25 +874,30 @@ def _rvl_run_starts_strided(values: np.ndarray, heads: np.ndarray, x: int, k: in
     return np.concatenate((heads, rest[rest < nv]))
 
 
+def _rvl_header(data: bytes | np.ndarray) -> tuple[int, int, np.ndarray]:
+    """(cols, rows, body bytes) of RVL data; DepthImageError if it is cut or claims too much."""
+    buf = _bytes_view(data)
+    if buf.size < 8:
+        msg = f'RVL depth data has {buf.size} bytes, less than its 8-byte size prefix'
+        raise DepthImageError(msg)
+    cols, rows = struct.unpack('<II', buf[:8].tobytes())
+    if cols * rows == 0:
+        msg = f'RVL depth image is empty: cols {cols}, rows {rows}'
+        raise DepthImageError(msg)
+    # No bound from the data's length: RVL codes a run of invalid (0) pixels of any length in a
+    # few nibbles, so a frame of open space or a covered lens is tiny.
+    _check_claimed_size(cols, rows, 'RVL depth data')
+    return cols, rows, buf[8:]
+
+
 def rvl_decode(data: bytes | np.ndarray) -> np.ndarray:
     """A uint16 image from RVL bytes (with the cols/rows prefix); DepthImageError if malformed.
 
     Vectorised: a 640 x 480 frame takes a few milliseconds, noisy or not (the plain loop,
     :func:`reference_rvl_decode`, takes tens to hundreds).
     """
-    buf = _bytes_view(data)
-    if buf.size < 8:
-        msg = f'RVL depth data has {buf.size} bytes, less than its 8-byte size prefix'
-        raise DepthImageError(msg)
-    cols, rows = struct.unpack('<II', buf[:8].tobytes())
+    cols, rows, body = _rvl_header(data)
     n = cols * rows
-    if n == 0:
-        msg = f'RVL depth image is empty: cols {cols}, rows {rows}'
-        raise DepthImageError(msg)
-    body = buf[8:]
-    # No bound from the data's length: RVL codes a run of invalid (0) pixels of any length in a
-    # few nibbles, so a frame of open space or a covered lens is tiny.
-    _check_claimed_size(cols, rows, 'RVL depth data')
     values = _rvl_values(body)
     nv = values.size
     # every run the chain reaches, then one more at nv: "no value left"
@@ -938,19 +943,8 @@ def reference_rvl_decode(data: bytes | np.ndarray) -> np.ndarray:
     Same output and errors on every stream whose counts fit in 63 bits (varints of at most 21
     nibbles, far beyond any image); it is too slow for a camera (tens of ms a frame).
     """
-    buf = _bytes_view(data)
-    if buf.size < 8:
-        msg = f'RVL depth data has {buf.size} bytes, less than its 8-byte size prefix'
-        raise DepthImageError(msg)
-    cols, rows = struct.unpack('<II', buf[:8].tobytes())
+    cols, rows, body = _rvl_header(data)
     n = cols * rows
-    if n == 0:
-        msg = f'RVL depth image is empty: cols {cols}, rows {rows}'
-        raise DepthImageError(msg)
-    body = buf[8:]
-    # No bound from the data's length: RVL codes a run of invalid (0) pixels of any length in a
-    # few nibbles, so a frame of open space or a covered lens is tiny.
-    _check_claimed_size(cols, rows, 'RVL depth data')
     words = np.frombuffer(body[:body.size - body.size % 4].tobytes(), dtype='<u4')
     shifts = np.arange(28, -1, -4, dtype=np.uint32)
     nib = ((words[:, None] >> shifts) & 0xF).reshape(-1).astype(np.int64)

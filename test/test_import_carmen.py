@@ -280,29 +280,23 @@ def test_a_record_with_a_pose_that_is_not_finite_is_left_out_naming_its_line(tmp
     assert "--laser-frame must be a frame name, got ''" in capsys.readouterr().err
 
 
-def test_flaser_takes_its_field_of_view_from_the_log_params(tmp_path) -> None:
+@pytest.mark.parametrize('params, beams, first, step', [
     # a 270 deg, 0.5 deg scanner: 541 beams from -135 deg to +135 deg
-    log = tmp_path / 'wide.log'
-    log.write_text('PARAM laser_front_laser_fov 270.0 nohost 0\n'
-                   'PARAM laser_front_laser_resolution 0.5 nohost 0\n'
-                   + _flaser(541, 1.0, (0, 0, 0)))
+    ('PARAM laser_front_laser_fov 270.0 nohost 0\n'
+     'PARAM laser_front_laser_resolution 0.5 nohost 0\n', 541, -135.0, 0.5),
+    # the corrected CSAIL log writes laser_front_laser_fov 3.14159 (rad) with 0.5 (deg) steps:
+    # exactly as without the params
+    ('PARAM laser_front_laser_resolution 0.5 b21 1.0\n'
+     'PARAM laser_front_laser_fov 3.14159 b21 1.0\n', 361, -90.0, 0.5)])
+def test_flaser_takes_its_field_of_view_from_the_log_params(tmp_path, params, beams, first,
+                                                            step) -> None:
+    log = tmp_path / 'fan.log'
+    log.write_text(params + _flaser(beams, 1.0, (0, 0, 0)))
     assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
     scan = _bag(tmp_path / 'b')['/scan'][0][1]
-    assert scan.angle_min == pytest.approx(math.radians(-135))
-    assert scan.angle_increment == pytest.approx(math.radians(0.5))
-    assert scan.angle_max == pytest.approx(math.radians(135), abs=1e-6)
-
-
-def test_a_field_of_view_param_in_radians_is_read_as_such(tmp_path) -> None:
-    # the corrected CSAIL log writes laser_front_laser_fov 3.14159 (rad) with 0.5 (deg) steps
-    log = tmp_path / 'csail.log'
-    log.write_text('PARAM laser_front_laser_resolution 0.5 b21 1.0\n'
-                   'PARAM laser_front_laser_fov 3.14159 b21 1.0\n'
-                   + _flaser(361, 1.0, (0, 0, 0)))
-    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b'), '--quiet']) == 0
-    scan = _bag(tmp_path / 'b')['/scan'][0][1]
-    assert scan.angle_min == np.float32(-math.pi / 2)        # exactly as without the params
-    assert scan.angle_increment == np.float32(math.pi / 360)
+    assert scan.angle_min == np.float32(math.radians(first))
+    assert scan.angle_increment == np.float32(math.radians(step))
+    assert scan.angle_max == pytest.approx(-math.radians(first), abs=1e-6)
 
 
 def test_an_unexplained_flaser_beam_count_is_refused_unless_fov_is_given(tmp_path,

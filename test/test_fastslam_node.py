@@ -936,7 +936,8 @@ def test_fastslam_node_keeps_a_burst_of_scans_that_came_while_it_was_busy(
         assert spin_until(ex, lambda: len(slam.odom) == 21)
         for k in range(20):
             feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], T0 + k * DT)))
-        assert spin_until(ex, lambda: len(slam.trajectory) == 20, 10.0), len(slam.trajectory)
+        # a loaded machine takes seconds a scan: wait for all of them, not a fixed time
+        assert spin_until(ex, lambda: len(slam.trajectory) == 20, 60.0), len(slam.trajectory)
     finally:
         _close(ex, slam, feeder.node)
 

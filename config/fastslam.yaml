@@ -10,10 +10,10 @@
     resample_threshold: 0.5
     seed: 0
     # Motion model (odometry, sample_motion_model_odometry)
-    alpha1: 0.005
-    alpha2: 0.000625
-    alpha3: 0.0025
-    alpha4: 0.000625
+    alpha1: 0.02
+    alpha2: 0.0025
+    alpha3: 0.01
+    alpha4: 0.0025
     minimum_travel_distance: 1.0       # m (at most; see travel_gate_range_fraction)
     minimum_travel_heading: 0.5        # rad (at most; see travel_gate_fov_fraction)
     travel_gate_range_fraction: 0.07  # distance gate <= this x usable range (0 = off)

@@ -517,10 +517,10 @@ def test_a_wide_scan_with_no_return_inside_mapped_walls_clears_nothing(mode: str
 
 def test_exact_odometry_and_narrow_scans_without_a_prior_keep_the_path_near_it() -> None:
     """A 58 deg, 3 m depth-camera scan fixes little of the pose, so every update of the best
-    particle's path keeps most of its motion-noise draw: the default motion model must not be
-    much wider than a good odometry's error, or the path random-walks away from an exact one
-    (mean worst error over four seeds: 0.34 m with the defaults, 0.79 m with a model 4x wider,
-    alpha 0.02 / 0.0025 / 0.01 / 0.0025)."""
+    particle's path keeps most of its motion-noise draw: with a motion model near a good
+    odometry's error (the defaults / 4, as the README suggests for such a robot) the path
+    stays near an exact one (mean worst error over four seeds 0.34 m; 0.79 m with the
+    defaults, set for real laser logs)."""
     occ = world()
 
     def kinect(pose: np.ndarray, stamp: int) -> Scan:
@@ -533,7 +533,8 @@ def test_exact_odometry_and_narrow_scans_without_a_prior_keep_the_path_near_it()
     truth = path(60)
     worst = []
     for seed in range(4):
-        slam = FastSlam(FastSlamConfig(seed=seed, proposal='motion'),
+        slam = FastSlam(FastSlamConfig(seed=seed, proposal='motion', alpha1=0.005,
+                                       alpha2=0.000625, alpha3=0.0025, alpha4=0.000625),
                         initial_pose=tuple(truth[0]))
         rows, anchors = [], []
         for k, pose in enumerate(truth):

@@ -66,24 +66,22 @@ class FastSlamConfig:
     beams: int = 60                       # beams used to weight particles
     scanmatch_beams: int = 360            # beams used to scan-match (0 = every usable beam)
     resolution: float = 0.05              # m per cell (a prior's own resolution wins)
-    # Odometry noise (variances per squared motion): sd 0.07 rad per rad turned and 0.025 rad
-    # per m driven, 0.05 m per m driven and 0.025 m per rad turned: still about twice, in sd,
-    # what a wheeled base with a gyro drifts (a TurtleBot: 1-3% of the distance, a degree or two
-    # a quarter turn), since one update spans many odometry steps whose errors partly cancel.
-    # The scan-matched proposal corrects each sample, so the spread only needs to cover what
-    # the matcher's reach cannot; a wider one scatters particles beyond it (measured on Intel:
-    # 0.05/0.01/0.05/0.01 gave 0.056-0.15 m relation error, 0.02/0.0025/0.01/0.0025
-    # 0.026-0.032, these 0.023-0.028; MIT CSAIL ATE 0.141-0.143 m with the former, 0.130 m
-    # with these, one seed). Where the scans fix little (a 58 deg, 3 m depth camera, no prior)
-    # every update of the best particle's path carries a draw of this noise that the weights
-    # cannot undo, so the path random-walks by the model's spread, not the odometry's: the
-    # localisation experiment's office runs without a prior (ATE aligned, four seeds) gave
-    # 0.84 m (motion proposal) and 1.00 m (scanmatch) with the 4x wider model, 0.28 and 0.37 m
-    # with these (odometry 0.22 m).
-    alpha1: float = 0.005                 # rotation noise from rotation
-    alpha2: float = 0.000625              # rotation noise from translation (rad^2 / m^2)
-    alpha3: float = 0.0025                # translation noise from translation
-    alpha4: float = 0.000625              # translation noise from rotation (m^2 / rad^2)
+    # Odometry noise (variances per squared motion): sd 0.14 rad per rad turned and 0.05 rad
+    # per m driven, 0.1 m per m driven and 0.05 m per rad turned (GMapping's srr..stt are
+    # 0.1-0.2 sd per unit). The scan-matched proposal corrects each sample, so the spread only
+    # needs to cover what the matcher's reach cannot; a wider one scatters particles beyond it
+    # (measured on Intel: 0.05/0.01/0.05/0.01 gave 0.056-0.15 m relation error, these 0.030).
+    # Where the scans fix little (a 58 deg, 3 m depth camera, no prior) every update of the
+    # best particle's path carries a draw of this noise that the weights cannot undo, so the
+    # path random-walks by the model's spread, not the odometry's: with a model 4x narrower
+    # the localisation experiment's office runs without a prior (ATE aligned, four seeds) went
+    # from 0.84 m (motion proposal) and 1.00 m (scanmatch) to 0.28 and 0.37 m (odometry
+    # 0.22 m), but the MIT CSAIL laser log from 0.143 to 0.165 m (six seeds; Intel 0.028 ->
+    # 0.026 m): real odometry is what these defaults are for.
+    alpha1: float = 0.02                  # rotation noise from rotation
+    alpha2: float = 0.0025                # rotation noise from translation (rad^2 / m^2)
+    alpha3: float = 0.01                  # translation noise from translation
+    alpha4: float = 0.0025                # translation noise from rotation (m^2 / rad^2)
     # Updates are gated as GMapping's are (1 m, 0.5 rad), scaled down for a sensor that sees
     # less: the gate is at most ``travel_gate_range_fraction`` of the usable range and
     # ``travel_gate_fov_fraction`` of the field of view, so consecutive updates' scans overlap

@@ -7,6 +7,7 @@ ground truth; the pose error is the unaligned and the SE(2)-aligned ATE.
 """
 from __future__ import annotations
 
+import hashlib
 import time
 from pathlib import Path
 from typing import Any
@@ -73,10 +74,13 @@ def run(opts: common.Options) -> dict[str, Any]:
     plans = common.buildings(opts)
     sims, sim_report = common.simulate_all(opts, plans, [3], opts.seeds)
     particles = 0     # 0: the parameter file's
+    # the parameter file's values are part of every run's cache key: an edited default
+    # re-runs the runs it feeds
+    params = hashlib.sha256((common.REPO / 'config' / 'fastslam.yaml').read_bytes()).hexdigest()
     jobs = [Job(f'{__name__}:slam_job',
                 {'bag': sim['bag'], 'plan': str(plans[b]), 'prior': prior,
                  'proposal': proposal, 'particles': particles, 'seed': seed,
-                 'building': b},
+                 'building': b, 'parameters': params[:16]},
                 f'{NAME} {b} {prior} {proposal} seed {seed}')
             for (b, _n, seed), sim in sims.items() for prior in PRIORS for proposal in PROPOSALS]
     report = run_jobs(jobs, opts.cache, opts.work, opts.jobs, opts.rerun,

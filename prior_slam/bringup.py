@@ -282,8 +282,6 @@ def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
             wanted = sorted({t for s in specs.values() for t in s.inputs} & set(keep))
             if wanted:
                 player.parameters['wait_for_subscribers'] = wanted
-            settings = {**settings,
-                        'warnings': notes + _missing_inputs(specs, bag_topics, choices.bag)}
         if mounting is not None and SLAM_NODE in specs:
             # the frame fastslam_node's scans come from: a depth node's image (its scans are
             # that camera's), else the bag's own scans
@@ -311,6 +309,12 @@ def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
             player.parameters[param] = value
             continue
         put(node, param, value, f'--set {item!r}')
+    if player is not None and bag_topics is not None:
+        # the topics the player sends: the bag's, and those its remap renames them to
+        remapped = [str(r).split(':=', 1)[1] for r in player.parameters.get('remap') or []
+                    if ':=' in str(r)]
+        settings = {**settings, 'warnings': notes + _missing_inputs(
+            specs, list(bag_topics) + remapped, choices.bag)}
     out = list(specs.values()) + ([player] if player is not None else [])
     return out, settings
 

@@ -330,6 +330,12 @@ def test_plan_bringup_says_where_a_bag_without_odom_has_its_odometry(tmp_path):
                                         topics)
         got = settings.get('warnings', [])
         assert len(got) == 1 and "no '/odom'" in got[0] and hint in got[0], got
+    # the player renaming the bag's odometry to /odom supplies it: nothing to warn of
+    _specs, settings = plan_bringup(
+        cfg, BringupChoices(bag=str(bag), no_depth=True,
+                            sets=["bag_player_node.remap=['/wheel/odom:=/odom']"]),
+        ['/scan', '/wheel/odom', '/tf'])
+    assert not settings.get('warnings'), settings.get('warnings')
 
 
 def test_bag_mounting_places_the_scanner_on_the_odometrys_child_frame(tmp_path):

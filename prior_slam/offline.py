@@ -446,11 +446,14 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
     notes: list[str] = []
     use_tf = odom_topic in _tf_topics(topics)
     tf_found = None
+    # the frame the scans come in: /tf odometry is taken for the robot that carries it
+    sensor_topic = scan_topic if scan_topic in topics else depth_topic
+    sensor_frame = first_frame(reader, sensor_topic) if sensor_topic in topics else ''
     if odom_topic not in topics:
         others = sorted(t for t, ty in topics.items()
                         if ty == ODOM_TYPES[0] and 'truth' not in t.lower())
-        tf_rows = tf_odometry(reader) if odom_topic == ODOM_TOPIC and _tf_topics(topics) \
-            else None
+        tf_rows = (tf_odometry(reader, frame=sensor_frame)
+                   if odom_topic == ODOM_TOPIC and _tf_topics(topics) else None)
         if others:
             also = (f', or --odom-topic {tf_rows[0]} for its {tf_rows[1]} -> {tf_rows[2]} '
                     f'transforms' if tf_rows else '')
@@ -495,7 +498,7 @@ def open_scans(reader: BagReader, bag: str | os.PathLike[str], scan_topic: str =
     read = []
     base_frame = None
     if use_tf:
-        found = tf_found or tf_odometry(reader, [odom_topic])
+        found = tf_found or tf_odometry(reader, [odom_topic], frame=sensor_frame)
         if found is None:
             msg = (f'bag {str(bag)!r}: topic {odom_topic!r} holds no odom -> base transforms '
                    f'to take as odometry')
@@ -560,21 +563,32 @@ def odometry_child_frame(reader: BagReader, topic: str) -> str | None:
 
 def _is_odom_frame(frame: str) -> bool:
     """Whether ``frame`` is an odometry frame (REP 105 ``odom``, namespaced or not, or a
-    variant such as ``odom_combined``)."""
-    return frame.strip('/').rsplit('/', 1)[-1].startswith('odom')
+    variant such as ``odom_combined`` or ``wheel_odom``)."""
+    return 'odom' in frame.strip('/').rsplit('/', 1)[-1]
 
 
-def tf_odometry(reader: BagReader, topics: list[str] | None = None
+def tf_odometry(reader: BagReader, topics: list[str] | None = None, frame: str = ''
                 ) -> tuple[str, str, str, list[tuple[int, int, float, float, float]], int,
                            str] | None:
     """The odometry a bag sends only on /tf (a TurtleBot's odom -> base_footprint): (its
     topic, the odom frame, the base frame, rows (stamp ns, bag ns, x, y, yaw), transforms
     refused, the first refusal), from the transforms of ``topics`` (default: the bag's /tf
-    topics) whose parent is an odometry frame, to a body frame (``is_base_frame``) if one is
-    there; of several, the one sent most often. None if there is none."""
+    topics) whose parent is an odometry frame: to the frame the scans' ``frame`` is mounted
+    on (another robot's odometry in the same bag is not this one's), else to a body frame
+    (``is_base_frame``) if one is there; of several, the one sent most often. None if there
+    is none."""
     topics = topics if topics is not None else _tf_topics(reader.topics)
     if not topics:
         return None
+    carriers = set()            # the scans' frame and every frame it hangs from
+    if frame:
+        static = static_transforms(reader, (frame,))
+        cur = frame.lstrip('/')
+        for _ in range(32):
+            carriers.add(cur)
+            if cur not in static:
+                break
+            cur = static[cur][0]
     pairs: dict[tuple[str, str, str], list[Any]] = {}
     refused: dict[tuple[str, str, str], list[str]] = {}
     for topic, t, msg in reader.messages(topics):
@@ -595,7 +609,8 @@ def tf_odometry(reader: BagReader, topics: list[str] | None = None
             rows.append((stamp_to_ns(tf.header.stamp) or t, t, x, y, yaw))
     if not pairs:
         return None
-    key = max(pairs, key=lambda k: (is_base_frame(k[2]), len(pairs[k]) + len(refused.get(k, ()))))
+    key = max(pairs, key=lambda k: (k[2] in carriers, is_base_frame(k[2]),
+                                    len(pairs[k]) + len(refused.get(k, ()))))
     bad = refused.get(key, [])
     return (*key, pairs[key], len(bad), bad[0] if bad else '')
 

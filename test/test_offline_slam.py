@@ -173,14 +173,16 @@ def test_sensor_pose_of_an_optical_frame_looks_along_its_z_axis() -> None:
 
 def _mounted_bag(path, rotation, parent='base_link', tf_topic='/tf_static',
                  turn: float = 0.0, flip: bool = False, odom_topic: str = '/odom',
-                 base: str = '', busy: int = 0) -> None:
+                 base: str = '', busy: int = 0, other_robot: bool = False) -> None:
     """write_bag's room and drive, the scanner in frame 'laser' mounted by ``rotation`` (a
     quaternion x, y, z, w) under ``parent`` on ``tf_topic`` (None: no transform); its beams
     are where such a scanner sees: turned by ``turn`` and, when ``flip``, clockwise.
 
     The odometry of the robot's ``base`` frame (its child_frame_id; '' leaves it unset) is on
     ``odom_topic``, or as odom -> ``base`` transforms when that is '/tf'. ``busy`` /tf
-    messages (odom -> base_link, 1 ms apart) come before the mounting."""
+    messages (odom -> base_link, 1 ms apart) come before the mounting. ``other_robot`` adds a
+    second robot's odometry on /tf (robot2/odom -> robot2/base_link, standing still, sent
+    three times as often)."""
     from prior_slam.conversions.pose import quaternion_from_yaw, transform_stamped_msg
 
     occ = room()
@@ -214,6 +216,12 @@ def _mounted_bag(path, rotation, parent='base_link', tf_topic='/tf_static',
                                            t - 1000, ROSBAGS)
                 bag.write('/tf', t - 1000, ROSBAGS.new('tf2_msgs/msg/TFMessage',
                                                        transforms=[tf]))
+                for j in range(3 if other_robot else 0):
+                    tf = transform_stamped_msg((2.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0),
+                                               'robot2/odom', 'robot2/base_link',
+                                               t - 900 + j, ROSBAGS)
+                    bag.write('/tf', t - 900 + j, ROSBAGS.new('tf2_msgs/msg/TFMessage',
+                                                              transforms=[tf]))
             else:
                 od = ROSBAGS.new('nav_msgs/msg/Odometry',
                                  header=header(ROSBAGS, t - 1000, 'odom'), child_frame_id=base)
@@ -301,6 +309,23 @@ def test_slam_reads_odometry_from_tf_when_asked(tmp_path, capsys) -> None:
     assert 'odometry: the odom -> base_link transforms on /tf' in err
     assert 'no Odometry topic' not in err
     assert json.loads((out / 'metrics.json').read_text())['scans'] == 16
+
+
+def test_slam_takes_the_tf_odometry_of_the_robot_that_carries_the_scanner(tmp_path,
+                                                                          capsys) -> None:
+    # two robots' odometry on /tf: the other one's, sent more often, was taken, and the
+    # scanner mapped as if it rode on a robot standing still
+    bag = tmp_path / 'two'
+    _mounted_bag(bag, (0.0, 0.0, 0.0, 1.0), odom_topic='/tf', base='base_link',
+                 other_robot=True)
+    out = tmp_path / 'out'
+    assert cli_main(['slam', str(bag), '-o', str(out), '--no-progress']) == 0
+    err = capsys.readouterr().err
+    assert 'odometry: the odom -> base_link transforms on /tf' in err, err
+    from prior_slam.io.trajectory import read_tum
+
+    traj = read_tum(out / 'trajectory.tum')
+    assert traj[-1, 1] - traj[0, 1] == pytest.approx(3.0, abs=0.1)   # it drove 3 m
 
 
 def _room_prior(tmp_path):

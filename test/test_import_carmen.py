@@ -343,6 +343,55 @@ def test_a_zero_offset_param_still_places_the_laser(tmp_path) -> None:
     assert (tf.transform.translation.x, tf.transform.translation.y) == (0.0, 0.0)
 
 
+def _flaser_on(mount: tuple[float, float, float], stamp: float,
+               robot: tuple[float, float, float]) -> str:
+    """A FLASER line whose laser pose is ``mount`` (x, y, yaw) on the robot at ``robot``."""
+    x, y, th = robot
+    lx = x + math.cos(th) * mount[0] - math.sin(th) * mount[1]
+    ly = y + math.sin(th) * mount[0] + math.cos(th) * mount[1]
+    vals = ' '.join(['2.00'] * 180)
+    return (f'FLASER 180 {vals} {lx:.6f} {ly:.6f} {th + mount[2]:.6f} {x} {y} {th} '
+            f'{stamp:.6f} host {stamp:.6f}\n')
+
+
+def test_flaser_lines_that_place_the_laser_alike_give_its_mounting(tmp_path, capsys) -> None:
+    # the laser pose of every line 0.2 m ahead, 0.05 m left, 0.3 rad turned from the robot's:
+    # the mounting, also against a PARAM that says otherwise (it put end points 0.2 m off)
+    mount = (0.2, 0.05, 0.3)
+    lines = ''.join(_flaser_on(mount, 1.0 + 0.1 * k, (0.1 * k, 0.02 * k, 0.05 * k))
+                    for k in range(5))
+    for name, text in (('lines', lines),
+                       ('param', 'PARAM robot_frontlaser_offset 0.5 nohost 0\n' + lines)):
+        log = tmp_path / f'{name}.log'
+        log.write_text(text)
+        assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / name)]) == 0
+        err = capsys.readouterr().err
+        assert 'note: the laser is mounted at (0.200, 0.050) m, 17.2 deg' in err, err
+        assert ('which they outvote' in err) == (name == 'param')
+        tf = _bag(tmp_path / name)['/tf_static'][0][1].transforms[0]
+        assert (tf.transform.translation.x, tf.transform.translation.y) == pytest.approx(
+            mount[:2], abs=1e-5)
+        assert 2 * math.atan2(tf.transform.rotation.z, tf.transform.rotation.w) == \
+            pytest.approx(mount[2], abs=1e-5)
+    # lines whose two poses differ from line to line (a corrected log) say nothing of it
+    drift = ''.join(_flaser_on((0.01 * k, 0.0, 0.0), 1.0 + 0.1 * k, (0.1 * k, 0.0, 0.0))
+                    for k in range(5))
+    (tmp_path / 'drift.log').write_text(drift)
+    assert cli_main(['import-carmen', str(tmp_path / 'drift.log'), '-o',
+                     str(tmp_path / 'drift'), '--quiet']) == 0
+    assert '/tf_static' not in _bag(tmp_path / 'drift')
+
+
+def test_an_angular_offset_param_in_degrees_is_refused(tmp_path, capsys) -> None:
+    log = tmp_path / 'deg.log'
+    log.write_text('PARAM robot_frontlaser_angular_offset 17.1887 nohost 0\n'
+                   + _flaser(180, 1.0, (0, 0, 0)))
+    assert cli_main(['import-carmen', str(log), '-o', str(tmp_path / 'b')]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'robot_frontlaser_angular_offset 17.1887' in err[0], err
+    assert 'degrees' in err[0] and not (tmp_path / 'b').exists()
+
+
 def _rawlaser(stamp: float, n: int = 241) -> str:
     ranges = ' '.join(['2.00'] * n)
     # 240 deg at 1 deg from -120 deg, 5.6 m max range

@@ -11,9 +11,11 @@ Written topics, stamped with the log's ipc timestamps (bag time = stamp):
 - ``/odom`` (nav_msgs/Odometry, odom -> base_link): the ODOM lines when the log has them (with
   their velocities), otherwise the odometry pose each laser line carries.
 - ``/tf_static`` (base_link -> laser): the mounting: ``--laser-offset``, else, when ROBOTLASER1
-  lines give the laser's pose and the robot's, their median offset, else, for FLASER /
-  RAWLASER1 lines, the log's ``PARAM robot_frontlaser_offset`` (``_side_offset``,
-  ``_angular_offset``), 0 included. A log with none of these has no /tf_static.
+  lines give the laser's pose and the robot's, their median offset, else the offset of the
+  FLASER lines' laser pose from their robot pose when it is the same on every line and not
+  zero (a corrected log's differ: ignored), else, for FLASER / RAWLASER1 lines, the log's
+  ``PARAM robot_frontlaser_offset`` (``_side_offset``, ``_angular_offset``), 0 included. A
+  log with none of these has no /tf_static.
 """
 from __future__ import annotations
 
@@ -74,6 +76,27 @@ def laser_mounting(scans: list) -> tuple[float, float, float] | None:  # noqa: A
     a = np.asarray(offs)
     yaw = math.atan2(float(np.median(np.sin(a[:, 2]))), float(np.median(np.cos(a[:, 2]))))
     return float(np.median(a[:, 0])), float(np.median(a[:, 1])), yaw
+
+
+# A FLASER line's laser pose minus its robot pose is the mounting when it is the same on every
+# line (within these): in a corrected log the first pose is the corrected one, and it differs.
+FLASER_MOUNT_SPREAD = (1e-3, 1e-3)       # m, rad (standard deviation over the lines)
+
+
+def flaser_mounting(scans: list) -> tuple[float, float, float] | None:  # noqa: ANN001
+    """The base_link -> laser offset the FLASER lines' two poses give, when it is the same
+    on every line and not zero; None otherwise."""
+    offs = [_offset(s.odometry, s.laser_pose) for s in scans if s.kind == 'FLASER']
+    if len(offs) < 2:
+        return None
+    a = np.asarray(offs)
+    if (a[:, :2].std(axis=0).max() > FLASER_MOUNT_SPREAD[0]
+            or a[:, 2].std() > FLASER_MOUNT_SPREAD[1]):
+        return None
+    mount = tuple(float(v) for v in np.median(a, axis=0))
+    if math.hypot(mount[0], mount[1]) < 1e-3 and abs(mount[2]) < 1e-3:
+        return None
+    return mount  # type: ignore[return-value]
 
 
 def _in_time(log_path: str, scans: list, odometry: list) -> tuple[list, list]:
@@ -209,7 +232,18 @@ def run(args: argparse.Namespace) -> int:
     else:
         mounting = laser_mounting(log.scans)
         if mounting is None and any(s.kind != 'ROBOTLASER1' for s in log.scans):
-            mounting = front_laser_mount(log, f'CARMEN log {args.log!r}')
+            param = front_laser_mount(log, f'CARMEN log {args.log!r}')
+            lines = flaser_mounting(log.scans)
+            mounting = lines or param
+            if lines is not None and not args.quiet:
+                said = ('' if param is None else
+                        f'; PARAM robot_frontlaser_*offset says ({param[0]:g}, {param[1]:g}, '
+                        f'{math.degrees(param[2]):.1f} deg), which they outvote'
+                        if max(abs(param[0] - lines[0]), abs(param[1] - lines[1])) > 0.01
+                        or abs(param[2] - lines[2]) > math.radians(0.5) else '')
+                print(f'note: the laser is mounted at ({lines[0]:.3f}, {lines[1]:.3f}) m, '
+                      f'{math.degrees(lines[2]):.1f} deg on the robot, as every FLASER line\'s '
+                      f'laser pose says{said}', file=sys.stderr)
     frame = args.laser_frame
     counts = {'/scan': 0, '/odom': 0, '/tf_static': 0}
     with staged_dir(bag) as tmp:

@@ -128,6 +128,10 @@ def front_laser_mount(log: CarmenLog, source: str = 'CARMEN log'
     vals = [_param_float(log, name, source) for name in FRONT_MOUNT]
     if all(v is None for v in vals):
         return None
+    if vals[2] is not None and abs(vals[2]) > 2 * math.pi:
+        msg = (f'{source}: PARAM {FRONT_MOUNT[2]} {vals[2]:g} is more than a full turn; it is '
+               f'radians: are these degrees? (give the mounting with --laser-offset X Y YAW_DEG)')
+        raise LogFileError(msg)
     return tuple(0.0 if v is None else v for v in vals)  # type: ignore[return-value]
 
 

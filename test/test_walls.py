@@ -711,3 +711,53 @@ def test_a_long_strip_between_two_lines_does_not_pass_for_a_thick_wall() -> None
     assert outlined_thickness(ink, RES, WallConfig()) == 0.0
     thick = ink_of(np.pad(_house(outer=0.7, inner=0.15), 100)) | frame.view(bool)
     assert 0.6 <= outlined_thickness(thick, RES, WallConfig()) <= 0.75
+
+
+def _ring_building(wall: float, stroke: float, partitions: bool = False,
+                   dimension: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """A 12 m x 8 m building at 2 cm/px whose outer wall (``wall`` thick) is drawn as two
+    strokes ``stroke`` thick: (BGR drawing, the outer wall's band). With ``partitions``,
+    solid 0.1 m partitions join the inner stroke; with ``dimension``, a 12 m dimension line
+    with end ticks runs 0.5 m below the building."""
+    px = lambda metres: int(round(metres / 0.02))  # noqa: E731
+    img = np.full((500, 700, 3), 255, np.uint8)
+    x0, y0, x1, y1 = px(1), px(1), px(13), px(9)
+    t, s = px(wall), px(stroke)
+    band = np.zeros(img.shape[:2], bool)
+    band[y0:y1, x0:x1] = True
+    band[y0 + t:y1 - t, x0 + t:x1 - t] = False
+    img[band] = 0
+    img[y0 + s:y1 - s, x0 + s:x1 - s] = 255
+    img[y0 + t - s:y1 - t + s, x0 + t - s:x1 - t + s] = 0
+    img[y0 + t:y1 - t, x0 + t:x1 - t] = 255
+    if partitions:
+        img[y0 + t:y1 - t, px(6):px(6.1)] = 0
+        img[px(5):px(5.1), px(6):x1 - t] = 0
+    if dimension:
+        y = y1 + px(0.5)
+        cv2.line(img, (x0, y), (x1, y), (0, 0, 0), 1)
+        for x in (x0, x1):
+            cv2.line(img, (x, y - 5), (x, y + 5), (0, 0, 0), 1)
+    return img, band
+
+
+@pytest.mark.parametrize('wall', [0.3, 0.8])
+@pytest.mark.parametrize('stroke', [0.04, 0.06])
+def test_an_outline_drawn_with_a_heavy_pen_is_filled(wall: float, stroke: float) -> None:
+    # A 0.6 mm pen at 1:100 draws 0.06 m strokes, 3 px at 2 cm/px: they survived the opening
+    # that finds walls drawn solid, and the hollow between them passed for a gap beside a
+    # solid wall: the wall came out as two thin lines (15 % of the 0.8 m band, 40 % of the 0.3 m).
+    img, band = _ring_building(wall, stroke)
+    walls = extract_walls(_plan_from_bgr(img, 0.02))
+    assert walls[band].mean() >= 0.97, walls[band].mean()
+    assert not walls[~cv2.dilate(band.view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)].any()
+
+
+def test_an_outlined_outer_wall_joined_by_solid_partitions_is_filled() -> None:
+    # Solid partitions meeting the inner stroke of a 1 px outline made its whole hollow pass
+    # for a gap beside a solid wall: the outer stroke was dropped and the band left empty (9 %).
+    img, band = _ring_building(0.8, 0.02, partitions=True)
+    walls = extract_walls(_plan_from_bgr(img, 0.02))
+    assert walls[band].mean() >= 0.97, walls[band].mean()
+    assert walls[150:240, 300:305].all()                       # the partition at x = 6 m
+

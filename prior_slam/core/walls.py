@@ -75,6 +75,7 @@ MAX_AUTO_THICKNESS = 1.0  # metres: thickest outlined wall read past max_wall_th
 HOLLOW_ELONGATION = 8.0  # an outlined wall's hollow is at least this many widths long
 HOLLOW_SPREAD = 2.5    # ... and spread round the rooms: its convex hull this many times its area
 CORNER_WIDENING = 1.25  # the corners of a wall's hollow are up to this much wider than it
+SOLID_EDGE_SHARE = 0.2  # paper with a solid wall along this share of its edge is no wall's hollow
 
 
 @dataclass
@@ -314,6 +315,16 @@ def _square(n: int) -> np.ndarray:
     return np.ones((n, n), dtype=np.uint8)
 
 
+def _opening(u8: np.ndarray, n: int) -> np.ndarray:
+    """Opening by an n x n square, n odd or even (an even kernel's erosion and dilation
+    anchored at mirrored corners, so nothing shifts)."""
+    if n % 2:
+        return cv2.morphologyEx(u8, cv2.MORPH_OPEN, _square(n))
+    k = np.ones((n, n), np.uint8)
+    a = n // 2
+    return cv2.dilate(cv2.erode(u8, k, anchor=(a - 1, a - 1)), k, anchor=(a, a))
+
+
 def _line_kernel(size: tuple[int, int]) -> np.ndarray:
     """A kernel of (columns, rows) = ``size``, each side made odd."""
     return np.ones(tuple(v | 1 for v in size[::-1]), np.uint8)
@@ -350,14 +361,20 @@ def _enclosed_paper(ink: np.ndarray, res: float, cfg: WallConfig
     common = np.zeros(n, dtype=np.float64)
     common[has] = d[pick[has] - 1]
     ok = np.ones(n, dtype=bool)
-    lo = max(2, int(math.floor(cfg.opening_fraction * cfg.min_wall_thickness / res)))
-    thick = cv2.morphologyEx(ink.view(np.uint8), cv2.MORPH_OPEN, _square(lo))
+    # A wall drawn solid is at least min_wall_thickness thick: heavier outline strokes (a
+    # 0.6 mm pen at 1:100 draws 0.06 m) are strokes, not walls.
+    thick = _opening(ink.view(np.uint8), _px(cfg.min_wall_thickness, res, 2))
     # Solid ink shorter than a wall (where the strokes of a letter cross, a letter written
     # over an outline at a coarse resolution) is no wall drawn solid.
     thick = _drop_short(thick.view(bool), res, cfg).view(np.uint8)
     if thick.any():
+        # A region along a solid wall (a gap between it and a dimension line) has it along a
+        # good share of its edge; the hollow of an outline the solid partitions join touches
+        # them only where they meet it.
         touch = cv2.dilate(thick, _square(3)).view(bool) & ~ink
-        ok &= np.bincount(labels[touch], minlength=n) == 0
+        edge = cv2.dilate(ink.view(np.uint8), _square(3)).view(bool) & ~ink
+        along = np.bincount(labels[touch], minlength=n)
+        ok &= along < SOLID_EDGE_SHARE * np.maximum(np.bincount(labels[edge], minlength=n), 1)
     ok[0] = False                                     # label 0 is ink
     border = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
     ok[border] = False                                # the paper around the drawing

@@ -761,3 +761,12 @@ def test_an_outlined_outer_wall_joined_by_solid_partitions_is_filled() -> None:
     assert walls[band].mean() >= 0.97, walls[band].mean()
     assert walls[150:240, 300:305].all()                       # the partition at x = 6 m
 
+
+def test_a_dimension_line_under_an_outlined_building_leaves_its_wall_filled() -> None:
+    # The strip between the dimension line and the outline pairs like a wall's two strokes;
+    # with the outline's hollow it is wider than any wall, and both were dropped (20 % of
+    # the band left: its strokes).
+    img, band = _ring_building(0.8, 0.02, dimension=True)
+    walls = extract_walls(_plan_from_bgr(img, 0.02))
+    assert walls[band].mean() >= 0.97, walls[band].mean()
+    assert not walls[452:].any()                              # the strip and the dimension line

@@ -495,8 +495,10 @@ def _fill_parallel_pairs_hv(ink: np.ndarray, res: float, cfg: WallConfig
     return outs[0], outs[1]
 
 
-def _reject_wide(fill: np.ndarray, ink: np.ndarray, res: float, cfg: WallConfig) -> np.ndarray:
-    """Drop filled regions that, with the strokes, make areas wider than any wall."""
+def _reject_wide(fill: np.ndarray, ink: np.ndarray, res: float, cfg: WallConfig,
+                 edge: bool = False) -> np.ndarray:
+    """Drop filled regions that, with the strokes, make areas wider than any wall (with
+    ``edge``, also those that only run along the edge of such an area)."""
     if not fill.any():
         return fill
     solid = (fill | ink).astype(np.uint8)
@@ -505,7 +507,7 @@ def _reject_wide(fill: np.ndarray, ink: np.ndarray, res: float, cfg: WallConfig)
     if not core.any():
         return fill
     n, labels = cv2.connectedComponents(fill.astype(np.uint8), connectivity=8)
-    near_core = cv2.dilate(core, _square(3)).astype(bool)
+    near_core = cv2.dilate(core, _square(k + 2 if edge else 3)).astype(bool)
     bad = np.zeros(n, dtype=bool)
     bad[np.unique(labels[near_core & fill])] = True
     bad[0] = True
@@ -866,8 +868,14 @@ def _double_line_walls(ink: np.ndarray, res: float, config: WallConfig) -> np.nd
     """Steps 2 to 5 of the ``extracted`` pipeline: filled, hatched and double-line walls."""
     solid = ink.copy()
     if config.fill_outlines:
-        fill = _fill_enclosed_thin(ink, res, config) | _fill_parallel_pairs(ink, res, config)
-        solid |= _reject_wide(fill & ~ink, ink, res, config)
+        # Enclosed hollows first: a stroke parallel to an outline (a dimension line under the
+        # building) pairs with it into a strip that, with the outline's hollow, is wider than
+        # a wall; only the strip is dropped then, not the hollow.
+        enclosed = _reject_wide(_fill_enclosed_thin(ink, res, config) & ~ink, ink, res, config)
+        # Pairs that make a wide area are dropped, then those left along one (the strip).
+        pairs = _reject_wide(_fill_parallel_pairs(ink, res, config) & ~ink & ~enclosed,
+                             ink | enclosed, res, config)
+        solid |= enclosed | _reject_wide(pairs, ink | enclosed, res, config, edge=True)
     k = _px(config.opening_fraction * config.min_wall_thickness, res, 2)
     seeds = cv2.morphologyEx(solid.astype(np.uint8), cv2.MORPH_OPEN, _square(k)).astype(bool)
     walls = _reconstruct(seeds, solid, k)

@@ -549,52 +549,29 @@ def test_exact_odometry_and_narrow_scans_without_a_prior_keep_the_path_near_it()
     assert np.mean(worst) < 0.5
 
 
-@pytest.mark.parametrize('mode', ['shared', 'per_particle'])
-def test_a_wide_scan_whose_no_returns_cross_mapped_walls_maps_only_its_returns(mode) -> None:
-    # A SICK-style 181 x 1 deg fan (its float32 step spans a hair under 180 deg) blocked
-    # whole; a lidar blocked but for three stray returns; one dropping every other beam (glass,
-    # dark surfaces): each cleared most of the prior's walls through the walls its other beams
-    # saw. Now its no-return beams are set aside, its returns still mapped.
+@pytest.mark.parametrize('beams, step_deg', [(181, 1.0), (361, 0.5)])
+def test_a_blocked_half_turn_scanner_is_refused_too(beams, step_deg) -> None:
+    # A SICK-style 181 x 1 deg (or 361 x 0.5 deg) fan: its float32 step times its gaps spans
+    # a hair under 180 deg, and a blocked one slipped past the check and cleared the walls
     occ = world()
     prior = PriorGrid(np.where(occ, 0.8, 0.4), WORLD)
     truth = path(40)
-    cfg = FastSlamConfig(particles=6, map_mode=mode, seed=4, minimum_travel_distance=0.0,
+    cfg = FastSlamConfig(particles=6, seed=4, minimum_travel_distance=0.0,
                          minimum_travel_heading=0.0)
 
-    def lidar(pose, stamp, beams, step_deg, blind):
+    def lidar(pose, stamp, blind):
         angles = np.radians(-90.0 + step_deg * np.arange(beams))
         r = cast_rays(occ, WORLD, pose[0], pose[1], pose[2] + angles, 8.0).astype(np.float32)
-        r[blind(np.arange(beams))] = np.inf
+        if blind:
+            r[:] = np.inf
         return Scan(r, float(angles[0]), float(np.float32(math.radians(step_deg))), 0.05, 8.0,
                     stamp_ns=stamp)
 
-    def every(idx):
-        return np.ones(idx.size, bool)
-
-    def all_but_three(idx):
-        return idx % 60 != 0
-
-    def every_other(idx):
-        return idx % 2 == 1
-
-    for beams, step, blind, dropped in ((181, 1.0, every, True), (360, 1.0, all_but_three, False),
-                                        (360, 1.0, every_other, False)):
-        slam = FastSlam(cfg, prior=prior, initial_pose=tuple(truth[0]))
-        for k in range(4):
-            slam.process(tuple(truth[k]), lidar(truth[k], k + 1, beams, step, lambda i: i < 0))
-        wx, wy = WORLD.cell_to_world(*np.nonzero(occ))
-
-        def walls_held() -> np.ndarray:
-            r, c = slam.map.spec.world_to_cell(wx, wy)
-            return slam.map.probability()[r, c] > 0.5
-
-        before = walls_held()
-        for k in range(4, 8):
-            if dropped:
-                with pytest.raises(ScanError, match='blocked or failing scanner'):
-                    slam.process(tuple(truth[k]), lidar(truth[k], k + 1, beams, step, blind))
-            else:
-                slam.process(tuple(truth[k]), lidar(truth[k], k + 1, beams, step, blind))
-        after = walls_held()
-        assert after[before].mean() > 0.97, (beams, blind.__name__, after[before].mean())
-        assert slam.stats.get('no_returns_set_aside', 0) == (0 if dropped else 4)
+    slam = FastSlam(cfg, prior=prior, initial_pose=tuple(truth[0]))
+    for k in range(4):
+        slam.process(tuple(truth[k]), lidar(truth[k], k + 1, False))
+    mapped = slam.map.probability().copy()
+    for k in range(4, 8):
+        with pytest.raises(ScanError, match='blocked or failing scanner'):
+            slam.process(tuple(truth[k]), lidar(truth[k], k + 1, True))
+    np.testing.assert_array_equal(slam.map.probability(), mapped)

@@ -49,11 +49,10 @@ SCANMATCH_METHODS = ('gauss_newton', 'hill_climb')
 AUTO_RANGE_PERCENTILE = 99.0
 _RANGE_BIN = 0.05                          # m, histogram bin of the hit ranges
 _RANGE_BINS = 20000                        # up to 1 km; longer hits count in the last bin
-# A scan whose fan spans at least this much, and whose no-return beams pass walls the map holds
-# within their range along at least this share of its beams, is a blocked or failing scanner:
-# its no-return beams are not mapped (the scan is dropped when it has no return at all).
+# A scan with no return at all is refused as a blocked or failing scanner when its fan spans
+# at least this much and the map holds walls within its range along this share of its beams.
 BLIND_MIN_FAN = math.pi
-BLIND_WALL_FRACTION = 0.25
+BLIND_WALL_FRACTION = 0.5
 
 
 @dataclass
@@ -452,7 +451,8 @@ class FastSlam:
                        f'dropped')
                 raise PoseError(msg)
         try:
-            beams = self._check_blind(scan, self._prepare(scan), odom)
+            beams = self._prepare(scan)
+            self._check_blind(scan, beams, odom)
         except ScanError:
             # The scan holds nothing (a depth camera facing open space beyond its range), but
             # its odometry is good: keep following it, so the estimate moves on and the next
@@ -575,33 +575,30 @@ class FastSlam:
         k = int(np.searchsorted(cum, AUTO_RANGE_PERCENTILE / 100.0 * total))
         return min(scan.range_max, (k + 1) * _RANGE_BIN)
 
-    def _check_blind(self, scan: Scan, beams: _Beams, odom: tuple[float, float, float]
-                     ) -> _Beams:
-        """``beams``, or without its no-return beams when a wide scan's no-returns contradict
-        the map; ScanError when nothing is left.
+    def _check_blind(self, scan: Scan, beams: _Beams, odom: tuple[float, float, float]) -> None:
+        """ScanError for a wide scan with no return at all that the map contradicts.
 
-        A scanner that sees half a turn or more, and whose no-return beams (+inf or beyond
-        range) pass walls the map holds within their range along a quarter of its beams or
-        more, is blocked, partly or wholly, or drops out on glass or dark surfaces: those beams
-        would clear every wall they pass (a lidar blocked for 8 s erased 85% of a prior's
-        walls, one returning every other beam 97%), and are not mapped. Its returns are; with
-        none, the scan is dropped. A narrow depth-camera fan facing open space, or a wrong
-        wall of the prior, returns nothing legitimately, and stays mapped.
+        A scanner that sees half a turn or more and returns nothing (every beam +inf or beyond
+        range) while the map holds walls within that range along most of its beams is blocked
+        or failing: mapped, its beams would clear every wall around the robot (a lidar blocked
+        for 8 s erased 85% of a prior's walls). A narrow depth-camera fan facing open space,
+        or a wrong wall of the prior, returns nothing legitimately, and stays mapped. (Setting
+        aside the no-return beams of scans that do return some was tried: on the MIT CSAIL
+        laser log, whose no-returns pass glass and doorways, one seed's ATE went from 0.13 to
+        1.16 m.)
         """
-        n = beams.angles.size
-        no_return = np.flatnonzero(~beams.hit)
-        if n == 0 or no_return.size < BLIND_WALL_FRACTION * n:
-            return beams
+        if beams.hit.any() or beams.angles.size == 0:
+            return
         fan = abs(scan.angle_increment) * len(scan.ranges)     # each beam its own width
         if fan < BLIND_MIN_FAN:
-            return beams
+            return
         res = self._map.spec.resolution
         x, y, yaw = compose(self.propagate(odom), self.sensor_pose)
-        a = even_subset(no_return, int(self.config.beams))
+        a = even_subset(np.arange(beams.angles.size), int(self.config.beams))
         angles = beams.angles[a] + yaw
         r = np.arange(max(scan.range_min, res), beams.max_range, res)
         if r.size == 0:
-            return beams
+            return
         px = x + np.cos(angles)[:, None] * r[None, :]
         py = y + np.sin(angles)[:, None] * r[None, :]
         if self._pfield is None:
@@ -610,22 +607,13 @@ class FastSlam:
             pf = self._pfield
             d = bilinear(pf, pf.spec, px, py, pf.max_dist,
                          layers=np.full(len(px), self._best, dtype=np.int64))
-        crossed = float((d < res).any(axis=1).mean()) * no_return.size / n
-        if crossed < BLIND_WALL_FRACTION:
-            return beams
-        if not beams.hit.any():
+        crossed = float((d < res).any(axis=1).mean())
+        if crossed >= BLIND_WALL_FRACTION:
             msg = (f'scan field \'ranges\' holds no return within range_max '
                    f'{scan.range_max:g} m over its {math.degrees(fan):.0f} deg, yet the map has '
                    f'walls within {beams.max_range:.1f} m along {100 * crossed:.0f}% of its '
                    f'beams: a blocked or failing scanner? Not mapped, so it clears no wall')
             raise ScanError(msg)
-        self.stats['no_returns_set_aside'] = self.stats.get('no_returns_set_aside', 0) + 1
-        keep = beams.hit
-        finite = np.isfinite(beams.weight_ranges)
-        return dataclasses.replace(beams, angles=beams.angles[keep],
-                                   lengths=beams.lengths[keep], hit=beams.hit[keep],
-                                   weight_angles=beams.weight_angles[finite],
-                                   weight_ranges=beams.weight_ranges[finite])
 
     def travel_gate(self, beams: _Beams) -> tuple[float, float]:
         """(m, rad) of odometry that trigger the next update for this scan's sensor."""

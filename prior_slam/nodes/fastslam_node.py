@@ -725,17 +725,11 @@ def _make_node_class() -> type:
                 return
             if self.sensor_upside_down:
                 scan = scan.mirrored()
-            aside = self.slam.stats.get('no_returns_set_aside', 0)
             try:
                 self.slam.process(odom, scan)
             except PriorSlamError as err:
                 self.faults.report('process', f'scan dropped: {err}', 'warn')
                 return
-            if self.slam.stats.get('no_returns_set_aside', 0) > aside:
-                self.faults.report(
-                    'no_returns', "a scan's no-return beams pass walls the map holds along a "
-                    'quarter of its beams or more (a blocked sector, or dropouts on glass or '
-                    'dark surfaces): they are not mapped, its returns are', 'warn')
             self._check_prior_fit(scan, odom)
             self.last_scan_ns = scan.stamp_ns
             self.last_raw_odom = raw_odom

@@ -13,6 +13,9 @@ into the list of processes; it starts nothing, so it is testable and ``--print``
 """
 from __future__ import annotations
 
+import difflib
+import functools
+import importlib
 import os
 import signal
 import subprocess
@@ -149,6 +152,36 @@ def parse_set(item: str) -> tuple[str, str, Any]:
     return node, param, value
 
 
+@functools.lru_cache(maxsize=None)
+def node_parameters(module: str) -> tuple[str, ...] | None:
+    """The parameters the node of ``module`` declares (its ``parameter_names()``, learnt
+    without starting it) and those rclpy declares on every node; None when the module does
+    not say (a node of the user's own), so nothing is checked."""
+    from prior_slam.nodes.common import ROS_PARAMETERS
+
+    try:
+        names = getattr(importlib.import_module(module), 'parameter_names', None)
+    except ImportError:
+        return None
+    return (*names(), *ROS_PARAMETERS) if callable(names) else None
+
+
+def _close_names(name: str, choices: Sequence[str]) -> str:
+    close = difflib.get_close_matches(name, list(choices), n=3, cutoff=0.6)
+    return f'; did you mean {" or ".join(repr(c) for c in close)}?' if close else ''
+
+
+def check_parameter(spec: ProcessSpec, param: str, why: str) -> None:
+    """ConfigError (one line) when ``spec``'s node declares no parameter ``param``: rclpy
+    would take it without a word and the node would run on its default."""
+    names = node_parameters(spec.module)
+    if names is None or param in names:
+        return
+    hint = _close_names(param, names) or f'; its parameters: {", ".join(sorted(names))}'
+    msg = f'{why}: {spec.name} has no parameter {param!r}{hint}'
+    raise ConfigError(msg)
+
+
 def load_bringup_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
     p = Path(path)
     if not p.is_file():
@@ -230,7 +263,8 @@ def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
     def put(node: str, param: str, value: Any, why: str) -> None:
         if node not in specs:
             have = ', '.join(specs)
-            msg = f'{why}: node {node!r} is not started (nodes: {have})'
+            msg = (f'{why}: node {node!r} is not started (nodes: {have})'
+                   f'{_close_names(node, list(specs))}')
             raise ConfigError(msg)
         specs[node].parameters[param] = value
 
@@ -306,8 +340,11 @@ def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
     for item in choices.sets:
         node, param, value = parse_set(item)
         if player is not None and node in (PLAYER, 'player'):
+            check_parameter(player, param, f'--set {item!r}')
             player.parameters[param] = value
             continue
+        if node in specs:
+            check_parameter(specs[node], param, f'--set {item!r}')
         put(node, param, value, f'--set {item!r}')
     if player is not None and bag_topics is not None:
         # the topics the player sends: the bag's, and those its remap renames them to

@@ -129,6 +129,69 @@ def test_plan_bringup_raises_on_unknown_nodes_and_missing_files(tmp_path):
         plan_bringup(cfg, BringupChoices(plan=str(cfg)))
 
 
+def test_plan_bringup_refuses_a_set_of_a_parameter_the_node_does_not_declare(tmp_path):
+    # rclpy takes `-p partciles:=100` without a word and the node maps with its default
+    cfg = REPO / 'config' / 'bringup.yaml'
+    with pytest.raises(ConfigError, match=r"fastslam_node has no parameter 'partciles'; "
+                       r"did you mean 'particles'"):
+        plan_bringup(cfg, BringupChoices(sets=['fastslam_node.partciles=100']))
+    with pytest.raises(ConfigError, match=r"prior_map_node has no parameter 'p_wal'; "
+                       r"did you mean 'p_wall'"):
+        plan_bringup(cfg, BringupChoices(sets=['prior_map_node.p_wal=0.1']))
+    with pytest.raises(ConfigError, match=r"node 'fastslam' is not started .*did you mean "
+                       r"'fastslam_node'"):
+        plan_bringup(cfg, BringupChoices(sets=['fastslam.particles=100']))
+    bag = write_bag(tmp_path / 'bag')
+    with pytest.raises(ConfigError, match=r"bag_player_node has no parameter 'rat'; "
+                       r"did you mean 'rate'"):
+        plan_bringup(small_config(tmp_path), BringupChoices(bag=str(bag), sets=['player.rat=2']),
+                     ['/odom'])
+    with pytest.raises(ConfigError, match=r"has no parameter 'zzz'; its parameters: .*scan_row"):
+        plan_bringup(small_config(tmp_path), BringupChoices(sets=['depth_to_scan_node.zzz=1']))
+    # the nodes' own names, and what rclpy declares on every node, go through
+    specs, _ = plan_bringup(cfg, BringupChoices(sets=[
+        'fastslam_node.particles=100', 'fastslam_node.discrepancy.tolerance=0.2',
+        'fastslam_node.use_sim_time=true', 'prior_map_node.p_wall=0.1',
+        'depth_to_scan_node.scan_row=3']))
+    slam = next(s for s in specs if s.name == 'fastslam_node')
+    assert slam.parameters['particles'] == 100 and slam.parameters['use_sim_time'] is True
+
+
+@pytest.mark.dds
+def test_the_parameter_names_bringup_checks_are_those_each_node_declares(ros_context, tmp_path):
+    # learnt without starting the node, they must be the running node's own
+    from rclpy.parameter import Parameter
+
+    from prior_slam.bringup import node_parameters
+    from prior_slam.nodes import (bag_player_node, depth_to_scan_node, fastslam_node,
+                                  prior_map_node)
+
+    bag = write_bag(tmp_path / 'bag')
+    builders = [
+        (fastslam_node, lambda: fastslam_node.make_node(
+            context=ros_context,
+            parameter_overrides=[Parameter('output_dir', value=str(tmp_path / 'out'))])),
+        (prior_map_node, lambda: prior_map_node.create_node(
+            context=ros_context,
+            parameter_overrides=[Parameter('plan', value=str(REPO / 'config' / 'plans'
+                                                             / 'arena.yaml'))])),
+        (depth_to_scan_node, lambda: depth_to_scan_node.DepthToScanNode(context=ros_context)),
+        (bag_player_node, lambda: bag_player_node.make_node(
+            context=ros_context,
+            parameter_overrides=[Parameter('bag', value=str(bag)),
+                                 Parameter('exit_on_end', value=False)])),
+    ]
+    for module, build in builders:
+        node = build()
+        try:
+            running = set(node._parameters)
+        finally:
+            if hasattr(node, 'player'):
+                node.player.stop()
+            node.destroy_node()
+        assert set(node_parameters(module.__name__)) == running, module.__name__
+
+
 def test_package_bringup_config_plans_the_three_nodes_with_the_arena_defaults():
     if not (REPO / 'config' / 'fastslam.yaml').is_file():
         pytest.skip('config/fastslam.yaml is not in this tree')

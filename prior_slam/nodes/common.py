@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import sys
 import time
+import types
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -113,6 +114,32 @@ def declare(node: Any, name: str, default: Any, description: str,
                f'{default!r}')
         raise ConfigError(msg)
     return value
+
+
+# What rclpy declares on every node (time_source.py, type_description_service.py): a
+# parameter file or `-p` may set them on any node.
+ROS_PARAMETERS = ('use_sim_time', 'start_type_description_service')
+
+
+class _DeclarationRecorder:
+    """Stands in for a node while its declaring code runs: it notes each name declared and
+    hands the default back as the value, so nothing is started."""
+
+    def __init__(self) -> None:
+        self.names: list[str] = []
+
+    def declare_parameter(self, name: str, value: Any = None, descriptor: Any = None,
+                          ignore_override: bool = False) -> Any:
+        self.names.append(name)
+        return types.SimpleNamespace(value=value)
+
+
+def declared_names(declare_all: Callable[[Any], Any]) -> tuple[str, ...]:
+    """The parameter names ``declare_all(node)`` declares (a node's own declaring code, run
+    on a stand-in, so the names have one source: the declarations)."""
+    recorder = _DeclarationRecorder()
+    declare_all(recorder)
+    return tuple(recorder.names)
 
 
 def add_choice_validator(node: Any, choices: dict[str, Sequence[str]],

@@ -200,6 +200,11 @@ class DepthToScanNode(Node):
         return self._converter
 
 
+def parameter_names() -> tuple[str, ...]:
+    """The parameters the node declares (its PARAMETERS table), without starting it."""
+    return tuple(PARAMETERS)
+
+
 def main(args: list[str] | None = None) -> int:
     return run_node(DepthToScanNode, args)
 

@@ -27,8 +27,8 @@ from prior_slam.core.grid import GridSpec, occupancy_values, trinary_values
 from prior_slam.core.rowlog import RowLog
 from prior_slam.errors import ConfigError, OdomGapError, PoseError, PriorSlamError
 from prior_slam.offline import ODOM_MAX_GAP_S
-from prior_slam.nodes.common import (FaultLog, add_choice_validator, declare, run_node,
-                                     widen_live_sets)
+from prior_slam.nodes.common import (FaultLog, add_choice_validator, declare, declared_names,
+                                     run_node, widen_live_sets)
 
 try:  # a real ROS 2 install; absent from the PyPI rclpy
     import tf2_ros  # type: ignore[import-not-found]
@@ -986,6 +986,11 @@ def _prior_grid(p_occ: np.ndarray, unknown: np.ndarray, spec: GridSpec) -> Any:
 def make_node(**kwargs: Any) -> Any:
     """Build the node (rclpy must be initialised); kwargs go to rclpy's Node."""
     return _make_node_class()(**kwargs)
+
+
+def parameter_names() -> tuple[str, ...]:
+    """The parameters the node declares, learnt without starting it."""
+    return declared_names(_make_node_class()._declare_parameters)
 
 
 def main(args: Sequence[str] | None = None) -> int:

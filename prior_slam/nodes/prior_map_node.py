@@ -19,8 +19,8 @@ from prior_slam.core.prior import (KEEP_AWAY, OUTSIDE, PRIOR_MODES, PriorConfig,
 from prior_slam.core.walls import MODES as EXTRACTIONS
 from prior_slam.core.walls import plan_wall_config
 from prior_slam.errors import ConfigError, PriorSlamError
-from prior_slam.nodes.common import (add_choice_validator, check_choice, declare, run_node,
-                                     widen_live_sets)
+from prior_slam.nodes.common import (add_choice_validator, check_choice, declare, declared_names,
+                                     run_node, widen_live_sets)
 
 CHOICES = {'mode': PRIOR_MODES, 'extraction': EXTRACTIONS, 'outside': OUTSIDE,
            'keep_away': KEEP_AWAY}
@@ -70,6 +70,20 @@ def _node_class() -> type:
     class PriorMapNode(Node):  # type: ignore[misc]
         def __init__(self, **kwargs: Any) -> None:
             super().__init__('prior_map_node', **kwargs)
+            self._declare_parameters()
+            self._values = {n: self.get_parameter(n).value for n in PARAMS}
+            self.prior = make_prior(self._values)          # start-up failure: one line, exit 2
+            self._pending: PriorGrid | None = None
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self._pub = self.create_publisher(_occupancy_grid_type(), self._values['topic'], qos)
+            add_choice_validator(self, CHOICES, self._check)
+            widen_live_sets(self)
+            self.add_post_set_parameters_callback(self._after_set)
+            self.publish()
+
+        def _declare_parameters(self) -> None:
             d = PriorConfig()
             declare(self, 'plan', '', 'floor-plan YAML (image, resolution, origin); or set prior')
             declare(self, 'prior', '', 'a saved prior / nav2 map YAML to publish as it is')
@@ -94,17 +108,6 @@ def _node_class() -> type:
                     'gaps the building outline bridges (m)', 0.0, 100.0)
             declare(self, 'frame_id', 'map', 'frame of the published grid', read_only=True)
             declare(self, 'topic', 'prior_map', 'topic of the prior grid', read_only=True)
-            self._values = {n: self.get_parameter(n).value for n in PARAMS}
-            self.prior = make_prior(self._values)          # start-up failure: one line, exit 2
-            self._pending: PriorGrid | None = None
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            self._pub = self.create_publisher(_occupancy_grid_type(), self._values['topic'], qos)
-            add_choice_validator(self, CHOICES, self._check)
-            widen_live_sets(self)
-            self.add_post_set_parameters_callback(self._after_set)
-            self.publish()
 
         def _check(self, new: dict[str, Any]) -> str | None:
             values = {**self._values, **{k: v for k, v in new.items() if k in self._values}}
@@ -164,6 +167,11 @@ def _occupancy_grid_type() -> Any:
 def create_node(**kwargs: Any) -> Any:
     """A PriorMapNode (rclpy must be initialised); kwargs go to rclpy's Node."""
     return _node_class()(**kwargs)
+
+
+def parameter_names() -> tuple[str, ...]:
+    """The parameters the node declares, learnt without starting it."""
+    return declared_names(_node_class()._declare_parameters)
 
 
 def main(args: list[str] | None = None) -> int:

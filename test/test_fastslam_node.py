@@ -1,6 +1,7 @@
 """fastslam_node over DDS: odometry + scans of a synthetic room become a map, pose and trajectory."""
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import signal
@@ -643,6 +644,36 @@ def test_fastslam_node_warns_when_scans_need_a_mounting_it_cannot_look_up(
             assert ("'rplidar_link'" in err and 'sensor_pose' in err) == warned, (frame, err)
         finally:
             slam.destroy_node()
+
+
+@pytest.mark.dds
+def test_fastslam_node_takes_the_odometrys_child_frame_for_the_robots_base(
+        ros_context, spin_until, tmp_path, capfd) -> None:
+    # A base whose odometry tracks 'chassis' and a driver that stamps its scans 'chassis':
+    # they need no mounting. Scans in another frame are placed on the odometry's 'chassis'.
+    from prior_slam.nodes import fastslam_node
+
+    if fastslam_node.tf2_ros is not None:      # pragma: no cover - a full ROS 2 install
+        pytest.skip('tf2_ros is importable: the node looks the mounting up instead')
+    spec, occ = _room()
+    for k, (scan_frame, warned) in enumerate((('chassis', False), ('laser', True))):
+        slam, feeder, ex = _connected(ros_context, spin_until, tmp_path,
+                                      output_dir=str(tmp_path / f'out{k}'))
+        try:
+            capfd.readouterr()
+            pose, stamp = _path(60)[0], T0
+            odom = _odom_msg(pose, stamp)
+            odom.child_frame_id = 'chassis'
+            scan = dataclasses.replace(_scan(spec, occ, pose, stamp), frame_id=scan_frame)
+            feeder.odom.publish(odom)
+            feeder.scan.publish(scan_to_msg(scan))
+            assert spin_until(ex, lambda: len(slam.trajectory) >= 1)
+            err = capfd.readouterr().err
+            assert ('scans are in frame' in err) == warned, (scan_frame, err)
+            if warned:
+                assert "frame 'laser', not 'chassis'" in err and "in 'chassis'" in err, err
+        finally:
+            _close(ex, slam, feeder.node)
 
 
 @pytest.mark.dds

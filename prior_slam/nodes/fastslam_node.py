@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from prior_slam.conversions.pose import BASE_FRAMES
+from prior_slam.conversions.pose import is_base_frame
 from prior_slam.core.discrepancy import KIND_COLOURS, DiscrepancyConfig, analyse_map
 from prior_slam.core.grid import GridSpec, occupancy_values, trinary_values
 from prior_slam.core.rowlog import RowLog
@@ -378,6 +378,9 @@ def _make_node_class() -> type:
             self.resume: Any = None       # the saved run mapping goes on from
             self.start_map: Any = None    # its map, as the filter's starting log-odds
             self.last_raw_odom: tuple[float, float, float] | None = None
+            # the robot's frame as the odometry names it (its child_frame_id): a scan in it
+            # needs no mounting
+            self.odom_child_frame = ''
             self.first_pass: np.ndarray | None = None   # the poses before a jump back in time
             if p['resume_from']:
                 self._load_resume()
@@ -546,6 +549,7 @@ def _make_node_class() -> type:
         def _on_odom(self, msg: Any) -> None:
             from prior_slam.conversions.slam_msgs import odometry_from_msg
 
+            self._note_odom_frame(msg)
             try:
                 stamp, pose = odometry_from_msg(msg)
                 self.odom.add(stamp, pose)
@@ -558,6 +562,11 @@ def _make_node_class() -> type:
             except PriorSlamError as err:
                 self.faults.report('odom', f'odometry dropped: {err}', 'warn')
             self._drain_pending()
+
+        def _note_odom_frame(self, msg: Any) -> None:
+            frame = str(getattr(msg, 'child_frame_id', '') or '').lstrip('/')
+            if frame:
+                self.odom_child_frame = frame
 
         def _on_prior(self, msg: Any) -> None:
             from prior_slam.conversions.grid import grid_from_msg, p_occ_from_data
@@ -831,9 +840,12 @@ def _make_node_class() -> type:
                 return self.sensor_pose
             self.sensor_pose = tuple(float(v) for v in self.params['sensor_pose'])
             self.sensor_upside_down = bool(self.params['sensor_upside_down'])
-            base = self.params['base_frame']
+            # the robot's frame: the odometry's child frame (as the offline tool takes it),
+            # base_frame, or a body frame by name (base_link, base_footprint, namespaced or not)
+            base = self.odom_child_frame or self.params['base_frame']
             frame = frame_id.lstrip('/')
-            if frame and frame not in (base, *BASE_FRAMES) and not any(self.sensor_pose):
+            if frame and frame not in (base, self.params['base_frame']) \
+                    and not is_base_frame(frame) and not any(self.sensor_pose):
                 # Without tf2 the mounting is the parameter; left at its default, a laser turned
                 # on its mount (a TurtleBot 4's is at 90 deg) would map rotated.
                 self.get_logger().warning(

@@ -234,6 +234,15 @@ def test_odom_buffer_takes_a_pause_in_the_odometry_for_driving_not_a_jump() -> N
             assert buf.gap_ns == 0
 
 
+def test_odom_buffer_gives_the_message_nearest_a_stamp_outside_it() -> None:
+    buf = OdomBuffer(span_s=5.0)
+    assert buf.nearest(0) is None
+    buf.add(100, (1.0, 0.0, 0.0))
+    buf.add(200, (2.0, 0.0, 0.0))
+    assert buf.nearest(10)[0] == (1.0, 0.0, 0.0)      # before the odometry began
+    assert buf.nearest(190)[1] == pytest.approx((2.0, 0.0, 0.0))
+
+
 def test_odom_buffer_keeps_only_its_span() -> None:
     buf = OdomBuffer(span_s=1.0)
     for k in range(50):
@@ -530,6 +539,35 @@ def test_fastslam_node_starts_where_the_odometry_took_the_robot_while_it_waited_
         assert _off_path(slam.trajectory[-1], 14) < 0.1
     finally:
         _close(ex, slam, feeder.node, prior_node)
+
+
+@pytest.mark.dds
+def test_fastslam_node_anchors_initial_pose_at_the_first_scan_even_when_it_was_dropped(
+        ros_context, spin_until, tmp_path) -> None:
+    # initial_pose is the robot's pose at the first scan the node received. Scans that run
+    # ahead of the odometry for longer than transform_timeout are dropped, but the robot
+    # drives on: the filter must start 1 m further on, where the odometry has taken it since
+    # that first scan, not at initial_pose (further than scan matching reaches).
+    from rclpy.parameter import Parameter
+
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path, transform_timeout=0.0)
+    try:
+        feeder.odom.publish(_odom_msg(_path(60)[0], T0 - DT))
+        assert spin_until(ex, lambda: slam.odom.newest_ns == T0 - DT)
+        for k in range(10):                     # 1 m along x, each scan before its odometry
+            stamp = T0 + k * DT
+            feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], stamp)))
+            assert spin_until(ex, lambda: slam.faults.counts.get('scan_future', 0) > k)
+            feeder.odom.publish(_odom_msg(_path(60)[k], stamp))
+            assert spin_until(ex, lambda: slam.odom.newest_ns == stamp)
+        assert slam.slam is None and not slam.trajectory
+        assert slam.set_parameters([Parameter('transform_timeout', value=5.0)])[0].successful
+        _feed(ex, spin_until, feeder, slam, 5, spec, occ, start=10)
+        assert _off_path(slam.trajectory[0], 10) < 0.1, slam.trajectory[0]
+        assert _off_path(slam.trajectory[-1], 14) < 0.1, slam.trajectory[-1]
+    finally:
+        _close(ex, slam, feeder.node)
 
 
 @pytest.mark.dds

@@ -183,6 +183,17 @@ class OdomBuffer:
         self._t.clear()
         self._raw.clear()
 
+    def nearest(self, stamp_ns: int) -> tuple[tuple[float, float, float],
+                                               tuple[float, float, float]] | None:
+        """(raw, corrected) odometry of the message nearest ``stamp_ns`` in time; None when
+        the buffer is empty."""
+        from prior_slam.conversions.slam_msgs import compose
+
+        if not self._t:
+            return None
+        i = min(range(len(self._t)), key=lambda k: abs(self._t[k] - stamp_ns))
+        return self._raw[i], compose(self._offset, self._raw[i])
+
     def lookup(self, stamp_ns: int) -> tuple[tuple[float, float, float],
                                               tuple[float, float, float]] | None:
         """(raw, corrected) odometry at ``stamp_ns``; None if newer than the newest message.
@@ -270,7 +281,7 @@ def _make_node_class() -> type:
                 'tf2 the transform says so itself', read_only=True)
             p['initial_pose'] = d(
                 self, 'initial_pose', [0.0, 0.0, 0.0], '[x, y, yaw] of the robot in the map '
-                'frame at the first scan (e.g. a saved last_pose.yaml)', read_only=True)
+                'frame at the first scan received (e.g. a saved last_pose.yaml)', read_only=True)
             p['prior_file'] = d(
                 self, 'prior_file', '', 'a prior YAML written by `prior-slam prior` (instead '
                 'of the prior_map topic)', read_only=True)
@@ -368,9 +379,11 @@ def _make_node_class() -> type:
             self.map_version_published = -1
             self.trajectory_published = 0
             self.initial_pose = tuple(float(v) for v in p['initial_pose'])
-            # odometry at the first scan that reached the node: initial_pose is the robot's
-            # pose there, even when the filter can only start at a later scan
+            # odometry at the first scan the node received: initial_pose is the robot's pose
+            # there, even when the filter can only start at a later scan (that scan dropped
+            # for want of odometry, the prior or the sensor's transform)
             self.start_odom: tuple[float, float, float] | None = None
+            self.start_scan_ns: int | None = None   # that scan's stamp, until start_odom is known
             self.initial_cov: np.ndarray | None = None
             self.sensor_pose: tuple[float, float, float] | None = None
             self.sensor_upside_down = False
@@ -617,6 +630,7 @@ def _make_node_class() -> type:
             if self.slam is None:
                 self.initial_pose, self.initial_cov = pose, cov
                 self.start_odom = None          # the pose is the robot's now, at the next scan
+                self.start_scan_ns = None
             else:
                 self.slam.reset_pose(*pose, covariance=cov)
             self.get_logger().info(f'initial pose set to x={pose[0]:.2f} y={pose[1]:.2f} '
@@ -641,6 +655,8 @@ def _make_node_class() -> type:
                                        f'{scan.stamp_ns * 1e-9:.3f} s is not after the '
                                        f'previous scan\'s (time going backwards){zero}', 'warn')
                     return
+            if self.start_odom is None and self.start_scan_ns is None:
+                self.start_scan_ns = scan.stamp_ns     # initial_pose is the robot's pose here
             if len(self.pending) >= MAX_PENDING:
                 old = self.pending.popleft()[0]
                 self.faults.report('scan_queue', f'scan dropped: {MAX_PENDING} scans wait for '
@@ -682,6 +698,7 @@ def _make_node_class() -> type:
                 self.slam.restart_clock(*pose)
             else:                          # a resumed run replayed from an earlier stamp
                 self.initial_pose, self.start_odom, self.initial_cov = pose, None, None
+                self.start_scan_ns = None
             newest = self.odom.newest_ns
             if newest is not None and newest - stamp_ns > self.odom.span_ns:
                 self.odom.clear()          # still the old timeline's: wait for the new one
@@ -693,8 +710,24 @@ def _make_node_class() -> type:
                                                   trajectory=np.empty((0, 4)))
             self.last_scan_ns = None
 
+        def _anchor_start(self) -> None:
+            """start_odom: the odometry at the first scan received, once the odometry covers
+            its stamp (the first scan may be dropped, as too far ahead of the odometry, and the
+            robot drives on before one is processed); the nearest message when the odometry
+            began after it or has a gap there."""
+            if self.start_odom is not None or self.start_scan_ns is None:
+                return
+            try:
+                found = self.odom.lookup(self.start_scan_ns)
+            except PoseError:
+                found = self.odom.nearest(self.start_scan_ns)
+            if found is not None:
+                self.start_odom = found[1]
+                self.start_scan_ns = None
+
         def _drain_pending(self) -> None:
             timeout_ns = int(float(self.params['transform_timeout']) * 1e9)
+            self._anchor_start()
             while self.pending:
                 scan, came_ns = self.pending[0]
                 try:
@@ -777,6 +810,7 @@ def _make_node_class() -> type:
         def _start_filter(self, scan: Any, odom: tuple[float, float, float]) -> bool:
             from prior_slam.core.fastslam import FastSlam, compose, inverse
 
+            self._anchor_start()
             if self.start_odom is None:
                 self.start_odom = odom
             if self._waiting_for_prior():

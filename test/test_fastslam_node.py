@@ -571,6 +571,38 @@ def test_fastslam_node_anchors_initial_pose_at_the_first_scan_even_when_it_was_d
 
 
 @pytest.mark.dds
+def test_fastslam_node_gives_a_late_volatile_subscriber_the_map_of_a_robot_standing_still(
+        ros_context, spin_until, tmp_path) -> None:
+    # The map is sent when it changes; a subscriber that is not transient_local and joins
+    # once the robot stands still must still get it within a map period, and an unchanged map
+    # is not sent again to no one new.
+    from nav_msgs.msg import OccupancyGrid, Path as PathMsg
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)   # 0.2 s map period
+    late = Node('late_volatile', context=ros_context)
+    try:
+        _feed(ex, spin_until, feeder, slam, 5, spec, occ)
+        assert spin_until(ex, lambda: slam.map_version_published == getattr(
+            slam.full_map(), 'version', len(slam.trajectory)))        # the last map is out
+        volatile = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
+        maps: list = []
+        paths: list = []
+        late.create_subscription(OccupancyGrid, 'map', maps.append, volatile)
+        late.create_subscription(PathMsg, 'trajectory', paths.append, volatile)
+        ex.add_node(late)
+        assert spin_until(ex, lambda: bool(maps) and bool(paths), 5.0), (len(maps), len(paths))
+        assert maps[0].info.width > 0 and len(paths[0].poses) == 5
+        # no one new and nothing new: not sent again (ten map periods)
+        assert not spin_until(ex, lambda: len(maps) > 1, 2.0), len(maps)
+    finally:
+        _close(ex, slam, feeder.node, late)
+
+
+@pytest.mark.dds
 def test_fastslam_node_refuses_an_out_of_range_parameter(ros_context, tmp_path) -> None:
     from rclpy.exceptions import InvalidParameterValueException
     from rclpy.parameter import Parameter

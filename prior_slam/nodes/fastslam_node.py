@@ -377,6 +377,7 @@ def _make_node_class() -> type:
             # None until a scan is processed: before it nothing says where odom sits in map
             self.last_map_to_odom: tuple[float, float, float] | None = None
             self.map_version_published = -1
+            self.map_subscribers: dict[Any, int] = {}   # per map publisher, at the last period
             self.trajectory_published = 0
             self.initial_pose = tuple(float(v) for v in p['initial_pose'])
             # odometry at the first scan the node received: initial_pose is the robot's pose
@@ -934,32 +935,57 @@ def _make_node_class() -> type:
 
             if self.slam is None:
                 return
+            joined = self._joined_publishers()
             frame = self.params['map_frame']
             stamp = self.last_scan_ns or self._now_ns()
-            if len(self.trajectory) != self.trajectory_published:
+            if len(self.trajectory) != self.trajectory_published or self.pub_traj in joined:
                 self.trajectory_published = len(self.trajectory)
                 self.pub_traj.publish(path_msg(self.trajectory_array(), frame, stamp,
                                                max_poses=PATH_MAX_POSES))
             grid = self.full_map()
             version = getattr(grid, 'version', len(self.trajectory))
-            if version == self.map_version_published:
-                return  # nothing new: do not resend a large grid
+            if version != self.map_version_published:
+                joined = set(self._map_publishers())     # a new map goes to every subscriber
+            elif not joined:
+                return  # nothing new and no one new: do not resend a large grid
             self.map_version_published = version
             p_occ = grid.probability()
             unknown = (grid.counts == 0) & (grid.l0 == 0.0)
-            self.pub_map.publish(grid_to_msg(trinary_values(p_occ, unknown=unknown), grid.spec,
-                                             frame, stamp))
-            self.pub_prob.publish(grid_to_msg(occupancy_values(p_occ, unknown), grid.spec,
-                                              frame, stamp))
-            if self.prior is not None or self.resume is not None:
+            if self.pub_map in joined:
+                self.pub_map.publish(grid_to_msg(trinary_values(p_occ, unknown=unknown),
+                                                 grid.spec, frame, stamp))
+            if self.pub_prob in joined:
+                self.pub_prob.publish(grid_to_msg(occupancy_values(p_occ, unknown), grid.spec,
+                                                  frame, stamp))
+            if (self.prior is not None or self.resume is not None) \
+                    and joined & {self.pub_disc, self.pub_regions}:
                 try:
                     disc = analyse_map(grid, self.discrepancy_config)
                 except PriorSlamError as err:
                     self.faults.report('discrepancy', f'discrepancy not computed: {err}')
                     return
-                self.pub_disc.publish(grid_to_msg(disc.grid_values(), grid.spec, frame, stamp))
-                self.pub_regions.publish(region_markers(disc.regions, frame, stamp,
-                                                        KIND_COLOURS))
+                if self.pub_disc in joined:
+                    self.pub_disc.publish(grid_to_msg(disc.grid_values(), grid.spec, frame,
+                                                      stamp))
+                if self.pub_regions in joined:
+                    self.pub_regions.publish(region_markers(disc.regions, frame, stamp,
+                                                            KIND_COLOURS))
+
+        def _map_publishers(self) -> tuple[Any, ...]:
+            return (self.pub_map, self.pub_prob, self.pub_disc, self.pub_regions)
+
+        def _joined_publishers(self) -> set[Any]:
+            """The map and trajectory publishers with more subscribers than at the last map
+            period. A volatile subscriber (not transient_local) that joins once the robot
+            stands still would otherwise get no map until it changes; it gets it within one
+            map_update_interval, and no one else makes an unchanged grid go out again."""
+            joined = set()
+            for pub in (*self._map_publishers(), self.pub_traj):
+                count = pub.get_subscription_count()
+                if count > self.map_subscribers.get(pub, 0):
+                    joined.add(pub)
+                self.map_subscribers[pub] = count
+            return joined
 
         def trajectory_array(self) -> np.ndarray:
             """Every processed scan's pose; in per_particle mode along the best particle's

@@ -1165,3 +1165,109 @@ def test_a_resumed_run_replayed_from_its_start_writes_a_trajectory_that_reads_ba
         _close(ex, feeder.node)
     rows = read_tum(out / 'trajectory.tum')
     assert len(rows) == 5 and np.all(np.diff(rows[:, 0]) > 0)
+
+
+def _odom_between_scans(j: int, per_scan: int):
+    """Odometry message j along _path, ``per_scan`` of them a scan interval (DT)."""
+    a, b = _path(60)[j // per_scan], _path(60)[j // per_scan + 1]
+    f = (j % per_scan) / per_scan
+    pose = tuple(u + f * (v - u) for u, v in zip(a, b, strict=True))
+    return _odom_msg(pose, T0 + j * (DT // per_scan))
+
+
+def _witness(context, *topics):
+    """A node reading ``topics`` (name, type), and {name: messages heard}: it tells when what
+    was published has been delivered."""
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    node = Node('witness', context=context)
+    heard: dict[str, list] = {}
+    for name, kind in topics:
+        heard[name] = []
+        node.create_subscription(kind, name, heard[name].append,
+                                 QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT))
+    return node, heard
+
+
+@pytest.mark.dds
+def test_fastslam_node_keeps_odometry_that_comes_while_scans_are_processed(
+        ros_context, spin_until, tmp_path, monkeypatch) -> None:
+    # A slow filter (many particles) and a fast base: each scan callback is long, and the
+    # odometry of that time waits in the subscription's queue. rclpy's executor takes one
+    # message per subscription per wait, so with scans queued it took one odometry message per
+    # scan and the queue overflowed: odometry was lost and the scans in the hole were dropped
+    # as an odometry gap. Here the queue holds 8 and 5 more come during every scan callback.
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import LaserScan
+
+    from prior_slam.nodes import fastslam_node
+
+    monkeypatch.setattr(fastslam_node, 'ODOM_QUEUE', 8)
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path, transform_timeout=60.0,
+                                  odom_max_gap=0.05)
+    witness, heard = _witness(ros_context, ('odom', Odometry), ('scan', LaserScan))
+    odom_heard, scans_heard = heard['odom'], heard['scan']
+    wex = _executor(ros_context, witness)
+    per_scan, n_scans = 5, 12
+    sent = [0]
+
+    def publish_odometry(count: int) -> None:
+        for _ in range(count):
+            feeder.odom.publish(_odom_between_scans(sent[0], per_scan))
+            sent[0] += 1
+        assert spin_until(wex, lambda: len(odom_heard) == sent[0]), 'odometry not delivered'
+
+    scan_sub = next(s for s in slam.subscriptions if s.topic_name.endswith('/scan'))
+    on_scan = scan_sub.callback
+
+    def busy_scan(msg) -> None:
+        on_scan(msg)
+        publish_odometry(per_scan)          # came while the scan was being processed
+
+    scan_sub.callback = busy_scan
+    try:
+        assert spin_until(wex, lambda: feeder.odom.get_subscription_count() > 1
+                          and feeder.scan.get_subscription_count() > 1)
+        publish_odometry(1)
+        assert spin_until(ex, lambda: len(slam.odom) == 1)
+        for k in range(n_scans):            # queued: the executor takes them one a wait
+            feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], T0 + k * DT)))
+        assert spin_until(wex, lambda: len(scans_heard) == n_scans), 'scans not delivered'
+        assert spin_until(ex, lambda: len(slam.trajectory) == n_scans or slam.faults.counts,
+                          60.0)
+        assert slam.faults.counts == {}
+        assert len(slam.trajectory) == n_scans
+    finally:
+        _close(wex, witness)
+        _close(ex, slam, feeder.node)
+
+
+@pytest.mark.dds
+def test_fastslam_node_takes_waiting_odometry_only_as_far_as_the_scan(
+        ros_context, spin_until, tmp_path) -> None:
+    # A scan that waited while 8 s of odometry came after it: the node takes the odometry up to
+    # the scan's stamp, not all of it (the 5 s buffer would have moved past the scan).
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import LaserScan
+
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    witness, heard = _witness(ros_context, ('odom', Odometry), ('scan', LaserScan))
+    wex = _executor(ros_context, witness)
+    try:
+        assert spin_until(wex, lambda: feeder.odom.get_subscription_count() > 1
+                          and feeder.scan.get_subscription_count() > 1)
+        feeder.odom.publish(_odom_between_scans(0, 10))
+        assert spin_until(ex, lambda: len(slam.odom) == 1)
+        feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[5], T0 + 5 * DT)))
+        for j in range(1, 400):                        # 8 s at 50 Hz
+            feeder.odom.publish(_odom_between_scans(j, 10))
+        assert spin_until(wex, lambda: len(heard['odom']) == 400 and heard['scan'])
+        assert spin_until(ex, lambda: len(slam.trajectory) == 1 or slam.faults.counts)
+        assert slam.faults.counts == {}
+        assert spin_until(ex, lambda: slam.odom.newest_ns == T0 + 399 * (DT // 10))
+    finally:
+        _close(wex, witness)
+        _close(ex, slam, feeder.node)

@@ -265,6 +265,24 @@ def _spin(node: Any, interrupted: list[int]) -> None:
         executor.remove_node(node)
 
 
+def take_message(subscription: Any) -> Any | None:
+    """The oldest message waiting in ``subscription``'s queue, taken now as the executor takes
+    it, without running the callback; None when none waits (or the subscription is going).
+
+    rclpy's executor takes one message per subscription each time it waits: while one callback
+    after another runs long, a fast topic's queue fills and its oldest messages are lost. A
+    callback that needs that topic's messages takes them itself.
+    """
+    from rclpy.exceptions import InvalidHandle
+
+    try:
+        with subscription.handle:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+    except InvalidHandle:
+        return None
+    return None if taken is None else taken[0]
+
+
 def quiet_half_built_tasks() -> None:
     """Keep rclpy's half-built tasks from printing a traceback at exit.
 

@@ -28,7 +28,7 @@ from prior_slam.core.rowlog import RowLog
 from prior_slam.errors import ConfigError, OdomGapError, PoseError, PriorSlamError
 from prior_slam.offline import ODOM_MAX_GAP_S
 from prior_slam.nodes.common import (FaultLog, add_choice_validator, declare, declared_names,
-                                     run_node, widen_live_sets)
+                                     run_node, take_message, widen_live_sets)
 
 try:  # a real ROS 2 install; absent from the PyPI rclpy
     import tf2_ros  # type: ignore[import-not-found]
@@ -47,7 +47,10 @@ CLOCK_WAIT_S = 5.0         # s of wall time without /clock, under use_sim_time, 
 SCAN_QUEUE = 50            # scans DDS keeps for the node while it is busy
 # odometry DDS keeps for the node while it is busy: a 100 Hz base (a bag replayed 4x faster
 # sends 400 a second) overflowed 50 in a one-second update, and the scans in the hole were
-# dropped as an odometry gap
+# dropped as an odometry gap. Before a scan is looked up, the odometry waiting up to its stamp
+# is taken (rclpy's executor takes one message per wait: with scans queued behind a slow
+# filter, one per scan, and 1000 overflowed after 10 s of lag at 100 Hz); the queue holds only
+# the odometry ahead of the scans taken, SCAN_QUEUE scans' worth at most.
 ODOM_QUEUE = 1000
 
 # Descriptions of the filter's parameters (FastSlamConfig fields); their ranges and choices are
@@ -520,7 +523,7 @@ def _make_node_class() -> type:
             # of some bases and bridges (micro-ROS), which a reliable subscription never hears
             odom_qos = QoSProfile(depth=ODOM_QUEUE, history=HistoryPolicy.KEEP_LAST,
                                   reliability=ReliabilityPolicy.BEST_EFFORT)
-            self.create_subscription(Odometry, 'odom', self._on_odom, odom_qos)
+            self.odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, odom_qos)
             self.create_subscription(OccupancyGrid, 'prior_map', self._on_prior, latched)
             self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
                                      self._on_initial_pose, 10)
@@ -561,6 +564,23 @@ def _make_node_class() -> type:
 
         # ---- callbacks -------------------------------------------------------------------
         def _on_odom(self, msg: Any) -> None:
+            self._add_odom(msg)
+            self._drain_pending()
+
+        def _take_odometry(self, stamp_ns: int) -> None:
+            """Add the odometry waiting in the subscription's queue, in order, until it
+            reaches ``stamp_ns`` (the rest waits, as it did, for the executor or a later scan:
+            the buffer does not run ahead of the scans)."""
+            for _ in range(ODOM_QUEUE):
+                newest = self.odom.newest_ns
+                if newest is not None and newest >= stamp_ns:
+                    return
+                msg = take_message(self.odom_sub)
+                if msg is None:
+                    return
+                self._add_odom(msg)
+
+        def _add_odom(self, msg: Any) -> None:
             from prior_slam.conversions.slam_msgs import odometry_from_msg
 
             self._note_odom_frame(msg)
@@ -575,7 +595,6 @@ def _make_node_class() -> type:
                         'warn')
             except PriorSlamError as err:
                 self.faults.report('odom', f'odometry dropped: {err}', 'warn')
-            self._drain_pending()
 
         def _note_odom_frame(self, msg: Any) -> None:
             frame = str(getattr(msg, 'child_frame_id', '') or '').lstrip('/')
@@ -731,6 +750,7 @@ def _make_node_class() -> type:
             self._anchor_start()
             while self.pending:
                 scan, came_ns = self.pending[0]
+                self._take_odometry(scan.stamp_ns)   # what came while others were processed
                 try:
                     odom = self.odom.lookup(scan.stamp_ns)
                 except PoseError as err:

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import math
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -107,6 +108,47 @@ def test_copy_on_write_never_changes_another_particles_map() -> None:
     assert grids.dense(1)[40, 40] == pytest.approx(1.0)   # untouched patch still shared
     assert grids.stored_patches() == stored + 1           # exactly one patch was copied
     assert grids.patch_bytes() < grids.full_copy_bytes() / 4
+
+
+def _shared_grids() -> PatchedGrids:
+    """Eight particles over 256 x 256 cells, sharing a first scan's patches."""
+    grids = PatchedGrids(GridSpec(0.05, 256, 256), 8, patch=32)
+    r, c = np.mgrid[0:256:3, 0:256:5]
+    grids.update(0, r.ravel(), c.ravel(), np.full(r.size, 0.9))
+    grids.resample(np.zeros(8, dtype=np.int64))
+    return grids
+
+
+def test_a_long_update_is_applied_in_slices_with_the_maps_of_one_pass() -> None:
+    rng = np.random.default_rng(3)
+    layers = np.repeat(np.arange(8), 256 * 256)
+    cells = np.tile(np.arange(256 * 256), 8)
+    delta = rng.choice([-0.4, 0.85, 0.0], size=cells.size)
+    one, sliced = _shared_grids(), _shared_grids()
+    sliced.update_batch = 5000                    # slices cut patches and particles anywhere
+    a = one.update_many(layers, cells // 256, cells % 256, delta, threshold=0.5)
+    b = sliced.update_many(layers, cells // 256, cells % 256, delta, threshold=0.5)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    for j in range(8):
+        np.testing.assert_array_equal(one.dense(j), sliced.dense(j))
+        np.testing.assert_array_equal(one.occupancy(j), sliced.occupancy(j))
+
+
+def test_a_long_update_holds_index_arrays_for_one_slice_not_for_every_cell() -> None:
+    grids = _shared_grids()
+    grids.update_batch = 1 << 14
+    n = 8 * 256 * 256
+    layers = np.repeat(np.arange(8), 256 * 256)
+    cells = np.tile(np.arange(256 * 256), 8)
+    rows, cols, delta = cells // 256, cells % 256, np.full(n, -0.4)   # no flips returned
+    tracemalloc.start()
+    grids.update_many(layers, rows, cols, delta, threshold=0.5)
+    held, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    # the copied patches stay (4 bytes a cell); the per-cell temporaries of one pass over
+    # all n cells would add ~50 bytes a cell at the peak
+    assert peak - held < 4 * n
 
 
 def test_the_per_particle_field_keeps_the_prior_field_once_not_beside_its_patches() -> None:

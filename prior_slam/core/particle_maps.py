@@ -29,6 +29,10 @@ from prior_slam.core.measurement import cell_distances, distance_transform, exac
 from prior_slam.errors import ConfigError
 
 
+# cells update_many applies in one pass (its index arrays take ~50 bytes a cell)
+UPDATE_BATCH = 1 << 20
+
+
 class _Pool:
     """Reference-counted (capacity, p, p) float32 patch storage."""
 
@@ -157,6 +161,7 @@ class PatchedGrids:
         self._occ = np.zeros((len(self._pool.refs), patch, patch), dtype=bool)
         self.threshold = 0.0
         self.copies = 0                              # patches copied on write so far
+        self.update_batch = UPDATE_BATCH             # cells applied at once by update_many
 
     @property
     def count(self) -> int:
@@ -277,10 +282,27 @@ class PatchedGrids:
         """
         if len(rows) == 0:
             return None if threshold is None else (rows, rows, rows, rows.astype(bool))
-        p = self.patch
         layers = np.asarray(layers, dtype=np.int64)
         rows = np.asarray(rows, dtype=np.int64)
         cols = np.asarray(cols, dtype=np.int64)
+        delta = np.asarray(delta)
+        n, step = len(rows), self.update_batch
+        if n <= step:
+            return self._update_batch(layers, rows, cols, delta, threshold)
+        # The per-cell index arrays cost tens of bytes a cell: a scan observed by every
+        # particle at long range is tens of millions of cells, so it is applied in slices.
+        # A slice sees the patches the ones before it copied (now its particle's own), so
+        # the maps are the same as in one pass.
+        parts = [self._update_batch(layers[i:i + step], rows[i:i + step], cols[i:i + step],
+                                    delta[i:i + step], threshold) for i in range(0, n, step)]
+        if threshold is None:
+            return None
+        return tuple(np.concatenate(a) for a in zip(*parts, strict=True))
+
+    def _update_batch(self, layers: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                      delta: np.ndarray, threshold: float | None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        p = self.patch
         ph, pw = self.tables.shape[1:]
         prow, rrow = _divmod(rows, p)
         pcol, rcol = _divmod(cols, p)

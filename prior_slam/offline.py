@@ -30,7 +30,7 @@ from prior_slam.errors import (BagError, ConfigError, DepthImageError, OdomGapEr
                                PoseError, PriorSlamError, ScanError)
 from prior_slam.io.atomic import atomic_path, refuse_existing, write_text_atomic
 from prior_slam.io.bag import BagReader
-from prior_slam.io.mapio import read_yaml_mapping, save_map
+from prior_slam.io.mapio import read_yaml_mapping, save_map, shade_of
 from prior_slam.io.trajectory import write_tum
 
 SCAN_TOPIC = '/scan'
@@ -939,7 +939,7 @@ def expit_block(logodds: np.ndarray) -> np.ndarray:
 
 
 def _write_png(path: Path, p_occ: np.ndarray, unknown: np.ndarray) -> None:
-    img = np.rint(255.0 * (1.0 - np.clip(p_occ, 0.0, 1.0))).astype(np.uint8)
+    img = shade_of(p_occ)
     img[unknown] = 205
     with atomic_path(path) as tmp:
         if not cv2.imwrite(str(tmp), np.ascontiguousarray(np.flipud(img))):

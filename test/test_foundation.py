@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from prior_slam.core.grid import GridSpec, cast_rays, expit, logit
 from prior_slam.core.metrics import f2_score
 from prior_slam.errors import ConfigError, MapFileError, OutputExistsError
 from prior_slam.io.bag import BagReader, BagWriter, msg_class
-from prior_slam.io.mapio import load_map, save_map
+from prior_slam.io.mapio import load_map, save_map, shade_of
 
 
 def test_grid_world_to_cell_round_trips_cell_centres() -> None:
@@ -125,3 +126,16 @@ def test_cli_unknown_command_exits_non_zero() -> None:
     proc = subprocess.run([sys.executable, '-m', 'prior_slam', 'no-such-command'],
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 2
+
+
+def test_the_map_shade_is_made_in_one_buffer_with_the_same_bytes() -> None:
+    rng = np.random.default_rng(1)
+    p = np.concatenate([rng.random(1 << 20), [-0.1, 0.0, 0.5, 1.0, 1.2, 0.5 / 255, 2.5 / 255]])
+    want = np.rint(255.0 * (1.0 - np.clip(p, 0.0, 1.0))).astype(np.uint8)
+    tracemalloc.start()
+    got = shade_of(p)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    np.testing.assert_array_equal(got, want)
+    # one float64 buffer and the picture: a map's end-of-run pictures need no more
+    assert peak < 10 * p.size

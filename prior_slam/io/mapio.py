@@ -240,6 +240,18 @@ def load_map(yaml_path: str | os.PathLike[str]) -> MapFile:
                    unknown=np.ascontiguousarray(unknown), origin_yaw=oyaw, meta=doc)
 
 
+def shade_of(p_occ: np.ndarray) -> np.ndarray:
+    """The picture shade rint(255 * (1 - p_occ)) as uint8, p_occ clipped to [0, 1].
+
+    Computed in one float64 buffer, not one per step: on a map of tens of millions of cells
+    each step's temporary is hundreds of MB, at the end of a run that holds the filter too."""
+    buf = np.clip(p_occ, 0.0, 1.0)
+    np.subtract(1.0, buf, out=buf)
+    np.multiply(255.0, buf, out=buf)
+    np.rint(buf, out=buf)
+    return buf.astype(np.uint8)
+
+
 def save_map(yaml_path: str | os.PathLike[str], p_occ: np.ndarray, spec: GridSpec,
              mode: str = 'trinary', unknown: np.ndarray | None = None,
              occupied_thresh: float = 0.65, free_thresh: float = 0.25,
@@ -269,7 +281,7 @@ def save_map(yaml_path: str | os.PathLike[str], p_occ: np.ndarray, spec: GridSpe
         doc_th = (0.65, 0.196)
     elif mode == 'scale':
         p = np.where(unknown, 0.5, p_occ) if unknown is not None else p_occ
-        img = np.rint(255.0 * (1.0 - np.clip(p, 0.0, 1.0))).astype(np.uint8)
+        img = shade_of(p)
         if with_alpha:
             img = np.dstack([img, img, img, np.where(unknown, 0, 255).astype(np.uint8)])
         doc_th = (1.0, 0.0)

@@ -6,6 +6,7 @@ import subprocess
 import sys
 import tracemalloc
 
+import cv2
 import numpy as np
 import pytest
 
@@ -139,3 +140,21 @@ def test_the_map_shade_is_made_in_one_buffer_with_the_same_bytes() -> None:
     np.testing.assert_array_equal(got, want)
     # one float64 buffer and the picture: a map's end-of-run pictures need no more
     assert peak < 10 * p.size
+
+
+def test_a_graded_map_with_unknown_cells_is_written_without_float_copies_per_step(
+        tmp_path) -> None:
+    spec = GridSpec(0.05, 1024, 1024)
+    rng = np.random.default_rng(2)
+    p = rng.random(spec.shape)
+    unknown = rng.random(spec.shape) < 0.3
+    tracemalloc.start()
+    save_map(tmp_path / 'm.yaml', p, spec, mode='scale', unknown=unknown)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    # one float64 buffer (the probabilities with unknown cells at 0.5) and the RGBA picture
+    assert peak < 14 * p.size
+    img = np.flipud(cv2.imread(str(tmp_path / 'm.png'), cv2.IMREAD_UNCHANGED))
+    shade = np.rint(255.0 * (1.0 - np.where(unknown, 0.5, p))).astype(np.uint8)
+    np.testing.assert_array_equal(img[:, :, 0], shade)
+    np.testing.assert_array_equal(img[:, :, 3], np.where(unknown, 0, 255))

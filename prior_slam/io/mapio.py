@@ -240,12 +240,13 @@ def load_map(yaml_path: str | os.PathLike[str]) -> MapFile:
                    unknown=np.ascontiguousarray(unknown), origin_yaw=oyaw, meta=doc)
 
 
-def shade_of(p_occ: np.ndarray) -> np.ndarray:
+def shade_of(p_occ: np.ndarray, overwrite: bool = False) -> np.ndarray:
     """The picture shade rint(255 * (1 - p_occ)) as uint8, p_occ clipped to [0, 1].
 
-    Computed in one float64 buffer, not one per step: on a map of tens of millions of cells
-    each step's temporary is hundreds of MB, at the end of a run that holds the filter too."""
-    buf = np.clip(p_occ, 0.0, 1.0)
+    Computed in one float64 buffer (``p_occ`` itself with ``overwrite``), not one per step: on
+    a map of tens of millions of cells each step's temporary is hundreds of MB, at the end of
+    a run that holds the filter too."""
+    buf = np.clip(p_occ, 0.0, 1.0, out=p_occ if overwrite else None)
     np.subtract(1.0, buf, out=buf)
     np.multiply(255.0, buf, out=buf)
     np.rint(buf, out=buf)
@@ -280,10 +281,12 @@ def save_map(yaml_path: str | os.PathLike[str], p_occ: np.ndarray, spec: GridSpe
         # saver default 0.25 would turn every unknown cell free.
         doc_th = (0.65, 0.196)
     elif mode == 'scale':
-        p = np.where(unknown, 0.5, p_occ) if unknown is not None else p_occ
-        img = shade_of(p)
+        if unknown is not None:
+            img = shade_of(np.where(unknown, 0.5, p_occ), overwrite=True)
+        else:
+            img = shade_of(p_occ)
         if with_alpha:
-            img = np.dstack([img, img, img, np.where(unknown, 0, 255).astype(np.uint8)])
+            img = np.dstack([img, img, img, np.where(unknown, np.uint8(0), np.uint8(255))])
         doc_th = (1.0, 0.0)
     else:
         msg = f"map mode must be 'trinary' or 'scale' for writing, got {mode!r}"

@@ -575,3 +575,33 @@ def test_a_blocked_half_turn_scanner_is_refused_too(beams, step_deg) -> None:
         with pytest.raises(ScanError, match='blocked or failing scanner'):
             slam.process(tuple(truth[k]), lidar(truth[k], k + 1, True))
     np.testing.assert_array_equal(slam.map.probability(), mapped)
+
+
+def test_per_particle_maps_keep_the_prior_walls_next_to_each_particles_hits(monkeypatch) -> None:
+    """Each particle's map is the prior plus the scan seen from its own pose, with the free
+    samples just before a hit not lowering the prior's walls (core/ism.HIT_BAND_CELLS)."""
+    from prior_slam.core import ism
+    from prior_slam.core.ism import OccupancyGridMap
+
+    occ = world()
+    pose = path(10)[0]
+    prior = PriorGrid(np.where(occ, 0.7, 0.4), WORLD)
+    cfg = FastSlamConfig(particles=6, map_mode='per_particle', seed=4, patch_size=16)
+    # started 4 cm off, so the particles' end points fall inside the walls
+    slam = FastSlam(cfg, prior=prior, initial_pose=(pose[0] + 0.04, pose[1] - 0.03, pose[2]))
+    scan = scan_at(occ, pose, 1)
+    slam.process(tuple(pose), scan)
+    grids = slam._grids
+    differs = 0
+    for j, p in enumerate(slam.particle_poses):
+        ref = OccupancyGridMap(grids.spec, l0=grids.l0)
+        ref.integrate(scan, tuple(p))
+        np.testing.assert_allclose(grids.dense(j), ref.logodds, atol=1e-6)
+        with monkeypatch.context() as mp:
+            mp.setattr(ism, 'HIT_BAND_CELLS', 0.0)
+            plain = OccupancyGridMap(grids.spec, l0=grids.l0)
+            plain.integrate(scan, tuple(p))
+        walls = grids.l0 > 0
+        assert np.all(ref.logodds[walls] >= plain.logodds[walls])
+        differs += int((ref.logodds[walls] > plain.logodds[walls]).any())
+    assert differs > 0

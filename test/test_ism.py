@@ -167,8 +167,10 @@ def test_the_per_particle_field_keeps_the_prior_field_once_not_beside_its_patche
     assert dense == 0
 
 
+@pytest.mark.parametrize('prior', [False, True])
 @pytest.mark.parametrize('sensor_model', ['accurate', 'thesis_exact'])
-def test_cells_of_many_poses_at_once_equal_one_pose_at_a_time(sensor_model: str) -> None:
+def test_cells_of_many_poses_at_once_equal_one_pose_at_a_time(sensor_model: str,
+                                                               prior: bool) -> None:
     from prior_slam.core.ism import scan_cells, scan_cells_many
 
     rng = np.random.default_rng(3)
@@ -177,12 +179,84 @@ def test_cells_of_many_poses_at_once_equal_one_pose_at_a_time(sensor_model: str)
     lengths = rng.uniform(0.2, 3.0, 40)
     hit = rng.random(40) < 0.7
     poses = np.column_stack([rng.uniform(-0.5, 0.5, (11, 2)), rng.uniform(-3, 3, 11)])
+    l0 = np.where(rng.random(spec.shape) < 0.3, 1.4, -0.4) if prior else None
     layers, rows, cols, delta = scan_cells_many(spec, poses, angles, lengths, hit, 3.0,
-                                                sensor_model)
+                                                sensor_model, l0)
     for i, pose in enumerate(poses):
-        r, c, d = scan_cells(spec, tuple(pose), angles, lengths, hit, 3.0, sensor_model)
+        r, c, d = scan_cells(spec, tuple(pose), angles, lengths, hit, 3.0, sensor_model, l0)
         mine = layers == i
         want = sorted(zip(r.tolist(), c.tolist(), np.round(d, 12).tolist()))
         got = sorted(zip(rows[mine].tolist(), cols[mine].tolist(),
                          np.round(delta[mine], 12).tolist()))
         assert got == want and len(want) > 100
+
+
+def grazing_wall_map(prior: bool) -> tuple[OccupancyGridMap, list[int], Scan, tuple]:
+    """A wall two cells thick (x 1.0 .. 1.1) along y, seen at a grazing 30 deg from a pose
+    estimate 4 cm too close to it (the likelihood field pulls end points into walls): the end
+    point lies inside the wall, and the beam crosses the wall's face cells just before it."""
+    spec = GridSpec(0.05, 80, 80, -2.0, -2.0)
+    wall_cols = [int(round((x + 2.0) / 0.05)) for x in (1.0, 1.05)]
+    l0 = np.zeros(spec.shape)
+    if prior:
+        l0[:, wall_cols] = float(logit(0.8))
+    m = OccupancyGridMap(spec, l0=l0)
+    angle = math.radians(30.0)
+    r = (1.0 + 0.04) / math.sin(angle)      # sensor at x = 0, the beam ends 4 cm into the wall
+    return m, wall_cols, Scan(np.array([r]), 0.0, 0.01, 0.05, 5.0), (0.0, 0.0, math.pi / 2 - angle)
+
+
+def test_a_beam_ending_inside_a_prior_wall_leaves_the_walls_face_cells_standing() -> None:
+    m, wall_cols, scan, pose = grazing_wall_map(prior=True)
+    before = m.logodds.copy()
+    for _ in range(5):
+        m.integrate(scan, pose)
+    assert np.all(m.logodds[:, wall_cols] >= logit(0.8))   # no wall cell was lowered
+    assert (m.logodds[:, wall_cols] > before[:, wall_cols]).any()   # the hit raised one
+    # free space well before the wall is still cleared
+    r0, c0 = m.spec.world_to_cell(0.5 * math.cos(pose[2]), 0.5 * math.sin(pose[2]))
+    assert m.logodds[int(r0), int(c0)] == -m.clamp             # five free readings, clamped
+    # without the prior the same cells the beam crosses before its end cell are cleared
+    n, _, _, _ = grazing_wall_map(prior=False)
+    for _ in range(5):
+        n.integrate(scan, pose)
+    assert (n.logodds[:, wall_cols] < 0).any()
+
+
+def test_an_occupied_cell_the_prior_does_not_call_a_wall_is_cleared_next_to_a_hit() -> None:
+    # the same grazing beam on a map without a prior whose face cells a few hits made occupied
+    m, wall_cols, scan, pose = grazing_wall_map(prior=False)
+    m.logodds[:, wall_cols] = 2.0
+    m.counts[:, wall_cols] = 1
+    m.integrate(scan, pose)
+    assert (m.logodds[:, wall_cols] < 2.0).any()
+
+
+def test_a_prior_wall_a_beam_passes_through_to_a_farther_hit_is_cleared() -> None:
+    l0 = np.zeros(SPEC.shape)
+    l0[20, 25] = float(logit(0.8))           # a wall the building lacks, 0.5 m before the hit
+    m = OccupancyGridMap(SPEC, l0=l0)
+    m.integrate(one_beam(1.0), (0.0, 0.0, 0.0))
+    assert m.logodds[20, 25] == pytest.approx(logit(0.8) + logit(0.1))
+
+
+@pytest.mark.parametrize('sensor_model', ['accurate', 'weak', 'thesis_exact'])
+def test_without_a_prior_wall_the_cells_are_those_of_no_prior(sensor_model: str) -> None:
+    from prior_slam.core.ism import scan_cells_many
+
+    rng = np.random.default_rng(5)
+    spec = GridSpec(0.05, 100, 100, -2.5, -2.5)
+    angles = np.linspace(-1.5, 1.5, 60)
+    lengths = rng.uniform(0.2, 3.0, 60)
+    hit = rng.random(60) < 0.7
+    poses = np.column_stack([rng.uniform(-0.5, 0.5, (7, 2)), rng.uniform(-3, 3, 7)])
+    want = scan_cells_many(spec, poses, angles, lengths, hit, 3.0, sensor_model)
+    for l0 in (np.zeros(spec.shape), np.full(spec.shape, -0.4)):
+        got = scan_cells_many(spec, poses, angles, lengths, hit, 3.0, sensor_model, l0)
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+    # a prior that calls everything a wall changes the accurate and weak models only
+    walls = scan_cells_many(spec, poses, angles, lengths, hit, 3.0, sensor_model,
+                            np.ones(spec.shape))
+    same = all(a.shape == b.shape and np.array_equal(a, b) for a, b in zip(walls, want))
+    assert same == (sensor_model == 'thesis_exact')

@@ -874,7 +874,7 @@ class FastSlam:
 
         def cells() -> tuple[np.ndarray, ...]:
             return scan_cells_many(grids.spec, sensors, beams.angles, beams.lengths, beams.hit,
-                                   beams.max_range, self.config.sensor_model)
+                                   beams.max_range, self.config.sensor_model, grids.l0)
 
         layers, rows, cols, delta = cells()
         if rows.size and (rows.min() < 0 or cols.min() < 0 or rows.max() >= grids.spec.height

@@ -10,7 +10,9 @@ holds, so a lone end cell is all hit). Per cell and scan:
 A +inf reading, or one beyond the usable range, marks free space up to that range and no hit;
 NaN, -inf, negative and below-range_min readings mark nothing. Cells no beam reaches are not
 touched. ``thesis_exact`` (0.9/0.1) and ``thesis_exact_weak`` (0.8/0.2) also mark the samples
-BEYOND the end point (up to the usable range) as hit, as the literal thesis text does.
+BEYOND the end point (up to the usable range) as hit, as the literal thesis text does. For
+``accurate`` and ``weak``, a free sample within HIT_BAND_CELLS before its hit does not lower a
+cell the prior calls a wall (a departure from section 4; see HIT_BAND_CELLS).
 
 Update rules (section 3): ``bayes`` l_k = l_k-1 + logit(ISM) for observed cells, with
 l_0 = logit(prior); ``literal`` l_k = logit(ISM) + l_k-1 - l_0 (thesis Eq. 4.11 as printed).
@@ -35,6 +37,21 @@ BEYOND_MODELS = ('thesis_exact', 'thesis_exact_weak')
 UPDATE_RULES = ('bayes', 'literal')
 SAMPLES_PER_CELL = 2
 HIT_MARGIN_CELLS = 0.0   # free samples this many cells before a hit are left unobserved
+# A free sample within HIT_BAND_CELLS cells before its beam's hit does not lower a cell the
+# prior calls a wall (l0 > 0); every other cell is cleared as METHOD section 4 says. This is a
+# departure from section 4 ("free (before z)") for the 'accurate' and 'weak' models only (the
+# literal thesis models keep the text). The hit just behind such a sample is the evidence that
+# the wall is there, a few cm off: the likelihood field pulls end points towards occupied cell
+# centres, so the pose estimate sits a few cm inside the walls it sees, and without this the
+# beams would clear the prior wall's face cells just before their end points (one free reading,
+# logit 0.9 = 2.2, outweighs a prior wall, logit 0.8 = 1.39). That feeds itself: a face cleared
+# moves the nearest obstacle back and the next estimate further in (on a 12-lap simulated tour
+# of the arena the map's F2 fell from 0.99 to 0.56). A wall the building lacks is still cleared
+# by the beams passing through it to a farther obstacle, since their end points are far from
+# it; and without a prior (l0 = 0 everywhere) nothing changes. Leaving the band unobserved for
+# every cell instead (HIT_MARGIN_CELLS) also kept the prior's walls, but cost accuracy on real
+# logs without a prior.
+HIT_BAND_CELLS = 2.0
 # Bounds that keep one hostile scan or pose (range_max 1e6 m, a pose 1e7 m away) from asking
 # for gigabytes: a map larger than MAX_MAP_CELLS (500 m x 500 m at 5 cm) or a scan needing more
 # than MAX_SCAN_SAMPLES beam samples is refused with a ScanError instead.
@@ -69,25 +86,29 @@ def usable_beams(scan: Scan, max_range: float, free_range: float | None = None
 
 
 def scan_cells(spec: GridSpec, sensor_pose: tuple[float, float, float], angles: np.ndarray,
-               lengths: np.ndarray, hit: np.ndarray, max_range: float, sensor_model: str
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               lengths: np.ndarray, hit: np.ndarray, max_range: float, sensor_model: str,
+               l0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rows, cols, ism_logodds) of every cell one scan observes (cells may lie outside spec).
 
     ``angles`` are in the sensor frame; ``sensor_pose`` is the sensor's pose in the map frame.
+    ``l0``: the prior's log-odds on ``spec`` (see HIT_BAND_CELLS; None: no prior walls).
     """
     _, rows, cols, delta = scan_cells_many(spec, np.asarray([sensor_pose], dtype=np.float64),
-                                           angles, lengths, hit, max_range, sensor_model)
+                                           angles, lengths, hit, max_range, sensor_model, l0)
     return rows, cols, delta
 
 
 def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray,
-                    lengths: np.ndarray, hit: np.ndarray, max_range: float, sensor_model: str
+                    lengths: np.ndarray, hit: np.ndarray, max_range: float, sensor_model: str,
+                    l0: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`scan_cells` of one scan seen from each of ``sensor_poses`` (N, 3) at once.
 
     Returns (layers, rows, cols, ism_logodds): the cells pose i observes carry layer i, each
     cell at most once per layer. The samples along the beams are laid out once and reused for
-    every pose.
+    every pose. ``l0`` (the prior's log-odds on ``spec``, shared by every pose): a free sample
+    within HIT_BAND_CELLS before its hit does not count in a cell with l0 > 0 (a cell it alone
+    reaches is left unobserved); cells outside ``spec`` have no prior.
     """
     p_free, p_hit = SENSOR_MODELS[sensor_model]
     res = spec.resolution
@@ -114,6 +135,13 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
         near_hit = in_hit_beam & (d > lengths[beam] - HIT_MARGIN_CELLS * res)
     else:
         near_hit = None
+    # the free samples in the band before a hit, tested against the prior's walls per pose
+    band = None
+    if (l0 is not None and HIT_BAND_CELLS > 0 and sensor_model not in BEYOND_MODELS
+            and hb.size and bool((l0 > 0.0).any())):
+        band = np.flatnonzero(in_hit_beam & (d > lengths[beam] - HIT_BAND_CELLS * res))
+        if near_hit is not None:
+            band = band[~near_hit[band]]
     exact = sensor_model in BEYOND_MODELS and hb.size
     if exact:
         n_b = np.maximum(np.floor((max_range - lengths[hb]) / step).astype(np.int64), 0)
@@ -184,6 +212,12 @@ def scan_cells_many(spec: GridSpec, sensor_poses: np.ndarray, angles: np.ndarray
         keep = np.ones(flat_f.size, dtype=bool) if keep_all is None else keep_all.copy()
         if check.size:
             keep[check] &= flat_f[check] != flat_e[check_beam]
+        if band is not None and band.size:
+            br, bc = frow[band], fcol[band]
+            inside = (br >= 0) & (br < spec.height) & (bc >= 0) & (bc < spec.width)
+            on_wall = np.zeros(band.size, dtype=bool)
+            on_wall[inside] = l0[br[inside], bc[inside]] > 0.0
+            keep[band[on_wall]] = False
         flat_f = flat_f[keep]
         flat_h = flat_e[hb]                   # each end cell holds SAMPLES_PER_CELL samples
         hweight = None
@@ -349,7 +383,7 @@ class OccupancyGridMap:
     def integrate_beams(self, angles: np.ndarray, lengths: np.ndarray, hit: np.ndarray,
                         max_range: float, sensor_pose: tuple[float, float, float]) -> None:
         rows, cols, delta = scan_cells(self.spec, sensor_pose, angles, lengths, hit, max_range,
-                                       self.sensor_model)
+                                       self.sensor_model, self.l0)
         self.version += 1
         self.flip_window = None
         if rows.size == 0:
@@ -359,7 +393,7 @@ class OccupancyGridMap:
         if self.ensure_cells(r0, r1, c0, c1):
             # the grid grew: re-index on the new lattice (an exact integer shift)
             rows, cols, delta = scan_cells(self.spec, sensor_pose, angles, lengths, hit,
-                                           max_range, self.sensor_model)
+                                           max_range, self.sensor_model, self.l0)
             r0, r1, c0, c1 = int(rows.min()), int(rows.max()), int(cols.min()), int(cols.max())
         before = self.logodds[rows, cols]
         seen_before = self.counts[rows, cols] > 0

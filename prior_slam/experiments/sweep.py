@@ -15,7 +15,10 @@ So the cells of each class are replayed once per candidate VALUE (21 values, not
 vectorised over the values, with the confusion counts (TP, FP, FN) of each class updated
 incrementally from the cells each scan changes. A pair's counts are then the sum of its wall
 value's, its space value's and the fixed cells' counts, after every update: F2 over time for all
-441 pairs from 2 x 21 replays.
+441 pairs from 2 x 21 replays. The ISM itself depends on a cell's prior only through the sign of
+its own l_0 (core/ism.HIT_BAND_CELLS: a free sample just before a hit does not lower a prior
+wall), so each scan's contributions are stored twice, as for a cell of no wall and as for a
+prior wall, and each replayed cell takes the one its starting value calls for.
 """
 from __future__ import annotations
 
@@ -38,12 +41,17 @@ SWEEP_EPS = 0.01
 
 @dataclass
 class Contributions:
-    """The ISM log-odds of every scan of a run on one grid: flat cell indexes and values."""
+    """The ISM log-odds of every scan of a run on one grid: flat cell indexes and values.
+
+    ``wall_deltas`` are the values on the same cells had the prior called every cell a wall
+    (l0 > 0; 0 for a cell that then goes unobserved).
+    """
 
     spec: GridSpec
     cells: list[np.ndarray]
     deltas: list[np.ndarray]
     sensor_model: str
+    wall_deltas: list[np.ndarray]
 
     def __len__(self) -> int:
         return len(self.cells)
@@ -57,15 +65,27 @@ def precompute(spec: GridSpec, scans: Iterable[tuple[Scan, tuple[float, float, f
     the usable range as OccupancyGridMap's ``max_range`` does (0: the scan's range_max).
     """
     check_choice(sensor_model, SENSOR_MODELS, 'sensor_model')
-    cells, deltas = [], []
+    cells, deltas, wall_deltas = [], [], []
+    all_walls = np.ones(spec.shape)
     for scan, pose in scans:
         usable = min(max_range, scan.range_max) if max_range > 0 else scan.range_max
         angles, lengths, hit = usable_beams(scan, usable)
         rows, cols, delta = scan_cells(spec, pose, angles, lengths, hit, usable, sensor_model)
         inside = spec.contains(rows, cols)
-        cells.append((rows[inside] * spec.width + cols[inside]).astype(np.int64))
+        flat = (rows[inside] * spec.width + cols[inside]).astype(np.int64)
+        cells.append(flat)
         deltas.append(delta[inside].astype(np.float64))
-    return Contributions(spec, cells, deltas, sensor_model)
+        # as a prior wall: a subset of the same cells (each cell at most once per scan)
+        wr, wc, wd = scan_cells(spec, pose, angles, lengths, hit, usable, sensor_model,
+                                all_walls)
+        w_in = spec.contains(wr, wc)
+        order = np.argsort(flat)
+        at = order[np.searchsorted(flat, (wr[w_in] * spec.width + wc[w_in]).astype(np.int64),
+                                   sorter=order)]
+        wall = np.zeros(flat.size)
+        wall[at] = wd[w_in]
+        wall_deltas.append(wall)
+    return Contributions(spec, cells, deltas, sensor_model, wall_deltas)
 
 
 def l0_of(p_empty: np.ndarray | float, eps: float = SWEEP_EPS) -> np.ndarray:
@@ -86,17 +106,20 @@ def _replay(contrib: Contributions, members: np.ndarray, start: np.ndarray,
     local[members] = np.arange(len(members))
     truth = truth_flat[members]
     lo = np.clip(start.astype(np.float64), -clamp, clamp)  # as OccupancyGridMap clamps l0
+    prior_wall = lo > 0.0               # the cells whose ISM is that of a prior wall
     occ = lo > 0.0
     tp = [np.count_nonzero(occ & truth[None, :], axis=1)]
     fp = [np.count_nonzero(occ & ~truth[None, :], axis=1)]
     cur_tp, cur_fp = tp[0].copy(), fp[0].copy()
-    for cells, delta in zip(contrib.cells, contrib.deltas, strict=True):
+    for cells, delta, wall in zip(contrib.cells, contrib.deltas, contrib.wall_deltas,
+                                  strict=True):
         loc = local[cells]
         keep = loc >= 0
-        loc, d = loc[keep], delta[keep]
+        loc, d, dw = loc[keep], delta[keep], wall[keep]
         if loc.size:
             before = lo[:, loc] > 0.0
-            new = np.clip(lo[:, loc] + d[None, :], -clamp, clamp)
+            step = np.where(prior_wall[:, loc], dw[None, :], d[None, :])
+            new = np.clip(lo[:, loc] + step, -clamp, clamp)
             after = new > 0.0
             lo[:, loc] = new
             t = truth[loc][None, :]

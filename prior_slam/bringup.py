@@ -6,7 +6,8 @@ node runs as its own process (``python -c 'from prior_slam.nodes.X import main; 
 line by line prefixed with ``[node]``, Ctrl-C / SIGTERM are forwarded once (children run in
 their own session so a terminal's Ctrl-C does not reach them twice), and if one node dies
 the others are stopped and the exit code is non-zero. When the bag player ends, the nodes get
-SIGINT and are given ``stop_timeout`` seconds to save their maps; then SIGTERM, then SIGKILL.
+SIGINT one after another (:meth:`Supervisor.stop_all`), each given ``stop_timeout`` seconds to
+save its map; then SIGTERM, then SIGKILL.
 
 :func:`plan_bringup` turns a bringup YAML (``config/bringup.yaml``) and the command-line choices
 into the list of processes; it starts nothing, so it is testable and ``--print`` can show it.
@@ -474,22 +475,23 @@ class Supervisor:
             time.sleep(0.05)
 
     def stop_all(self) -> None:
+        """Stop the processes still running one after another: the player first, then the
+        nodes in the reverse order of their start, each given ``stop_timeout`` seconds after
+        its SIGINT, then SIGTERM, then SIGKILL.
+
+        One at a time because a node tears its DDS participant down as it exits, and there
+        rmw_fastrtps first clears the participant's listener, which Fast DDS 2.14 does by
+        waiting for any discovery callback then running: that wait's infinite timeout
+        overflows into an invalid time, so it spins holding the mutex the callback needs to
+        finish, for ever, deaf to SIGINT and SIGTERM. Callbacks run when peers leave; with
+        every node stopped at once, a node's teardown met one now and then (a node that never
+        stopped, about 1 in 150 stops here, more under load). A node stopped while the others
+        are still up, or already gone, sees no peer leave as it tears down.
+        """
         alive = {n: p for n, p in self.procs.items() if p.poll() is None}
-        for name, proc in alive.items():
-            _send(proc, signal.SIGINT)
-        deadline = time.monotonic() + self.stop_timeout
-        for name, proc in alive.items():
-            try:
-                proc.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                self.say(f'{name} did not stop within {self.stop_timeout:g} s; terminating')
-                _send(proc, signal.SIGTERM)
-                try:
-                    proc.wait(3.0)
-                except subprocess.TimeoutExpired:
-                    self.say(f'{name} ignored SIGTERM; killing')
-                    _send(proc, signal.SIGKILL)
-                    proc.wait()
+        order = sorted(alive, key=lambda n: (n != PLAYER, -list(self.procs).index(n)))
+        for name in order:
+            self._stop_one(name, alive[name])
         for name, proc in self.procs.items():
             if proc.returncode is None:
                 proc.wait()
@@ -500,6 +502,20 @@ class Supervisor:
             t.join(2.0)
         summary = ', '.join(f'{n} {c}' for n, c in self.codes.items())
         self.say(f'all stopped (exit codes: {summary})')
+
+    def _stop_one(self, name: str, proc: subprocess.Popen[str]) -> None:
+        _send(proc, signal.SIGINT)
+        try:
+            proc.wait(self.stop_timeout)
+        except subprocess.TimeoutExpired:
+            self.say(f'{name} did not stop within {self.stop_timeout:g} s; terminating')
+            _send(proc, signal.SIGTERM)
+            try:
+                proc.wait(3.0)
+            except subprocess.TimeoutExpired:
+                self.say(f'{name} ignored SIGTERM; killing')
+                _send(proc, signal.SIGKILL)
+                proc.wait()
 
 
 def _send(proc: subprocess.Popen[str], sig: int) -> None:

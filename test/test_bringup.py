@@ -249,6 +249,55 @@ def test_bringup_stops_the_nodes_when_the_bag_ends_and_exits_zero(tmp_path):
     assert not any(alive(p) for p in run.pids().values())
 
 
+# A stand-in node: notes its start, the SIGINT it gets and its exit, a moment after the SIGINT.
+STAND_IN = """
+import os, signal, sys, time
+
+def main(argv):
+    name, log = sys.argv[0], os.environ['STOP_LOG']
+    got = []
+    signal.signal(signal.SIGINT, lambda *_: got.append(time.monotonic()))
+    with open(log, 'a') as f:
+        f.write(f'{name} up\\n')
+    while not got:
+        time.sleep(0.01)
+    with open(log, 'a') as f:
+        f.write(f'{name} sigint\\n')
+    time.sleep(0.3)
+    with open(log, 'a') as f:
+        f.write(f'{name} exit\\n')
+    return 0
+"""
+
+
+def test_bringup_stops_the_nodes_one_after_another_the_player_first(tmp_path):
+    # Each node tears its DDS participant down as it exits; Fast DDS hangs that teardown for
+    # ever when a peer leaves at the same moment, so no two stop together.
+    import io
+    import os
+
+    from prior_slam.bringup import PLAYER, Supervisor
+
+    (tmp_path / 'stand_in.py').write_text(STAND_IN)
+    log = tmp_path / 'stops.log'
+    names = ['first_node', 'second_node', PLAYER]
+    sup = Supervisor([ProcessSpec(n, 'stand_in') for n in names], out=io.StringIO(),
+                     env={**os.environ, 'PYTHONPATH': str(tmp_path), 'STOP_LOG': str(log)},
+                     large_data=False, stop_timeout=10.0)
+    try:
+        sup.start()
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and (
+                not log.exists() or log.read_text().count(' up') < len(names)):
+            time.sleep(0.05)
+    finally:
+        sup.stop_all()
+    events = [line for line in log.read_text().splitlines() if not line.endswith(' up')]
+    order = [PLAYER, 'second_node', 'first_node']
+    assert events == [f'{n} {e}' for n in order for e in ('sigint', 'exit')], events
+    assert sup.codes == {n: 0 for n in names}
+
+
 def test_process_spec_command_runs_the_node_module_with_ros_args():
     spec = ProcessSpec('n', 'prior_slam.nodes.bag_player_node', None, {'rate': 2.0},
                        {'a': '/b'})

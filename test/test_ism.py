@@ -167,6 +167,17 @@ def test_the_per_particle_field_keeps_the_prior_field_once_not_beside_its_patche
     assert dense == 0
 
 
+def _random_scan(rng: np.random.Generator, beams: int, poses: int):
+    """A 5 m x 5 m grid, ``beams`` random beams (70% hits) and ``poses`` random sensor poses."""
+    spec = GridSpec(0.05, 100, 100, -2.5, -2.5)
+    angles = np.linspace(-1.5, 1.5, beams)
+    lengths = rng.uniform(0.2, 3.0, beams)
+    hit = rng.random(beams) < 0.7
+    pose_array = np.column_stack([rng.uniform(-0.5, 0.5, (poses, 2)),
+                                  rng.uniform(-3, 3, poses)])
+    return spec, angles, lengths, hit, pose_array
+
+
 @pytest.mark.parametrize('prior', [False, True])
 @pytest.mark.parametrize('sensor_model', ['accurate', 'thesis_exact'])
 def test_cells_of_many_poses_at_once_equal_one_pose_at_a_time(sensor_model: str,
@@ -174,11 +185,7 @@ def test_cells_of_many_poses_at_once_equal_one_pose_at_a_time(sensor_model: str,
     from prior_slam.core.ism import scan_cells, scan_cells_many
 
     rng = np.random.default_rng(3)
-    spec = GridSpec(0.05, 100, 100, -2.5, -2.5)
-    angles = np.linspace(-1.5, 1.5, 40)
-    lengths = rng.uniform(0.2, 3.0, 40)
-    hit = rng.random(40) < 0.7
-    poses = np.column_stack([rng.uniform(-0.5, 0.5, (11, 2)), rng.uniform(-3, 3, 11)])
+    spec, angles, lengths, hit, poses = _random_scan(rng, 40, 11)
     l0 = np.where(rng.random(spec.shape) < 0.3, 1.4, -0.4) if prior else None
     layers, rows, cols, delta = scan_cells_many(spec, poses, angles, lengths, hit, 3.0,
                                                 sensor_model, l0)
@@ -244,12 +251,7 @@ def test_a_prior_wall_a_beam_passes_through_to_a_farther_hit_is_cleared() -> Non
 def test_without_a_prior_wall_the_cells_are_those_of_no_prior(sensor_model: str) -> None:
     from prior_slam.core.ism import scan_cells_many
 
-    rng = np.random.default_rng(5)
-    spec = GridSpec(0.05, 100, 100, -2.5, -2.5)
-    angles = np.linspace(-1.5, 1.5, 60)
-    lengths = rng.uniform(0.2, 3.0, 60)
-    hit = rng.random(60) < 0.7
-    poses = np.column_stack([rng.uniform(-0.5, 0.5, (7, 2)), rng.uniform(-3, 3, 7)])
+    spec, angles, lengths, hit, poses = _random_scan(np.random.default_rng(5), 60, 7)
     want = scan_cells_many(spec, poses, angles, lengths, hit, 3.0, sensor_model)
     for l0 in (np.zeros(spec.shape), np.full(spec.shape, -0.4)):
         got = scan_cells_many(spec, poses, angles, lengths, hit, 3.0, sensor_model, l0)

@@ -1271,3 +1271,15 @@ def test_fastslam_node_takes_waiting_odometry_only_as_far_as_the_scan(
     finally:
         _close(wex, witness)
         _close(ex, slam, feeder.node)
+
+
+def test_the_odometry_queue_holds_the_odometry_of_every_queued_scan() -> None:
+    # While the node works through its SCAN_QUEUE scans, the odometry ahead of them waits in
+    # the DDS queue: for a 200 Hz base and a 5 Hz scanner (an LDS-01) that is 40 messages a
+    # scan. A queue of exactly that lag (1000 against 50 queued 10 Hz scans at 200 Hz) lost
+    # the oldest messages live, and the node reported odometry gaps that were not there.
+    from prior_slam.nodes import fastslam_node
+
+    odometry_hz, scan_hz = 200.0, 5.0
+    lag_s = fastslam_node.SCAN_QUEUE / scan_hz
+    assert fastslam_node.ODOM_QUEUE >= 2 * odometry_hz * lag_s

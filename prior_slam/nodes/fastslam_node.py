@@ -50,8 +50,12 @@ SCAN_QUEUE = 50            # scans DDS keeps for the node while it is busy
 # dropped as an odometry gap. Before a scan is looked up, the odometry waiting up to its stamp
 # is taken (rclpy's executor takes one message per wait: with scans queued behind a slow
 # filter, one per scan, and 1000 overflowed after 10 s of lag at 100 Hz); the queue holds only
-# the odometry ahead of the scans taken, SCAN_QUEUE scans' worth at most.
-ODOM_QUEUE = 1000
+# the odometry ahead of the scans taken, SCAN_QUEUE scans' worth at most. That is
+# ODOM_PER_SCAN x SCAN_QUEUE messages: 1000 held 5 s of a 200 Hz base, exactly the lag of 50
+# queued 10 Hz scans, and lost the oldest (gaps of 1-3 s); here 200 Hz odometry against a 5 Hz
+# scanner (an LDS-01), with a factor of two to spare.
+ODOM_PER_SCAN = 80
+ODOM_QUEUE = ODOM_PER_SCAN * SCAN_QUEUE
 
 # Descriptions of the filter's parameters (FastSlamConfig fields); their ranges and choices are
 # FastSlamConfig's own. Fields not listed are declared too, described by name.

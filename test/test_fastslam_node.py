@@ -603,6 +603,38 @@ def test_fastslam_node_gives_a_late_volatile_subscriber_the_map_of_a_robot_stand
 
 
 @pytest.mark.dds
+def test_fastslam_node_gives_the_map_to_a_viewer_that_subscribes_again(
+        ros_context, spin_until, tmp_path) -> None:
+    # A viewer that drops its volatile subscription and makes a new one at once (as a tool
+    # re-subscribing does) leaves the subscriber count as it was: the new subscription must
+    # still get the map of a robot standing still within a map period.
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)   # 0.2 s map period
+    viewer = Node('viewer', context=ros_context)
+    try:
+        _feed(ex, spin_until, feeder, slam, 5, spec, occ)
+        volatile = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
+        first: list = []
+        sub = viewer.create_subscription(OccupancyGrid, 'map', first.append, volatile)
+        ex.add_node(viewer)
+        assert spin_until(ex, lambda: bool(first), 5.0)
+        # nothing new for a while: the map stays as it is
+        assert not spin_until(ex, lambda: len(first) > 1, 1.0), len(first)
+        again: list = []
+        viewer.destroy_subscription(sub)
+        viewer.create_subscription(OccupancyGrid, 'map', again.append, volatile)
+        assert spin_until(ex, lambda: bool(again), 5.0), 'no map after subscribing again'
+        assert again[0].info.width > 0
+    finally:
+        _close(ex, slam, feeder.node, viewer)
+
+
+@pytest.mark.dds
 def test_fastslam_node_refuses_an_out_of_range_parameter(ros_context, tmp_path) -> None:
     from rclpy.exceptions import InvalidParameterValueException
     from rclpy.parameter import Parameter

@@ -242,6 +242,10 @@ def _make_node_class() -> type:
             super().__init__(NAME, **kwargs)
             self._declare_parameters()
             self._build_static()
+            # topics of the map publishers a subscription matched since the last map period
+            self.matched_topics: set[str] = set()
+            self.matched_events = True     # False: the rmw has none, subscribers are counted
+            self.map_topics: dict[str, Any] = {}   # their publishers, by topic as created
             self._create_interfaces()
 
         # ---- parameters ----------------------------------------------------------------
@@ -502,14 +506,14 @@ def _make_node_class() -> type:
             latched = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                                  reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
-            self.pub_map = self.create_publisher(OccupancyGrid, 'map', latched)
-            self.pub_prob = self.create_publisher(OccupancyGrid, 'map_probability', latched)
-            self.pub_disc = self.create_publisher(OccupancyGrid, 'prior_discrepancy', latched)
-            self.pub_regions = self.create_publisher(MarkerArray, 'prior_discrepancy_regions',
-                                                     latched)
+            self.pub_map = self._map_publisher(OccupancyGrid, 'map', latched)
+            self.pub_prob = self._map_publisher(OccupancyGrid, 'map_probability', latched)
+            self.pub_disc = self._map_publisher(OccupancyGrid, 'prior_discrepancy', latched)
+            self.pub_regions = self._map_publisher(MarkerArray, 'prior_discrepancy_regions',
+                                                   latched)
             self.pub_pose = self.create_publisher(PoseWithCovarianceStamped, 'pose', latched)
             self.pub_particles = self.create_publisher(PoseArray, 'particles', 10)
-            self.pub_traj = self.create_publisher(PathMsg, 'trajectory', latched)
+            self.pub_traj = self._map_publisher(PathMsg, 'trajectory', latched)
             self.pub_m2o = self.create_publisher(TransformStamped, 'map_to_odom', 10)
             self.tf_broadcaster = None
             self.tf_buffer = None
@@ -995,16 +999,42 @@ def _make_node_class() -> type:
                     self.pub_regions.publish(region_markers(disc.regions, frame, stamp,
                                                             KIND_COLOURS))
 
+        def _map_publisher(self, kind: Any, topic: str, qos: Any) -> Any:
+            """A publisher that notes each subscription matched to it (see
+            _joined_publishers); without matched events in the rmw, a plain publisher."""
+            from rclpy.event_handler import PublisherEventCallbacks
+
+            def matched(info: Any) -> None:
+                if info.total_count_change > 0:
+                    self.matched_topics.add(topic)
+
+            try:
+                pub = self.create_publisher(
+                    kind, topic, qos, event_callbacks=PublisherEventCallbacks(matched=matched))
+            except Exception:  # noqa: BLE001 - an rmw without matched events
+                self.matched_events = False
+                pub = self.create_publisher(kind, topic, qos)
+            self.map_topics[topic] = pub
+            return pub
+
         def _map_publishers(self) -> tuple[Any, ...]:
             return (self.pub_map, self.pub_prob, self.pub_disc, self.pub_regions)
 
         def _joined_publishers(self) -> set[Any]:
-            """The map and trajectory publishers with more subscribers than at the last map
+            """The map and trajectory publishers a subscription joined since the last map
             period. A volatile subscriber (not transient_local) that joins once the robot
             stands still would otherwise get no map until it changes; it gets it within one
-            map_update_interval, and no one else makes an unchanged grid go out again."""
+            map_update_interval, and no one else makes an unchanged grid go out again. Joins
+            come from the publishers' matched events (a viewer that re-subscribes, leaving and
+            joining within one period, leaves the count as it was); without them, from a
+            rise in the subscriber count."""
+            pubs = (*self._map_publishers(), self.pub_traj)
+            if self.matched_events:
+                joined = {self.map_topics[topic] for topic in self.matched_topics}
+                self.matched_topics.clear()
+                return joined
             joined = set()
-            for pub in (*self._map_publishers(), self.pub_traj):
+            for pub in pubs:
                 count = pub.get_subscription_count()
                 if count > self.map_subscribers.get(pub, 0):
                     joined.add(pub)

@@ -16,6 +16,11 @@ bringup:
         depth/image_raw: /camera/depth/image_raw
         depth/camera_info: /camera/depth/camera_info
         depth/image_raw/compressedDepth: /camera/depth/image_raw/compressedDepth
+      # Subscribe the images only once fastslam_node's scan reader is matched: the player
+      # waits for subscribers on the images, so it waits for the whole chain (else the first
+      # images' scans could go to a reader not yet discovered, lost without a word).
+      parameters:
+        wait_for_subscriber: true
       inputs: [/camera/depth/image_raw, /camera/depth/camera_info]
       outputs: [/scan]
     fastslam_node:

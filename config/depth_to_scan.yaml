@@ -30,3 +30,4 @@
 
     # --- input ---
     use_compressed: false     # true: depth/image_raw/compressedDepth (CompressedImage)
+    wait_for_subscriber: false  # true: subscribe the inputs only once scan has a reader (bringup)

@@ -203,6 +203,9 @@ def test_package_bringup_config_plans_the_three_nodes_with_the_arena_defaults():
     assert by['prior_map_node'].parameters['mode'] == 'uninformative'
     assert by['fastslam_node'].parameters['output_dir'] == '/tmp/x'
     assert 'use_sim_time' not in by['fastslam_node'].parameters  # live robot: wall time
+    # the images are subscribed once fastslam_node reads the scans, so a player waiting for
+    # subscribers on the images waits for the scans' reader too
+    assert by['depth_to_scan_node'].parameters['wait_for_subscriber'] is True
 
 
 # -- supervising real processes ------------------------------------------------------------------

@@ -110,6 +110,57 @@ def test_node_skips_images_until_camera_info_arrives(rig_factory, spin_until) ->
     assert _publish_until_scan(rig, spin_until, lambda: msg)
 
 
+def test_node_told_to_wait_subscribes_its_inputs_only_once_scan_has_a_reader(
+        ros_context, spin_until) -> None:
+    # A replayed bag's player waits for subscribers on the images: with the inputs subscribed
+    # only once the scans have a reader, it waits for the scans' consumer too, and the first
+    # images' scans are not sent to a reader discovery has not matched yet (lost silently).
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import CameraInfo, Image, LaserScan
+
+    from prior_slam.conversions.image import camera_info_msg, depth_image_msg
+    from prior_slam.nodes.depth_to_scan_node import DepthToScanNode
+
+    node = DepthToScanNode(context=ros_context,
+                           parameter_overrides=[Parameter('wait_for_subscriber', value=True)])
+    driver = Node('depth_driver', context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(driver)
+    try:
+        assert not [s.topic_name for s in node.subscriptions]
+        image_pub = driver.create_publisher(Image, 'depth/image_raw', qos_profile_sensor_data)
+        info_pub = driver.create_publisher(CameraInfo, 'depth/camera_info',
+                                           qos_profile_sensor_data)
+        scans: list = []
+        driver.create_subscription(LaserScan, 'scan', scans.append, 10)
+        assert spin_until(executor, lambda: bool(list(node.subscriptions)))
+        assert sorted(s.topic_name for s in node.subscriptions) == [
+            '/depth/camera_info', '/depth/image_raw']
+        msg = depth_image_msg(_wall(), '32FC1', 5, 'optical')
+
+        def step() -> bool:
+            info_pub.publish(camera_info_msg(INTR, 1, 'camera_depth_optical_frame'))
+            image_pub.publish(msg)
+            return bool(scans)
+
+        assert spin_until(executor, step)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        driver.destroy_node()
+
+
+def test_node_subscribes_its_inputs_at_once_by_default(rig_factory) -> None:
+    # a live camera's images are converted whether or not anyone reads the scans yet
+    rig = rig_factory()
+    assert sorted(s.topic_name for s in rig.node.subscriptions) == [
+        '/depth/camera_info', '/depth/image_raw']
+
+
 def test_node_uses_the_fallback_fov_without_camera_info_when_told(rig_factory,
                                                                   spin_until) -> None:
     from prior_slam.conversions.image import depth_image_msg

@@ -5,11 +5,19 @@ Subscribes ``depth/image_raw`` (sensor_msgs/Image) or, with ``use_compressed``,
 all with sensor-data QoS so best-effort camera drivers connect; publishes ``scan`` (reliable,
 depth 10) stamped with the image's stamp in ``output_frame``. The conversion is
 :class:`prior_slam.core.depth.DepthToScan`, rebuilt only when the camera or a parameter changes.
+
+With ``wait_for_subscriber`` the inputs are subscribed only once a reader of ``scan`` is matched
+(as depthimage_to_laserscan's ROS 1 node subscribed on connection). A replayed bag's player
+waits for subscribers on the image topics, so it then waits for the whole chain. Without it
+the player began as soon as this node was up, and the scans of the first images went to no one
+whenever discovery matched fastslam_node's scan reader a few seconds late (silently: no node
+drops them; three of the short bag's seven images, now and then).
 """
 from __future__ import annotations
 
 from typing import Any
 
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
@@ -65,7 +73,12 @@ PARAMETERS: dict[str, tuple[Any, str, float | None, float | None]] = {
                          '(Kinect v1 nominal: 58)', 1.0, 179.0),
     'use_compressed': (False, 'subscribe depth/image_raw/compressedDepth (CompressedImage) '
                        'instead of depth/image_raw (read-only)', None, None),
+    'wait_for_subscriber': (False, 'subscribe the depth image and camera info only once a '
+                            'subscriber of scan is matched, so a replayed bag waiting for its '
+                            'subscribers waits for the scans\' consumer too (read-only)',
+                            None, None),
 }
+READ_ONLY = ('use_compressed', 'wait_for_subscriber')
 
 
 class DepthToScanNode(Node):
@@ -74,7 +87,7 @@ class DepthToScanNode(Node):
         for name, (default, desc, lo, hi) in PARAMETERS.items():
             declare(self, name, default, desc, lo, hi,
                     choices=REDUCERS if name == 'reducer' else None,
-                    read_only=name == 'use_compressed')
+                    read_only=name in READ_ONLY)
         self.faults = FaultLog(self.get_logger())
         self._config = self._config_from(self._values())  # start-up check: raises ConfigError
         self._intrinsics: Intrinsics | None = None
@@ -84,21 +97,39 @@ class DepthToScanNode(Node):
         widen_live_sets(self)
         self.add_post_set_parameters_callback(self._on_parameters_set)
 
+        self._depth_topic = ('depth/image_raw/compressedDepth'
+                             if self.get_parameter('use_compressed').value else 'depth/image_raw')
+        self.subscribed = False          # the inputs are subscribed
+        self.scans_published = 0
+        lazy = bool(self.get_parameter('wait_for_subscriber').value)
+        events = PublisherEventCallbacks(matched=self._on_matched) if lazy else None
         self._pub = self.create_publisher(
             RCLPY.cls('sensor_msgs/msg/LaserScan'), 'scan',
-            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+            event_callbacks=events)
+        if not lazy or self._pub.get_subscription_count() > 0:
+            self._subscribe_inputs()
+        else:
+            self.get_logger().info(
+                f'waiting for a subscriber on {self._pub.topic_name} before subscribing '
+                f'{self.resolve_topic_name(self._depth_topic)} (wait_for_subscriber)')
+
+    def _on_matched(self, status: Any) -> None:
+        if status.current_count > 0 and not self.subscribed:
+            self._subscribe_inputs()
+
+    def _subscribe_inputs(self) -> None:
+        """Subscribe the camera info and the depth images (once)."""
+        self.subscribed = True
         self.create_subscription(RCLPY.cls('sensor_msgs/msg/CameraInfo'), 'depth/camera_info',
                                  self._on_camera_info, qos_profile_sensor_data)
         if self.get_parameter('use_compressed').value:
-            self._depth_topic = 'depth/image_raw/compressedDepth'
             self.create_subscription(RCLPY.cls('sensor_msgs/msg/CompressedImage'),
                                      self._depth_topic, self._on_compressed,
                                      qos_profile_sensor_data)
         else:
-            self._depth_topic = 'depth/image_raw'
             self.create_subscription(RCLPY.cls('sensor_msgs/msg/Image'), self._depth_topic,
                                      self._on_image, qos_profile_sensor_data)
-        self.scans_published = 0
 
     # -- parameters -----------------------------------------------------------------------
     def _values(self) -> dict[str, Any]:

@@ -32,6 +32,10 @@ bringup:
         # prior_map_node is part of this bringup and always publishes a prior (0.5 everywhere
         # when uninformative): wait for it, so the first scans are not mapped without it.
         wait_for_prior: true
+        # ... and subscribe the scans only once it has come: depth_to_scan_node subscribes the
+        # images only once the scans have a reader, and the player waits for that, so a
+        # replayed bag begins once the prior is in (under load it came after the first scans).
+        subscribe_scans_after_prior: true
       inputs: [/scan, /odom]
       outputs: [/map, /map_probability, /pose, /trajectory, /particles, /map_to_odom]
 

@@ -70,6 +70,7 @@
     # Prior
     prior_file: ''                    # a prior YAML from `prior-slam prior`; '' = prior_map topic
     wait_for_prior: false
+    subscribe_scans_after_prior: false  # with wait_for_prior: subscribe scan once the prior is in
     # Carrying on a saved run (its output_dir); its map and last pose replace prior and start
     resume_from: ''
     resume_odometry: true             # add the drive since the saved pose (false: odom reset)

@@ -206,6 +206,8 @@ def test_package_bringup_config_plans_the_three_nodes_with_the_arena_defaults():
     # the images are subscribed once fastslam_node reads the scans, so a player waiting for
     # subscribers on the images waits for the scans' reader too
     assert by['depth_to_scan_node'].parameters['wait_for_subscriber'] is True
+    # ... and fastslam_node reads the scans once the prior is in: the player waits for it too
+    assert by['fastslam_node'].parameters['subscribe_scans_after_prior'] is True
 
 
 # -- supervising real processes ------------------------------------------------------------------

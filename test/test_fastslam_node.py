@@ -542,6 +542,31 @@ def test_fastslam_node_starts_where_the_odometry_took_the_robot_while_it_waited_
 
 
 @pytest.mark.dds
+def test_fastslam_node_told_to_subscribe_the_scans_only_once_the_prior_has_come(
+        ros_context, spin_until, tmp_path) -> None:
+    # A replayed bag's player waits for the chain's subscribers (depth_to_scan_node subscribes
+    # the images once the scans have a reader): with no scan reader before the prior, it waits
+    # for the prior too, and no scan is dropped for want of it.
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.node import Node
+
+    spec, occ = _room()
+    slam = _slam_node(ros_context, tmp_path, wait_for_prior=True,
+                      subscribe_scans_after_prior=True)
+    prior_node = Node('late_prior', context=ros_context)
+    pub = prior_node.create_publisher(OccupancyGrid, 'prior_map', _latched())
+    ex = _executor(ros_context, slam, prior_node)
+    try:
+        topics = [s.topic_name for s in slam.subscriptions]
+        assert '/odom' in topics and '/scan' not in topics
+        pub.publish(_prior_msg(spec, occ))
+        assert spin_until(ex, lambda: slam.prior is not None)
+        assert '/scan' in [s.topic_name for s in slam.subscriptions]
+    finally:
+        _close(ex, slam, prior_node)
+
+
+@pytest.mark.dds
 def test_fastslam_node_anchors_initial_pose_at_the_first_scan_even_when_it_was_dropped(
         ros_context, spin_until, tmp_path) -> None:
     # initial_pose is the robot's pose at the first scan the node received. Scans that run

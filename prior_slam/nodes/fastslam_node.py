@@ -306,6 +306,11 @@ def _make_node_class() -> type:
             p['wait_for_prior'] = d(
                 self, 'wait_for_prior', False, 'do not start mapping before a prior arrives',
                 read_only=True)
+            p['subscribe_scans_after_prior'] = d(
+                self, 'subscribe_scans_after_prior', False, 'with wait_for_prior: subscribe '
+                'scan only once the prior has arrived (a replayed bag\'s player that waits for '
+                'the chain\'s subscribers then waits for the prior too, and no scan is dropped '
+                'for want of it)', read_only=True)
             p['output_dir'] = d(
                 self, 'output_dir', 'prior_slam_map', 'where save_map and shutdown write the '
                 'map, probability map, trajectory and last pose', read_only=True)
@@ -499,7 +504,6 @@ def _make_node_class() -> type:
             from nav_msgs.msg import OccupancyGrid, Odometry, Path as PathMsg
             from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile,
                                    ReliabilityPolicy, qos_profile_sensor_data)
-            from sensor_msgs.msg import LaserScan
             from std_srvs.srv import Trigger
             from visualization_msgs.msg import MarkerArray
 
@@ -526,7 +530,10 @@ def _make_node_class() -> type:
             scans_qos = QoSProfile(depth=SCAN_QUEUE, history=HistoryPolicy.KEEP_LAST,
                                    reliability=qos_profile_sensor_data.reliability,
                                    durability=qos_profile_sensor_data.durability)
-            self.create_subscription(LaserScan, 'scan', self._on_scan, scans_qos)
+            self._scans_qos = scans_qos
+            self.scan_sub = None
+            if not (self.params['subscribe_scans_after_prior'] and self._waiting_for_prior()):
+                self._subscribe_scans()
             # best effort too: it matches reliable odometry publishers and the best-effort ones
             # of some bases and bridges (micro-ROS), which a reliable subscription never hears
             odom_qos = QoSProfile(depth=ODOM_QUEUE, history=HistoryPolicy.KEEP_LAST,
@@ -555,6 +562,13 @@ def _make_node_class() -> type:
             self.add_post_set_parameters_callback(self._on_set)
             if self._waiting_for_prior():
                 self.get_logger().info('waiting for a prior on prior_map')
+
+        def _subscribe_scans(self) -> None:
+            from sensor_msgs.msg import LaserScan
+
+            if self.scan_sub is None:
+                self.scan_sub = self.create_subscription(LaserScan, 'scan', self._on_scan,
+                                                         self._scans_qos)
 
         def _restart_map_timer(self) -> None:
             if self.map_timer is not None:
@@ -638,6 +652,7 @@ def _make_node_class() -> type:
                 return
             replaced = self.prior is not None
             self.prior = new_prior
+            self._subscribe_scans()
             self.get_logger().info(f'prior {"replaced by a newer one" if replaced else "received"}'
                                    f': {spec.width} x {spec.height} cells at {spec.resolution} m')
             if not replaced and not any(self.initial_pose) and new_prior.walls.any():

@@ -385,6 +385,8 @@ class Supervisor:
         self._lock = threading.Lock()
         self._readers: list[threading.Thread] = []
         self._signal: int | None = None
+        self._signals = 0             # SIGINT / SIGTERM received: one more while stopping hurries
+        self._stopping_at = 0         # how many had come when stop_all began
         self._width = max((len(s.name) for s in self.specs), default=0)
 
     # -- output --------------------------------------------------------------------------------
@@ -419,6 +421,7 @@ class Supervisor:
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         self._signal = signum
+        self._signals += 1
 
     def run(self, should_stop: Callable[[], bool] | None = None) -> int:
         """Start everything, supervise, stop; 0 when every process ended cleanly.
@@ -477,7 +480,9 @@ class Supervisor:
     def stop_all(self) -> None:
         """Stop the processes still running one after another: the player first, then the
         nodes in the reverse order of their start, each given ``stop_timeout`` seconds after
-        its SIGINT, then SIGTERM, then SIGKILL.
+        its SIGINT, then SIGTERM, then SIGKILL. A signal received meanwhile (a second Ctrl-C)
+        hurries it: SIGTERM to the node waited for and each one after it (our nodes save on
+        SIGTERM too), SIGKILL 3 s later.
 
         One at a time because a node tears its DDS participant down as it exits, and there
         rmw_fastrtps first clears the participant's listener, which Fast DDS 2.14 does by
@@ -490,6 +495,7 @@ class Supervisor:
         """
         alive = {n: p for n, p in self.procs.items() if p.poll() is None}
         order = sorted(alive, key=lambda n: (n != PLAYER, -list(self.procs).index(n)))
+        self._stopping_at = self._signals
         for name in order:
             self._stop_one(name, alive[name])
         for name, proc in self.procs.items():
@@ -503,19 +509,30 @@ class Supervisor:
         summary = ', '.join(f'{n} {c}' for n, c in self.codes.items())
         self.say(f'all stopped (exit codes: {summary})')
 
+    def _hurried(self) -> bool:
+        """A SIGINT / SIGTERM came while stopping (a second Ctrl-C): no more waiting out
+        each node's stop_timeout, one after another."""
+        return self._signals > self._stopping_at
+
     def _stop_one(self, name: str, proc: subprocess.Popen[str]) -> None:
-        _send(proc, signal.SIGINT)
+        if not self._hurried():
+            _send(proc, signal.SIGINT)
+            end = time.monotonic() + self.stop_timeout
+            while proc.poll() is None and time.monotonic() < end and not self._hurried():
+                time.sleep(0.05)  # supervisor poll period, not a synchronisation
+            if proc.poll() is not None:
+                return
+            if self._hurried():
+                self.say(f'signal received while stopping; terminating {name}')
+            else:
+                self.say(f'{name} did not stop within {self.stop_timeout:g} s; terminating')
+        _send(proc, signal.SIGTERM)
         try:
-            proc.wait(self.stop_timeout)
+            proc.wait(3.0)
         except subprocess.TimeoutExpired:
-            self.say(f'{name} did not stop within {self.stop_timeout:g} s; terminating')
-            _send(proc, signal.SIGTERM)
-            try:
-                proc.wait(3.0)
-            except subprocess.TimeoutExpired:
-                self.say(f'{name} ignored SIGTERM; killing')
-                _send(proc, signal.SIGKILL)
-                proc.wait()
+            self.say(f'{name} ignored SIGTERM; killing')
+            _send(proc, signal.SIGKILL)
+            proc.wait()
 
 
 def _send(proc: subprocess.Popen[str], sig: int) -> None:

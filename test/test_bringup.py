@@ -501,3 +501,61 @@ def test_plan_bringup_maps_a_laser_bags_own_scans_without_the_kinect_mount(tmp_p
     kinect, _ = plan_bringup(cfg, BringupChoices())
     assert {s.name: s for s in kinect}['fastslam_node'].parameters['sensor_pose'] == \
         pytest.approx([-0.087, 0.0, 0.0])
+
+
+# A stand-in node that ignores SIGINT (a node stuck in its teardown) and exits on SIGTERM.
+DEAF_STAND_IN = """
+import os, signal, sys, time
+
+def main(argv):
+    name, log = sys.argv[0], os.environ['STOP_LOG']
+    def note(event):
+        with open(log, 'a') as f:
+            f.write(f'{name} {event}\\n')
+    signal.signal(signal.SIGINT, lambda *_: note('sigint'))
+    signal.signal(signal.SIGTERM, lambda *_: (note('sigterm'), os._exit(0)))
+    note('up')
+    while True:
+        time.sleep(0.01)
+"""
+
+
+def test_bringup_hurries_the_stop_on_a_second_signal(tmp_path):
+    # Nodes are stopped one at a time, each given stop_timeout; a second Ctrl-C while a node
+    # hangs must not leave the user waiting that out node after node: the node waited for and
+    # the rest get SIGTERM at once.
+    import io
+    import os
+    import threading
+
+    from prior_slam.bringup import Supervisor
+
+    (tmp_path / 'deaf.py').write_text(DEAF_STAND_IN)
+    log = tmp_path / 'stops.log'
+    names = ['first_node', 'second_node']
+    out = io.StringIO()
+    sup = Supervisor([ProcessSpec(n, 'deaf') for n in names], out=out,
+                     env={**os.environ, 'PYTHONPATH': str(tmp_path), 'STOP_LOG': str(log)},
+                     large_data=False, stop_timeout=60.0)
+
+    def lines() -> list[str]:
+        return log.read_text().splitlines() if log.exists() else []
+
+    def second_ctrl_c() -> None:   # once the first node waited for has had its SIGINT
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline and 'second_node sigint' not in lines():
+            time.sleep(0.05)
+        sup._on_signal(signal.SIGINT, None)
+
+    try:
+        sup.start()
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and sum(ln.endswith(' up') for ln in lines()) < 2:
+            time.sleep(0.05)
+    finally:
+        hurry = threading.Thread(target=second_ctrl_c, daemon=True)
+        hurry.start()
+        sup.stop_all()
+    events = [ln for ln in lines() if not ln.endswith(' up')]
+    assert events == ['second_node sigint', 'second_node sigterm', 'first_node sigterm'], events
+    assert 'signal received while stopping; terminating second_node' in out.getvalue()

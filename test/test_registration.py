@@ -350,6 +350,30 @@ def test_cli_writes_the_drawing_placed_by_the_correction(tmp_path: Path,
     assert not (tmp_path / 'reg2.yaml').exists()
 
 
+def test_cli_plan_must_place_the_drawing_where_the_prior_has_it(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # A prior placed with `prior --origin` (or --plan-resolution) is not where its plan YAML
+    # puts the drawing: moving that YAML's origin would write a wrongly placed plan, silently.
+    src = REPO / 'config' / 'plans' / 'arena.yaml'
+    bag = str(REPO / 'bags' / 'arena_short')
+    pose = ['--initial-pose', '1.025', '1.025', '0']
+    for name, extra in (('moved', ['--origin', '-0.1', '-0.25', '0.0349']),
+                        ('scaled', ['--plan-resolution', '0.0105']), ('same', [])):
+        assert main(['prior', str(src), '-o', str(tmp_path / name), *extra]) == 0
+        capsys.readouterr()
+        code = main(['register', str(tmp_path / f'{name}.yaml'), bag, '-o',
+                     str(tmp_path / f'{name}_reg.yaml'), *pose, '--plan', str(src)])
+        err = capsys.readouterr().err.strip().splitlines()
+        if name == 'same':
+            assert code == 0 and (tmp_path / 'same_reg_plan.yaml').is_file()
+            continue
+        assert code == 2 and len(err) == 1
+        assert 'does not place the drawing where the prior has it' in err[0]
+        assert str(src) in err[0]
+        assert not (tmp_path / f'{name}_reg.yaml').exists()
+        assert not (tmp_path / f'{name}_reg_plan.yaml').exists()
+
+
 def test_cli_missing_bag_is_one_line_and_exit_2(misplaced_prior: Path, tmp_path: Path,
                                                 capsys: pytest.CaptureFixture[str]) -> None:
     capsys.readouterr()

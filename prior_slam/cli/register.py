@@ -94,6 +94,8 @@ def run(args: argparse.Namespace) -> int:
         msg = f'prior {str(args.prior)!r} does not exist'
         raise ConfigError(msg)
     prior = load_prior(args.prior)
+    if plan is not None:
+        _check_plan_places(args.plan, plan[2], prior.spec)
     fit = prior
     if args.fit_prior is not None:
         if not Path(args.fit_prior).is_file():
@@ -126,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         raise RegistrationError(msg) from err
     save_prior(args.output, apply_correction(prior, reg))
     if plan is not None:
-        write_text_atomic(paths['plan'], _moved_plan(*plan, reg))
+        write_text_atomic(paths['plan'], _moved_plan(plan[0], plan[1], reg))
     d = reg.diagnostics
     print(f'{paths["yaml"]}: correction dx {reg.dx:+.3f} m, dy {reg.dy:+.3f} m, '
           f'dyaw {math.degrees(reg.dyaw):+.2f} deg about ({reg.centre[0]:.3f}, '
@@ -145,16 +147,18 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_plan(plan_yaml: Path) -> tuple[dict[str, Any], tuple[float, float, float]]:
+def _read_plan(plan_yaml: Path) -> tuple[dict[str, Any], tuple[float, float, float], Any]:
     """The plan YAML's fields, its image named by an absolute path (the moved copy lives
-    elsewhere), and its origin; read before the fit, so a bad plan costs no work."""
+    elsewhere), its origin and the loaded plan; read before the fit, so a bad plan costs no
+    work."""
     from prior_slam.io.mapio import parse_origin, read_yaml_mapping
     from prior_slam.io.plan import load_plan
 
     if not Path(plan_yaml).is_file():
         msg = f'--plan {str(plan_yaml)!r} does not exist'
         raise ConfigError(msg)
-    load_plan(plan_yaml)    # the whole plan must load (its image decodes), as the copy will
+    # the whole plan must load (its image decodes), as the copy will
+    loaded = load_plan(plan_yaml)
     doc = read_yaml_mapping(plan_yaml, what='plan YAML')
     src = f'plan YAML {str(plan_yaml)!r}'
     if 'image' not in doc:
@@ -164,7 +168,34 @@ def _read_plan(plan_yaml: Path) -> tuple[dict[str, Any], tuple[float, float, flo
     image = Path(str(doc['image']))
     if not image.is_absolute():
         image = (Path(plan_yaml).parent / image).resolve()
-    return {**doc, 'image': str(image)}, origin
+    return {**doc, 'image': str(image)}, origin, loaded
+
+
+def _check_plan_places(plan_yaml: Path, plan: Any, spec: Any) -> None:
+    """Refuse a plan that does not put the drawing where the prior has it.
+
+    The moved plan is the plan YAML's own placement moved by the correction, so it is right
+    only if the prior was made from that very placement. A prior made with `prior-slam prior
+    --origin` or `--plan-resolution` (or from another plan) was placed otherwise, and moving
+    the YAML's origin would place the drawing wrongly, silently. The grid a plan gives is
+    exact (its origin is the drawing's corner, or the rotated drawing's lowest corner), so the
+    comparison needs no tolerance beyond rounding.
+    """
+    from prior_slam.core.prior import plan_grid_spec
+
+    want = plan_grid_spec(plan, spec.resolution)
+    tol = 1e-6
+    same_origin = (abs(want.origin_x - spec.origin_x) <= tol
+                   and abs(want.origin_y - spec.origin_y) <= tol)
+    if (want.width, want.height) == (spec.width, spec.height) and same_origin:
+        return
+    msg = (f'--plan {str(plan_yaml)!r} does not place the drawing where the prior has it: at '
+           f'the prior\'s {spec.resolution:g} m cells it gives {want.width} x {want.height} cells '
+           f'from ({want.origin_x:.3f}, {want.origin_y:.3f}), the prior has {spec.width} x '
+           f'{spec.height} from ({spec.origin_x:.3f}, {spec.origin_y:.3f}); give the plan YAML '
+           f'the prior was made from (a prior made with --origin or --plan-resolution needs a '
+           f'plan YAML with that origin and resolution)')
+    raise ConfigError(msg)
 
 
 def _moved_plan(doc: dict[str, Any], origin: tuple[float, float, float], reg: Any) -> str:

@@ -1,10 +1,11 @@
 # prior_map_node: publishes the floor plan's informative prior as a latched OccupancyGrid.
-# Paths are relative to the working directory the node starts in (the repository root for
-# `make demo`); give an absolute path on a robot. Set exactly one of `plan` or `prior`.
+# Set exactly one of `plan` or `prior`, on the command line (-p plan:=/path/to/plan.yaml) or
+# in a copy of this file; a relative path is read from the working directory the node starts
+# in, so give an absolute one on a robot. (Bringup sets the plan itself: config/bringup.yaml.)
 /**/prior_map_node:
   ros__parameters:
     # --- input
-    plan: config/plans/arena.yaml        # floor-plan YAML: image, resolution, origin [x, y, yaw]
+    plan: ''                             # floor-plan YAML: image, resolution, origin [x, y, yaw]
     prior: ''                            # or a saved prior / nav2 map YAML, published as it is
     # --- prior (p_wall, p_space: probability the cell is EMPTY, as in the thesis)
     mode: informative                    # informative | uninformative (0.5 everywhere)

@@ -1222,6 +1222,11 @@ def test_a_resumed_run_replayed_from_its_start_writes_a_trajectory_that_reads_ba
         _close(ex, feeder.node)
     rows = read_tum(out / 'trajectory.tum')
     assert len(rows) == 5 and np.all(np.diff(rows[:, 0]) > 0)
+    # the first run's 35 poses, which the new timeline replaced, are kept in a file of their own
+    # (saving into the folder resumed from overwrote them)
+    (kept,) = out.glob('trajectory_from_*.tum')
+    first = read_tum(kept)
+    assert len(first) == 35 and first[0, 0] == pytest.approx(T0 * 1e-9)
 
 
 def _odom_between_scans(j: int, per_scan: int):

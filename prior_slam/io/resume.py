@@ -5,7 +5,9 @@ observation counts), ``trajectory.tum`` and ``last_pose.yaml`` (the last estimat
 odometry pose it was made at). A node started with ``resume_from`` set to that folder maps on
 from there: the saved log-odds are its starting map (the first run's posterior is the second
 run's prior, so nothing seen is lost), it starts at the saved pose moved by the odometry since,
-and what it saves holds both runs (the drawing's prior, the summed counts, the whole path).
+and what it saves holds both runs (the drawing's prior, the summed counts, the whole path; a
+replay from an earlier stamp is a new timeline, and the earlier one is kept in a file of its
+own, :func:`earlier_timeline_name`).
 """
 from __future__ import annotations
 
@@ -27,6 +29,14 @@ MAP_STATE = 'map_state.npz'
 TRAJECTORY = 'trajectory.tum'
 
 Pose = tuple[float, float, float]
+
+
+def earlier_timeline_name(trajectory: np.ndarray) -> str:
+    """File name of a timeline a jump back in time ended (a replay restarted, or a resumed run
+    played from an earlier stamp): ``trajectory_from_T.tum``, T its first stamp in seconds.
+    trajectory.tum holds the newest timeline; a TUM file must not go back in time, so each
+    earlier one is a file of its own, and saving the same timeline again rewrites only it."""
+    return f'trajectory_from_{float(trajectory[0, 0]):.3f}.tum'
 
 
 def last_pose_text(pose: Sequence[float], odom: Sequence[float] | None, map_frame: str,

@@ -26,6 +26,7 @@ from prior_slam.core.discrepancy import KIND_COLOURS, DiscrepancyConfig, analyse
 from prior_slam.core.grid import GridSpec, occupancy_values, trinary_values
 from prior_slam.core.rowlog import RowLog
 from prior_slam.errors import ConfigError, OdomGapError, PoseError, PriorSlamError
+from prior_slam.io.resume import earlier_timeline_name
 from prior_slam.offline import ODOM_MAX_GAP_S
 from prior_slam.nodes.common import (FaultLog, add_choice_validator, declare, declared_names,
                                      run_node, take_message, widen_live_sets)
@@ -412,6 +413,9 @@ def _make_node_class() -> type:
             # needs no mounting
             self.odom_child_frame = ''
             self.first_pass: np.ndarray | None = None   # the poses before a jump back in time
+            # every earlier timeline's poses (a replay restarted, or a resumed run played from
+            # an earlier stamp): saved beside trajectory.tum, so no pose is lost
+            self.earlier_timelines: list[np.ndarray] = []
             if p['resume_from']:
                 self._load_resume()
             same_dir = (self.resume is not None
@@ -714,6 +718,8 @@ def _make_node_class() -> type:
             simulator was reset). The map is kept; the robot is put where the estimate had it
             at that stamp (the start, for a stamp before the run) and mapping goes on."""
             traj = self.trajectory_array()
+            if len(traj):
+                self.earlier_timelines.append(traj)
             # Where the robot was at that stamp: by the first pass's estimate, so a loop played
             # again and again does not compound each pass's error into the next start.
             if self.first_pass is None:
@@ -1087,11 +1093,16 @@ def _make_node_class() -> type:
                      unknown=unknown)
             traj = self.trajectory_array()
             write_tum(out / 'trajectory.tum', traj)
+            for earlier in self.earlier_timelines:   # named by its first stamp: one file each
+                write_tum(out / earlier_timeline_name(earlier), earlier)
             save_map_state(out / 'map_state.npz', grid.logodds, grid.l0, grid.counts, grid.spec)
             write_text_atomic(out / 'last_pose.yaml',
                               last_pose_text(traj[-1][1:], self.last_raw_odom,
                                              self.params['map_frame'], self.params['odom_frame']))
-            return f'map saved to {out} ({len(traj)} poses)'
+            before = (f'; {len(self.earlier_timelines)} earlier timeline(s) in '
+                      f'{", ".join(earlier_timeline_name(e) for e in self.earlier_timelines)}'
+                      if self.earlier_timelines else '')
+            return f'map saved to {out} ({len(traj)} poses{before})'
 
         def _on_save_map(self, request: Any, response: Any) -> Any:
             try:

@@ -54,7 +54,7 @@ from prior_slam.sim_record import SimConfig, prepare  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 PLANS = ('arena', 'office')
-DATASETS = REPO.parent / 'shared' / 'datasets'
+DATASETS = Path(os.environ.get('PRIOR_SLAM_DATASETS', REPO.parent / 'shared' / 'datasets'))
 
 
 def percentiles(times: list[float]) -> tuple[float, float]:

@@ -21,8 +21,9 @@ the uninformative prior on the altered one.
 
 The defaults of DiscrepancyConfig were tuned on the scenario marked ``tuning`` only
 (``--tune`` prints that sweep); the others are held out. ``mlstruct302`` is a real building:
-the west part of floor 302 of MLSTRUCT-FP (/work/shared/datasets/floorplans_mlstruct_fp, read
-in place), its wall rectangles rasterised into a plan under --out with the facade closed.
+the west part of floor 302 of MLSTRUCT-FP (../shared/datasets/floorplans_mlstruct_fp, or
+under $PRIOR_SLAM_DATASETS; read in place), its wall rectangles rasterised into a plan under
+--out with the facade closed.
 ``office_s1`` and ``mlstruct302_s1`` (other seeds, other changes) were added after the analysis
 was last changed and first run with it as it is.
 
@@ -37,6 +38,7 @@ import argparse
 import itertools
 import json
 import math
+import os
 import shlex
 import shutil
 import subprocess
@@ -92,7 +94,8 @@ ARENA_OTHER = (
 )
 # Held out: a real building, the west part of MLSTRUCT-FP floor 302 (a row of rooms either
 # side of a corridor, 16 cm walls), with its facade closed (the drawing has window gaps).
-MLSTRUCT_DIR = Path('/work/shared/datasets/floorplans_mlstruct_fp')
+MLSTRUCT_DIR = Path(os.environ.get('PRIOR_SLAM_DATASETS', REPO.parent / 'shared' / 'datasets'),
+                    'floorplans_mlstruct_fp')
 MLSTRUCT_PLAN = 'plans/mlstruct302_west.yaml'    # made under --out by mlstruct_plan()
 MLSTRUCT = (
     'remove_wall:1.0,7.45,2.0,7.73',        # 1 m of the corridor's north wall gone

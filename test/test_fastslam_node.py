@@ -1345,3 +1345,29 @@ def test_the_odometry_queue_holds_the_odometry_of_every_queued_scan() -> None:
     odometry_hz, scan_hz = 200.0, 5.0
     lag_s = fastslam_node.SCAN_QUEUE / scan_hz
     assert fastslam_node.ODOM_QUEUE >= 2 * odometry_hz * lag_s
+
+@pytest.mark.dds
+def test_fastslam_node_drops_an_initial_pose_whose_covariance_is_not_positive_semi_definite(
+        ros_context, spin_until, tmp_path) -> None:
+    # The particles are drawn from the covariance: one with a negative variance raised inside
+    # the callback and stopped the node.
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    try:
+        pub = feeder.node.create_publisher(PoseWithCovarianceStamped, 'initialpose', 10)
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0)
+        _feed(ex, spin_until, feeder, slam, 3, spec, occ)
+        msg = PoseWithCovarianceStamped()
+        msg.header.frame_id = 'map'
+        fill_pose(msg.pose.pose, 1.2, 1.0, 0.0)
+        cov = np.zeros(36)
+        cov[1] = 1.0                               # x-y correlation with no variance
+        msg.pose.covariance = cov
+        pub.publish(msg)
+        assert spin_until(ex, lambda: slam.faults.counts.get('initialpose', 0) == 1)
+        _feed(ex, spin_until, feeder, slam, 2, spec, occ, start=3)
+        assert _off_path(slam.trajectory.array()[-1], 4) < 0.15
+    finally:
+        _close(ex, slam, feeder.node)

@@ -183,4 +183,10 @@ def initial_pose_from_msg(msg: Any) -> tuple[tuple[float, float, float], np.ndar
     cov = covariance3(msg.pose.covariance)
     if not np.isfinite(cov).all():
         raise PoseError('initial pose: covariance holds non-finite values')
+    # the filter draws the particles from it (FastSlam.reset_pose): a variance below zero
+    # would raise there, inside the node's callback
+    if np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() < -1e-9:
+        msg = (f'initial pose: the x, y, yaw covariance is not positive semi-definite '
+               f'({np.round(cov, 6).tolist()})')
+        raise PoseError(msg)
     return pose, cov

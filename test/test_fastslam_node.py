@@ -1371,3 +1371,98 @@ def test_fastslam_node_drops_an_initial_pose_whose_covariance_is_not_positive_se
         assert _off_path(slam.trajectory.array()[-1], 4) < 0.15
     finally:
         _close(ex, slam, feeder.node)
+
+def _second_odometry(context, name: str):
+    """(node, publisher) of another odometry publisher on odom."""
+    from nav_msgs.msg import Odometry
+    from rclpy.node import Node
+
+    node = Node(name, context=context)
+    return node, node.create_publisher(Odometry, 'odom', 50)
+
+@pytest.mark.dds
+def test_fastslam_node_follows_one_odometry_when_two_publish_it_in_different_frames(
+        ros_context, spin_until, tmp_path, capfd) -> None:
+    # A second publisher on odom in other frames (a stray driver): its poses, interleaved with
+    # the robot's, made every message a jump. The node says so, follows the odometry in
+    # odom_frame and counts the other's messages as dropped.
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    stray_node, stray = _second_odometry(ros_context, 'stray_odom')
+    ex.add_node(stray_node)
+    try:
+        assert spin_until(ex, lambda: stray.get_subscription_count() > 0)
+        capfd.readouterr()
+        for k in range(25):
+            pose = _path(60)[k]
+            want = len(slam.trajectory) + 1
+            other = _odom_msg((pose[0] + 3.0, pose[1] - 2.0, pose[2] + 1.0), T0 + k * DT - 10**7)
+            other.header.frame_id = 'odom_stray'
+            stray.publish(other)                 # first, so it is heard before the robot's
+            feeder.send(spec, occ, pose, T0 + k * DT)
+            assert spin_until(ex, lambda: len(slam.trajectory) >= want), f'scan {k} not used'
+        assert max(_off_path(row, k) for k, row in enumerate(slam.trajectory.array())) < 0.15
+        assert slam.faults.counts.get('odom_source', 0) >= 20, slam.faults.counts
+        assert slam.odom_source == ('odom', 'base_link')
+        err = capfd.readouterr().err
+        assert err.count('2 publishers on /odom (from /feeder, /stray_odom)') >= 1, err
+        assert "in frames 'odom_stray' -> 'base_link', while the odometry followed is in " \
+               "'odom' -> 'base_link'" in err, err
+    finally:
+        _close(ex, slam, feeder.node, stray_node)
+
+@pytest.mark.dds
+def test_fastslam_node_ignores_a_bag_replaying_odometry_while_the_robot_runs(
+        ros_context, spin_until, tmp_path) -> None:
+    # The same frames, but stamps 100 s behind the robot's, from a second publisher: each one
+    # was taken for a replay restarting and emptied the odometry buffer.
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    bag_node, bag = _second_odometry(ros_context, 'bag_player')
+    ex.add_node(bag_node)
+    try:
+        assert spin_until(ex, lambda: bag.get_subscription_count() > 0)
+        for k in range(25):
+            pose = _path(60)[k]
+            want = len(slam.trajectory) + 1
+            feeder.send(spec, occ, pose, T0 + k * DT)
+            bag.publish(_odom_msg((pose[0] + 2.0, pose[1], pose[2]), T0 - 100 * 10**9 + k * DT))
+            assert spin_until(ex, lambda: len(slam.trajectory) >= want), f'scan {k} not used'
+        assert slam.odom.restarts == 0
+        assert slam.faults.counts.get('odom_source', 0) >= 20, slam.faults.counts
+        assert max(_off_path(row, k) for k, row in enumerate(slam.trajectory.array())) < 0.15
+    finally:
+        _close(ex, slam, feeder.node, bag_node)
+
+@pytest.mark.dds
+def test_fastslam_node_follows_new_odometry_once_the_one_it_followed_has_gone_silent(
+        ros_context, spin_until, tmp_path, capfd) -> None:
+    # A driver restarted under other frames: while the first still publishes, the new one's
+    # messages are dropped; once the first has been silent for odom_max_gap, it is followed.
+    import time
+
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path, odom_max_gap=0.5)
+    other_node, other = _second_odometry(ros_context, 'restarted_base')
+    ex.add_node(other_node)
+
+    def send(pub, frame: str, k: int) -> None:
+        msg = _odom_msg((1.0 + 0.01 * k, 1.0, 0.0), T0 + k * 10**7)
+        msg.header.frame_id = frame
+        pub.publish(msg)
+
+    try:
+        assert spin_until(ex, lambda: other.get_subscription_count() > 0)
+        send(feeder.odom, 'wheel_odom', 0)
+        assert spin_until(ex, lambda: slam.odom_source == ('wheel_odom', 'base_link'))
+        send(other, 'base_odom', 1)
+        assert spin_until(ex, lambda: slam.faults.counts.get('odom_source', 0) == 1)
+        assert slam.odom_source == ('wheel_odom', 'base_link')
+        capfd.readouterr()
+        assert spin_until(ex, lambda: time.time_ns() - slam.odom_source_arrival > 0.6e9)
+        send(other, 'base_odom', 2)
+        assert spin_until(ex, lambda: slam.odom_source == ('base_odom', 'base_link'))
+        assert slam.faults.counts.get('odom_source', 0) == 1
+        err = capfd.readouterr().err
+        assert "'wheel_odom' -> 'base_link' has been silent for" in err, err
+    finally:
+        _close(ex, slam, feeder.node, other_node)

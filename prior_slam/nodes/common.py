@@ -265,9 +265,10 @@ def _spin(node: Any, interrupted: list[int]) -> None:
         executor.remove_node(node)
 
 
-def take_message(subscription: Any) -> Any | None:
+def take_message(subscription: Any, with_info: bool = False) -> Any | None:
     """The oldest message waiting in ``subscription``'s queue, taken now as the executor takes
     it, without running the callback; None when none waits (or the subscription is going).
+    With ``with_info``, (message, message info) as a callback with two arguments gets them.
 
     rclpy's executor takes one message per subscription each time it waits: while one callback
     after another runs long, a fast topic's queue fills and its oldest messages are lost. A
@@ -280,7 +281,9 @@ def take_message(subscription: Any) -> Any | None:
             taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
     except InvalidHandle:
         return None
-    return None if taken is None else taken[0]
+    if taken is None:
+        return None
+    return (taken[0], taken[1]) if with_info else taken[0]
 
 
 def quiet_half_built_tasks() -> None:

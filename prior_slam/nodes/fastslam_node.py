@@ -14,6 +14,7 @@ import dataclasses
 import math
 import os
 import sys
+import time
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
@@ -412,6 +413,14 @@ def _make_node_class() -> type:
             # the robot's frame as the odometry names it (its child_frame_id): a scan in it
             # needs no mounting
             self.odom_child_frame = ''
+            # The odometry followed: its (header.frame_id, child_frame_id), fixed by the first
+            # message, and when its last message arrived (wall ns). Another publisher on the
+            # topic (a stray driver, a bag replayed while the robot runs) would interleave its
+            # poses with these, and the motion model would integrate the jumps between the two
+            # frames: its messages are dropped (see _from_odom_source).
+            self.odom_source: tuple[str, str] | None = None
+            self.odom_source_arrival = 0
+            self.odom_publishers_warned = False
             self.first_pass: np.ndarray | None = None   # the poses before a jump back in time
             # every earlier timeline's poses (a replay restarted, or a resumed run played from
             # an earlier stamp): saved beside trajectory.tum, so no pose is lost
@@ -542,7 +551,7 @@ def _make_node_class() -> type:
             # of some bases and bridges (micro-ROS), which a reliable subscription never hears
             odom_qos = QoSProfile(depth=ODOM_QUEUE, history=HistoryPolicy.KEEP_LAST,
                                   reliability=ReliabilityPolicy.BEST_EFFORT)
-            self.odom_sub = self.create_subscription(Odometry, 'odom', self._on_odom, odom_qos)
+            self.odom_sub = self._odom_subscription(Odometry, odom_qos)
             self.create_subscription(OccupancyGrid, 'prior_map', self._on_prior, latched)
             self.create_subscription(PoseWithCovarianceStamped, 'initialpose',
                                      self._on_initial_pose, 10)
@@ -567,6 +576,33 @@ def _make_node_class() -> type:
             if self._waiting_for_prior():
                 self.get_logger().info('waiting for a prior on prior_map')
 
+        def _odom_subscription(self, kind: Any, qos: Any) -> Any:
+            """The odometry subscription; it warns once when a second publisher joins the
+            topic (its matched events; an rmw without them leaves that to _from_odom_source)."""
+            from rclpy.event_handler import SubscriptionEventCallbacks
+
+            def matched(info: Any) -> None:
+                if info.current_count > 1 and not self.odom_publishers_warned:
+                    self.odom_publishers_warned = True
+                    self.get_logger().warning(
+                        f'{info.current_count} publishers on {self.odom_sub.topic_name}'
+                        f'{self._odom_publisher_names()}: the node follows one odometry, in '
+                        f'odom_frame {self.params["odom_frame"]!r} if it hears it; messages in other frames are dropped (counted '
+                        f'as odom_source)')
+
+            try:
+                return self.create_subscription(
+                    kind, 'odom', self._on_odom_with_info, qos,
+                    event_callbacks=SubscriptionEventCallbacks(matched=matched))
+            except Exception:  # noqa: BLE001 - an rmw without matched events
+                return self.create_subscription(kind, 'odom', self._on_odom_with_info, qos)
+
+        def _odom_publisher_names(self) -> str:
+            """' (from node_a, node_b)': the nodes publishing the odometry topic."""
+            names = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                            for i in self.get_publishers_info_by_topic(self.odom_sub.topic_name)})
+            return f' (from {", ".join(names)})' if names else ''
+
         def _subscribe_scans(self) -> None:
             from sensor_msgs.msg import LaserScan
 
@@ -589,9 +625,13 @@ def _make_node_class() -> type:
                 self.tf_timer = self.create_timer(period, self._publish_transform_now)
 
         # ---- callbacks -------------------------------------------------------------------
-        def _on_odom(self, msg: Any) -> None:
-            self._add_odom(msg)
+        def _on_odom(self, msg: Any, info: Any = None) -> None:
+            self._add_odom(msg, info)
             self._drain_pending()
+
+        def _on_odom_with_info(self, msg: Any, info: Any) -> None:
+            # rclpy hands a callback the message info only when it takes two arguments
+            self._on_odom(msg, info)
 
         def _take_odometry(self, stamp_ns: int) -> None:
             """Add the odometry waiting in the subscription's queue, in order, until it
@@ -601,17 +641,19 @@ def _make_node_class() -> type:
                 newest = self.odom.newest_ns
                 if newest is not None and newest >= stamp_ns:
                     return
-                msg = take_message(self.odom_sub)
-                if msg is None:
+                taken = take_message(self.odom_sub, with_info=True)
+                if taken is None:
                     return
-                self._add_odom(msg)
+                self._add_odom(*taken)
 
-        def _add_odom(self, msg: Any) -> None:
+        def _add_odom(self, msg: Any, info: Any = None) -> None:
             from prior_slam.conversions.slam_msgs import odometry_from_msg
 
-            self._note_odom_frame(msg)
             try:
                 stamp, pose = odometry_from_msg(msg)
+                if not self._from_odom_source(msg, stamp, info):
+                    return
+                self._note_odom_frame(msg)
                 self.odom.add(stamp, pose)
                 if self.odom.gap_ns:
                     self.faults.report(
@@ -621,6 +663,59 @@ def _make_node_class() -> type:
                         'warn')
             except PriorSlamError as err:
                 self.faults.report('odom', f'odometry dropped: {err}', 'warn')
+
+        def _from_odom_source(self, msg: Any, stamp_ns: int, info: Any) -> bool:
+            """True for a message of the odometry the node follows; a message of another source
+            is reported (odom_source) and False.
+
+            The source is the frames of the first message (header.frame_id, child_frame_id),
+            or of the first in odom_frame (the frame map -> odom is published for) when the
+            first was not. A message in other frames is another publisher's. So is one in the same frames but
+            further back in time than the buffer's span while the topic has several publishers
+            (a bag replayed while the robot runs; alone, that is a replay restarting, and the
+            buffer starts again). When the source followed has sent nothing for odom_max_gap
+            (by arrival time, so a node busy with a long update does not count as silence),
+            the new one is followed instead: a driver restarted with other frames.
+            """
+            topic = self.odom_sub.topic_name
+            source = (str(msg.header.frame_id or '').lstrip('/'),
+                      str(msg.child_frame_id or '').lstrip('/'))
+            arrival = int((info or {}).get('received_timestamp') or 0) or time.time_ns()
+            if self.odom_source is None:
+                self.odom_source = source
+            if source != self.odom_source:
+                silent = (arrival - self.odom_source_arrival) * 1e-9
+                odom_frame = self.params['odom_frame']
+                if source[0] == odom_frame and self.odom_source[0] != odom_frame:
+                    silent = math.inf      # the odom_frame the node publishes map -> odom for
+                if silent <= float(self.params['odom_max_gap']):
+                    self.faults.report(
+                        'odom_source', f'odometry dropped: a message on {topic} in frames '
+                        f'{source[0]!r} -> {source[1]!r}, while the odometry followed is in '
+                        f'{self.odom_source[0]!r} -> {self.odom_source[1]!r}; '
+                        f'{self.count_publishers(topic)} publishers on {topic}'
+                        f'{self._odom_publisher_names()}: stop or remap the other one', 'warn')
+                    return False
+                why = (f'is not in odom_frame {odom_frame!r}' if math.isinf(silent) else
+                       f'has been silent for {silent:.1f} s')
+                self.get_logger().warning(
+                    f'the odometry on {topic} in {self.odom_source[0]!r} -> '
+                    f'{self.odom_source[1]!r} {why}: following the odometry in '
+                    f'{source[0]!r} -> {source[1]!r} from now on')
+                self.odom_source = source
+            else:
+                newest = self.odom.newest_ns
+                if (newest is not None and newest - stamp_ns > self.odom.span_ns
+                        and self.count_publishers(topic) > 1):
+                    self.faults.report(
+                        'odom_source', f'odometry dropped: a message on {topic} stamped '
+                        f'{(newest - stamp_ns) * 1e-9:.1f} s before the newest while '
+                        f'{self.count_publishers(topic)} nodes publish it'
+                        f'{self._odom_publisher_names()} (a bag replayed while the robot '
+                        f'runs?): the odometry followed is the newer one', 'warn')
+                    return False
+            self.odom_source_arrival = arrival
+            return True
 
         def _note_odom_frame(self, msg: Any) -> None:
             frame = str(getattr(msg, 'child_frame_id', '') or '').lstrip('/')

@@ -1466,3 +1466,44 @@ def test_fastslam_node_follows_new_odometry_once_the_one_it_followed_has_gone_si
         assert "'wheel_odom' -> 'base_link' has been silent for" in err, err
     finally:
         _close(ex, slam, feeder.node, other_node)
+
+@pytest.mark.dds
+def test_fastslam_node_does_not_resend_the_trajectory_of_a_robot_standing_still(
+        ros_context, spin_until, tmp_path) -> None:
+    # Each scan of a parked robot adds a pose where the last one was: the path drawn is the
+    # same, and it is not resent every map period; a subscriber joining then still gets it.
+    from nav_msgs.msg import Path as PathMsg
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)   # 0.2 s map period
+    viewer = Node('viewer', context=ros_context)
+    try:
+        paths: list = []
+        viewer.create_subscription(PathMsg, 'trajectory', paths.append, _latched())
+        ex.add_node(viewer)
+        _feed(ex, spin_until, feeder, slam, 5, spec, occ)
+        assert spin_until(ex, lambda: bool(paths) and len(paths[-1].poses) == 5)
+        heard = len(paths)
+        parked = _path(60)[4]
+        for k in range(5, 15):
+            want = len(slam.trajectory) + 1
+            feeder.send(spec, occ, parked, T0 + k * DT)
+            assert spin_until(ex, lambda: len(slam.trajectory) >= want)
+            assert not spin_until(ex, lambda: len(paths) > heard, 0.25), len(paths)
+        late: list = []
+        volatile = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
+        viewer.create_subscription(PathMsg, 'trajectory', late.append, volatile)
+        assert spin_until(ex, lambda: bool(late), 5.0), 'no trajectory for a late subscriber'
+        assert len(late[0].poses) == 15
+        # moving again, it is sent again
+        heard = len(paths)
+        for k in range(15, 18):
+            want = len(slam.trajectory) + 1
+            feeder.send(spec, occ, _path(60)[k - 10], T0 + k * DT)
+            assert spin_until(ex, lambda: len(slam.trajectory) >= want)
+        assert spin_until(ex, lambda: len(paths) > heard, 5.0)
+    finally:
+        _close(ex, slam, feeder.node, viewer)

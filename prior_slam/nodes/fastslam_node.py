@@ -397,6 +397,7 @@ def _make_node_class() -> type:
             self.map_version_published = -1
             self.map_subscribers: dict[Any, int] = {}   # per map publisher, at the last period
             self.trajectory_published = 0
+            self.trajectory_key: tuple[Any, ...] | None = None   # _trajectory_key when published
             self.initial_pose = tuple(float(v) for v in p['initial_pose'])
             # odometry at the first scan the node received: initial_pose is the robot's pose
             # there, even when the filter can only start at a later scan (that scan dropped
@@ -1082,8 +1083,9 @@ def _make_node_class() -> type:
             joined = self._joined_publishers()
             frame = self.params['map_frame']
             stamp = self.last_scan_ns or self._now_ns()
-            if len(self.trajectory) != self.trajectory_published or self.pub_traj in joined:
+            if self._trajectory_moved() or self.pub_traj in joined:
                 self.trajectory_published = len(self.trajectory)
+                self.trajectory_key = self._trajectory_key()
                 self.pub_traj.publish(path_msg(self.trajectory_array(), frame, stamp,
                                                max_poses=PATH_MAX_POSES))
             grid = self.full_map()
@@ -1114,6 +1116,31 @@ def _make_node_class() -> type:
                 if self.pub_regions in joined:
                     self.pub_regions.publish(region_markers(disc.regions, frame, stamp,
                                                             KIND_COLOURS))
+
+        def _trajectory_key(self) -> tuple[Any, ...]:
+            """What the drawn trajectory depends on: the map's version (a filter update, which
+            may redraw a per_particle path) and the newest pose."""
+            last = tuple(float(v) for v in self.trajectory[-1][1:]) if self.trajectory else ()
+            return getattr(self.slam.map, 'version', None), last
+
+        def _trajectory_moved(self) -> bool:
+            """The trajectory has something new to draw since it was last published. A robot
+            standing still adds a pose per scan, each where the last one was: the path drawn is
+            the same, and it is not resent (as an unchanged map is not; trajectory.tum keeps
+            every pose). A cleared trajectory (time jumped back) is new."""
+            n = len(self.trajectory)
+            if n == self.trajectory_published:
+                return False
+            if n < self.trajectory_published or self.trajectory_key is None:
+                return True
+            version, last = self._trajectory_key()
+            old_version, old_last = self.trajectory_key
+            if version != old_version or not old_last:
+                return True
+            tolerance = 0.5 * self.slam.map.spec.resolution   # a change the map would show
+            return (math.hypot(last[0] - old_last[0], last[1] - old_last[1]) > tolerance
+                    or abs(math.atan2(math.sin(last[2] - old_last[2]),
+                                      math.cos(last[2] - old_last[2]))) > math.radians(1.0))
 
         def _map_publisher(self, kind: Any, topic: str, qos: Any) -> Any:
             """A publisher that notes each subscription matched to it (see

@@ -278,8 +278,9 @@ def _make_node_class() -> type:
                 'a jump (reported and ignored), beyond what odom_max_speed covers in the time '
                 'between them', 0.01, 1000.0, read_only=True)
             p['odom_max_gap'] = d(
-                self, 'odom_max_gap', ODOM_MAX_GAP_S, 's between two odometry messages beyond which the '
-                'scans between them are dropped, not given an interpolated pose', 0.01, 600.0,
+                self, 'odom_max_gap', ODOM_MAX_GAP_S, 's between two odometry messages beyond '
+                'which the scans between them are dropped, not given an interpolated pose', 0.01,
+                600.0,
                 read_only=True)
             p['odom_max_speed'] = d(
                 self, 'odom_max_speed', 2.0, 'm/s the robot may have driven between two '
@@ -588,8 +589,8 @@ def _make_node_class() -> type:
                     self.get_logger().warning(
                         f'{info.current_count} publishers on {self.odom_sub.topic_name}'
                         f'{self._odom_publisher_names()}: the node follows one odometry, in '
-                        f'odom_frame {self.params["odom_frame"]!r} if it hears it; messages in other frames are dropped (counted '
-                        f'as odom_source)')
+                        f'odom_frame {self.params["odom_frame"]!r} if it hears it; messages in '
+                        f'other frames are dropped (counted as odom_source)')
 
             try:
                 return self.create_subscription(
@@ -671,10 +672,10 @@ def _make_node_class() -> type:
 
             The source is the frames of the first message (header.frame_id, child_frame_id),
             or of the first in odom_frame (the frame map -> odom is published for) when the
-            first was not. A message in other frames is another publisher's. So is one in the same frames but
-            further back in time than the buffer's span while the topic has several publishers
-            (a bag replayed while the robot runs; alone, that is a replay restarting, and the
-            buffer starts again). When the source followed has sent nothing for odom_max_gap
+            first was not. A message in other frames is another publisher's. So is one in the
+            same frames but further back in time than the buffer's span while the topic has
+            several publishers (a bag replayed while the robot runs; alone, that is a replay
+            restarting, and the buffer starts again). When the source followed has sent nothing for odom_max_gap
             (by arrival time, so a node busy with a long update does not count as silence),
             the new one is followed instead: a driver restarted with other frames.
             """

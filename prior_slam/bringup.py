@@ -1,10 +1,12 @@
 """Launch-free bringup: start the prior_slam nodes (and a bag player) as supervised processes.
 
 ``ros2 launch`` is not on PyPI. :class:`Supervisor` does the part of it prior_slam needs: every
-node runs as its own process (``python -c 'from prior_slam.nodes.X import main; main()'
---ros-args --params-file config/X.yaml -p name:=value -r from:=to``), its output is shown
-line by line prefixed with ``[node]``, Ctrl-C / SIGTERM are forwarded once (children run in
-their own session so a terminal's Ctrl-C does not reach them twice), and if one node dies
+node runs as its own process (``python -c 'from prior_slam.nodes.entry import run; run(X,
+module)' --ros-args --params-file config/X.yaml -p name:=value -r from:=to``), its output is
+shown line by line prefixed with ``[node]``, Ctrl-C / SIGTERM are forwarded once (children run
+in their own session so a terminal's Ctrl-C does not reach them twice, and start with SIGINT
+blocked until they record it, so one forwarded while they import ends them without a
+traceback), and if one node dies
 the others are stopped and the exit code is non-zero. When the bag player ends, the nodes get
 SIGINT one after another (:meth:`Supervisor.stop_all`), each given ``stop_timeout`` seconds to
 save its map; then SIGTERM, then SIGKILL.
@@ -31,6 +33,7 @@ from typing import IO, Any
 import yaml
 
 from prior_slam.errors import ConfigError
+from prior_slam.nodes.entry import block_sigint
 from prior_slam.rosenv import ensure_localhost_discovery
 
 PLAYER = 'bag_player_node'
@@ -78,8 +81,9 @@ class ProcessSpec:
     outputs: list[str] = field(default_factory=list)
 
     def command(self, python: str = sys.executable) -> list[str]:
-        code = (f'import sys; sys.argv[0] = {self.name!r}; from {self.module} import main; '
-                f'sys.exit(main(sys.argv) or 0)')
+        # prior_slam.nodes.entry holds a Ctrl-C that comes while the node starts (see there)
+        code = (f'import sys; from prior_slam.nodes.entry import run; '
+                f'sys.exit(run({self.name!r}, {self.module!r}))')
         cmd = [python, '-u', '-c', code, '--ros-args']
         if self.params_file is not None:
             cmd += ['--params-file', str(self.params_file)]
@@ -543,7 +547,11 @@ def _send(proc: subprocess.Popen[str], sig: int) -> None:
 
 
 def _die_with_parent() -> None:
-    """In the child: receive SIGTERM if bringup itself dies (Linux), so no node is orphaned."""
+    """In the child: receive SIGTERM if bringup itself dies (Linux), so no node is orphaned;
+    and start with SIGINT blocked, until the node records it (:mod:`prior_slam.nodes.entry`):
+    a stop forwarded while it imports waits instead of raising in the middle of an import
+    (block_sigint is imported before the fork: no import runs in the child)."""
+    block_sigint()
     try:
         import ctypes
 

@@ -308,7 +308,7 @@ def test_process_spec_command_runs_the_node_module_with_ros_args():
                        {'a': '/b'})
     cmd = spec.command('python3')
     assert cmd[:3] == ['python3', '-u', '-c']
-    assert 'from prior_slam.nodes.bag_player_node import main' in cmd[3]
+    assert "run('n', 'prior_slam.nodes.bag_player_node')" in cmd[3]
     assert cmd[4:] == ['--ros-args', '-p', 'rate:=2.0', '-r', 'a:=/b']
 
 

@@ -181,17 +181,24 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
     A node that cannot start (bad parameter, unreadable file) prints one line and returns 2.
     A node may define ``on_shutdown()`` (save the map, ...); it runs before the node is destroyed.
     """
+    interrupted = _note_sigint()   # before importing rclpy: a Ctrl-C meanwhile is kept
     import rclpy
     from rclpy.exceptions import InvalidParameterValueException, ParameterException
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions, install_signal_handlers
 
     from prior_slam.errors import PriorSlamError
 
     ensure_localhost_discovery()
     quiet_half_built_tasks()
-    interrupted = _note_sigint()
+    if interrupted:
+        return 0   # stopped while starting: nothing to save or tear down
     try:
-        rclpy.init(args=list(sys.argv if args is None else args))
+        # rclpy's signal handlers only once the node is built: a Ctrl-C while it is built is
+        # recorded (and ends it before it spins) instead of shutting the context down under
+        # the construction (rcl "node implementation is invalid" warnings, a failed publish)
+        rclpy.init(args=list(sys.argv if args is None else args),
+                   signal_handler_options=SignalHandlerOptions.NO)
     except _rcl_error() as err:  # a missing or malformed --params-file, a bad --ros-args
         name = sys.argv[0].rsplit('/', 1)[-1] or 'node'
         print(f'{name}: error: {rcl_reason(err)}', file=sys.stderr)
@@ -201,6 +208,7 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
     try:
         node = factory()
         if not interrupted:
+            install_signal_handlers(SignalHandlerOptions.ALL)
             _spin(node, interrupted)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -327,11 +335,17 @@ def _note_sigint() -> list[int]:
     Python's; Python's default raised KeyboardInterrupt wherever the main thread was, inside
     rclpy's executor too, which could leave a task half built or the node unable to stop (seen
     in CI rehearsals). A Ctrl-C before rclpy's handler is installed is kept here and ends the
-    node before it spins.
+    node before it spins. Under bringup (:mod:`prior_slam.nodes.entry`) the list is the one
+    SIGINT has been recorded in since the process started.
     """
     import signal
     import threading
 
+    from prior_slam.nodes.entry import held_sigint
+
+    held = held_sigint()   # started by bringup: SIGINT recorded since the process began
+    if held is not None:
+        return held
     got: list[int] = []
     if (threading.current_thread() is threading.main_thread()
             and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN):   # as started

@@ -369,8 +369,11 @@ class Supervisor:
     def __init__(self, specs: Sequence[ProcessSpec], env: Mapping[str, str] | None = None,
                  out: IO[str] | None = None, stop_timeout: float = 30.0,
                  linger: float = 1.0, python: str = sys.executable,
-                 large_data: bool = True) -> None:
+                 large_data: bool = True, pending: Sequence[int] | None = None) -> None:
         self.specs = list(specs)
+        # SIGINT / SIGTERM caught before run() took the signals over (`prior-slam bringup`
+        # catches them from its first moment): run() acts on them as on its own
+        self._pending = pending if pending is not None else []
         self.env = dict(os.environ if env is None else env)
         ensure_localhost_discovery(self.env)
         if large_data:
@@ -412,6 +415,8 @@ class Supervisor:
 
     def start(self) -> None:
         for spec in self.specs:
+            if self._signal is not None:
+                break   # told to stop: start no more
             proc = subprocess.Popen(  # noqa: S603 (our own interpreter and module)
                 spec.command(self.python), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL, text=True, env=self.env, start_new_session=True,
@@ -437,6 +442,8 @@ class Supervisor:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 handlers[sig] = signal.signal(sig, self._on_signal)
+        for sig in list(self._pending):
+            self._on_signal(sig, None)
         failed = False
         try:
             self.start()
@@ -455,7 +462,8 @@ class Supervisor:
         while True:
             if self._signal is not None:
                 self.reason = f'received {signal.Signals(self._signal).name}'
-                self.say(f'{self.reason}; stopping every node')
+                self.say(f'{self.reason}; stopping every node' if self.procs
+                         else f'{self.reason} before any node started')
                 return False
             if should_stop is not None and should_stop():
                 self.reason = 'asked to stop'
@@ -497,6 +505,8 @@ class Supervisor:
         stopped, about 1 in 150 stops here, more under load). A node stopped while the others
         are still up, or already gone, sees no peer leave as it tears down.
         """
+        if not self.procs:
+            return
         alive = {n: p for n, p in self.procs.items() if p.poll() is None}
         order = sorted(alive, key=lambda n: (n != PLAYER, -list(self.procs).index(n)))
         self._stopping_at = self._signals
@@ -632,8 +642,13 @@ def bag_mounting(bag: str, topics: Sequence[str]
 def run_bringup(choices: BringupChoices, config_path: str | os.PathLike[str] | None = None,
                 out: IO[str] | None = None, print_only: bool = False,
                 should_stop: Callable[[], bool] | None = None,
-                env: Mapping[str, str] | None = None) -> int:
-    """Plan and run a bringup; returns the exit code (0 clean, 1 a node failed)."""
+                env: Mapping[str, str] | None = None,
+                early_signals: Sequence[int] | None = None) -> int:
+    """Plan and run a bringup; returns the exit code (0 clean, 1 a node failed).
+
+    ``early_signals`` gets the SIGINT / SIGTERM caught by the caller from before the call
+    (while planning too); the supervisor acts on them as on its own.
+    """
     path = Path(config_path) if config_path else config_dir() / 'bringup.yaml'
     topics = bag_topics(choices.bag) if choices.bag else None
     specs, settings = plan_bringup(path, choices, topics,
@@ -651,5 +666,6 @@ def run_bringup(choices: BringupChoices, config_path: str | os.PathLike[str] | N
     sup = Supervisor(specs, env=env, out=stream,
                      stop_timeout=float(settings.get('stop_timeout', 30.0)),
                      linger=float(settings.get('linger', 1.0)),
-                     large_data=bool(settings.get('dds_large_data', True)))
+                     large_data=bool(settings.get('dds_large_data', True)),
+                     pending=early_signals)
     return sup.run(should_stop)

@@ -1,15 +1,71 @@
-"""prior-slam bringup stopped by a signal at its very start, while the nodes import."""
+"""prior-slam bringup stopped by a signal at its very start: while it plans, while nodes import."""
 from __future__ import annotations
 
+import os
 import re
+import shutil
 import signal
+import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
 from processes import OutputProcess, alive
+from test_bringup import small_config, write_bag
 
 PRIOR_SLAM = str(Path(sys.executable).with_name('prior-slam'))
+
+
+def _ignore_sigint() -> None:   # as a non-interactive shell starts a background job (`... &`)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class IgnoringStart(OutputProcess):
+    """An OutputProcess that starts with SIGINT ignored."""
+
+    def __init__(self, cmd: list[str]) -> None:
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True, stdin=subprocess.DEVNULL,
+                                     preexec_fn=_ignore_sigint)
+        self.lines = []
+        self._t = threading.Thread(target=self._read, daemon=True)
+        self._t.start()
+
+
+@pytest.mark.dds
+@pytest.mark.parametrize('sigint_at_start', ['default', 'ignored'])
+def test_a_sigint_while_bringup_plans_stops_it_before_any_node_starts(tmp_path,
+                                                                      sigint_at_start):
+    # The bag's metadata.yaml is a FIFO: bringup's planning reads it, and blocks there until
+    # the test writes it, so the SIGINT lands while bringup plans, for certain. Started with
+    # SIGINT ignored (a background job of a shell script, then `kill -INT`), it must not be
+    # lost; started as from a terminal, it must not end in a traceback or exit code 130.
+    bag = write_bag(tmp_path / 'bag', seconds=1.0)
+    meta = bag / 'metadata.yaml'
+    shutil.move(meta, tmp_path / 'metadata.yaml')
+    os.mkfifo(meta)
+    cmd = [PRIOR_SLAM, 'bringup', '--config', str(small_config(tmp_path)), '--bag', str(bag)]
+    run = IgnoringStart(cmd) if sigint_at_start == 'ignored' else OutputProcess(cmd)
+    try:
+        opened: list[int] = []
+        opener = threading.Thread(target=lambda: opened.append(os.open(meta, os.O_WRONLY)),
+                                  daemon=True)
+        opener.start()
+        opener.join(30.0)         # returns once bringup opened the FIFO to read it: planning
+        assert opened, run.text
+        os.replace(tmp_path / 'metadata.yaml', meta)   # later reads get the file itself
+        run.proc.send_signal(signal.SIGINT)
+        with os.fdopen(opened[0], 'w') as fifo:
+            fifo.write(meta.read_text())
+        code = run.finish(30.0)
+    finally:
+        run.kill()
+    assert code == 0, run.text
+    assert 'Traceback' not in run.text, run.text
+    assert run.pids() == {}, run.text
+    assert re.fullmatch(r'\[bringup\]\s+received SIGINT before any node started',
+                        run.lines[-1]), run.text
 
 
 @pytest.mark.dds

@@ -90,10 +90,26 @@ def os_reason(err: OSError) -> str:
     return f'cannot use {str(path)!r}: it {why}'
 
 
+def _early(name: str) -> None:
+    """Run the command's ``early()``, if it has one: what it must do before its arguments are
+    parsed (bringup catches SIGINT / SIGTERM from its first moment)."""
+    try:
+        early = getattr(_load(name), 'early', None)
+    except ModuleNotFoundError:
+        return
+    if early is not None:
+        early()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     only = next((a for a in argv if a in COMMANDS), None)
-    args = build_parser(only).parse_args(argv)
+    try:
+        if only is not None:
+            _early(only)
+        args = build_parser(only).parse_args(argv)
+    except KeyboardInterrupt:
+        return 130
     if getattr(args, '_missing', False):
         print(f'prior-slam {args.command}: error: this command is not available in this build',
               file=sys.stderr)

@@ -3,6 +3,33 @@ from __future__ import annotations
 
 import argparse
 
+# SIGINT / SIGTERM received before the supervisor takes the signals over (see early())
+_EARLY_SIGNALS: list[int] = []
+
+
+def _note(signum: int, _frame: object) -> None:
+    _EARLY_SIGNALS.append(signum)
+
+
+def early() -> None:
+    """Record SIGINT / SIGTERM from the command's first moment, before its arguments are parsed
+    and the run is planned; the supervisor takes over what came (a Ctrl-C then starts nothing,
+    or stops what was started, as any Ctrl-C does, with no traceback from the middle of an
+    import).
+
+    SIGINT is caught even when bringup started with it ignored: a shell script's background
+    job (``prior-slam bringup ... &``) starts so, and such a script stops it with ``kill -INT``,
+    which must not be lost (nor honoured only once the nodes are up). ros2 launch catches it
+    regardless too; a terminal's Ctrl-C does not reach a background job of an interactive
+    shell, which runs it in a process group of its own.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, _note)
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--bag', help='replay this bag (nodes use its /clock); without it the '
@@ -45,4 +72,5 @@ def run(args: argparse.Namespace) -> int:
     choices = BringupChoices(bag=args.bag, rate=args.rate, start=args.start, plan=args.plan,
                              prior=args.prior, uninformative=args.uninformative,
                              output_dir=args.output_dir, sets=args.sets, no_depth=args.no_depth)
-    return run_bringup(choices, args.config, print_only=args.print_only)
+    return run_bringup(choices, args.config, print_only=args.print_only,
+                       early_signals=_EARLY_SIGNALS)

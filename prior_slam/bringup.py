@@ -171,6 +171,65 @@ def node_parameters(module: str) -> tuple[str, ...] | None:
     return (*names(), *ROS_PARAMETERS) if callable(names) else None
 
 
+def node_input_paths(module: str) -> dict[str, str]:
+    """{parameter: 'file' | 'folder' | 'file or folder'} of the parameters naming what the
+    node of ``module`` reads as it starts (prior_slam.nodes.INPUT_PATHS); {} for a node of
+    another package."""
+    from prior_slam.nodes import INPUT_PATHS
+
+    package, _, name = module.rpartition('.')
+    return dict(INPUT_PATHS.get(name, {})) if package == 'prior_slam.nodes' else {}
+
+
+def _params_file_values(path: Path, node: str) -> dict[str, Any]:
+    """The ros__parameters a parameter file gives ``node`` (under its name, /name, /**/name
+    or /**; later sections win, as rcl applies them); {} when the file does not parse (the
+    node reports that itself)."""
+    try:
+        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return {}
+    out: dict[str, Any] = {}
+    if not isinstance(data, Mapping):
+        return out
+    for key, section in data.items():
+        if str(key) in (node, f'/{node}', f'/**/{node}', '/**', '**') \
+                and isinstance(section, Mapping) \
+                and isinstance(section.get('ros__parameters'), Mapping):
+            out.update(section['ros__parameters'])
+    return out
+
+
+def check_input_paths(spec: ProcessSpec) -> None:
+    """ConfigError (one line, naming the parameter and the path) when a parameter that names
+    what ``spec``'s node reads as it starts (a plan, a prior, a bag, a saved run) gives a path
+    that is not there: the node would fail only once every node is up.
+
+    A value comes from the node's parameters, else from its parameter file; a relative path is
+    the nodes' (bringup's) working directory's, and an empty one means unset."""
+    kinds = node_input_paths(spec.module)
+    if not kinds:
+        return
+    values = {**(_params_file_values(spec.params_file, spec.name)
+                 if spec.params_file is not None else {}), **spec.parameters}
+    for param, kind in kinds.items():
+        value = values.get(param)
+        if not isinstance(value, str) or not value:
+            continue
+        path = Path(os.path.expanduser(value))
+        where = '' if path.is_absolute() else f' (relative to {os.getcwd()!r})'
+        if not path.exists():
+            why = 'does not exist'
+        elif kind == 'file' and not path.is_file():
+            why = 'is not a file'
+        elif kind == 'folder' and not path.is_dir():
+            why = 'is not a folder'
+        else:
+            continue
+        msg = f'{spec.name}.{param} {value!r} {why}{where}'
+        raise ConfigError(msg)
+
+
 def _close_names(name: str, choices: Sequence[str]) -> str:
     close = difflib.get_close_matches(name, list(choices), n=3, cutoff=0.6)
     return f'; did you mean {" or ".join(repr(c) for c in close)}?' if close else ''
@@ -358,6 +417,8 @@ def plan_bringup(config_path: str | os.PathLike[str], choices: BringupChoices,
         settings = {**settings, 'warnings': notes + _missing_inputs(
             specs, list(bag_topics) + remapped, choices.bag)}
     out = list(specs.values()) + ([player] if player is not None else [])
+    for spec in out:
+        check_input_paths(spec)
     return out, settings
 
 

@@ -157,6 +157,57 @@ def test_plan_bringup_refuses_a_set_of_a_parameter_the_node_does_not_declare(tmp
     assert slam.parameters['particles'] == 100 and slam.parameters['use_sim_time'] is True
 
 
+def test_plan_bringup_refuses_a_missing_file_a_node_reads_as_it_starts(tmp_path):
+    # the node would fail only once every node is up: said in one line before anything starts
+    cfg = REPO / 'config' / 'bringup.yaml'
+    missing = str(tmp_path / 'missing' / 'file.yaml')
+    for item, message in (
+            (f'prior_map_node.plan={missing}', f'prior_map_node.plan {missing!r} does not exist'),
+            (f'prior_map_node.prior={missing}', 'prior_map_node.prior'),   # (and plan=)
+            (f'fastslam_node.prior_file={tmp_path}', f'fastslam_node.prior_file '
+                                                    f'{str(tmp_path)!r} is not a file'),
+            (f'fastslam_node.resume_from={cfg}', f'fastslam_node.resume_from {str(cfg)!r} is '
+                                                 f'not a folder'),
+            ('fastslam_node.resume_from=no_such_run', "fastslam_node.resume_from "
+                                                      "'no_such_run' does not exist (relative "
+                                                      "to ")):
+        sets = [item] + (['prior_map_node.plan='] if '.prior=' in item else [])
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            plan_bringup(cfg, BringupChoices(sets=sets))
+    # a value from the node's parameter file counts too; an empty one is unset
+    (tmp_path / 'prior_map.yaml').write_text(
+        f"/**/prior_map_node:\n  ros__parameters:\n    plan: {missing}\n    prior: ''\n")
+    (tmp_path / 'bringup.yaml').write_text(
+        'bringup:\n  nodes:\n    prior_map_node: {params_file: prior_map.yaml}\n')
+    with pytest.raises(ConfigError, match=re.escape(f'prior_map_node.plan {missing!r}')):
+        plan_bringup(tmp_path / 'bringup.yaml', BringupChoices())
+    plan = str(REPO / 'config' / 'plans' / 'arena.yaml')
+    specs, _ = plan_bringup(tmp_path / 'bringup.yaml',
+                            BringupChoices(sets=[f'prior_map_node.plan={plan}']))
+    assert specs[0].parameters['plan'] == plan
+
+
+def test_bringup_with_a_missing_plan_starts_nothing_and_names_the_parameter(tmp_path):
+    missing = str(tmp_path / 'missing' / 'file.yaml')
+    run = bringup('--set', f'prior_map_node.plan={missing}', '--output-dir',
+                  str(tmp_path / 'map'))
+    code = run.finish(30.0)
+    assert code == 2, run.text
+    assert run.lines == [f'prior-slam bringup: error: prior_map_node.plan {missing!r} does '
+                         f'not exist'], run.text
+
+
+def test_the_input_path_parameters_bringup_checks_are_declared_by_their_nodes():
+    from prior_slam.bringup import node_parameters
+    from prior_slam.nodes import INPUT_PATHS, NODES
+
+    for node, params in INPUT_PATHS.items():
+        assert node in NODES
+        names = node_parameters(f'prior_slam.nodes.{node}')
+        assert names is not None and set(params) <= set(names), node
+        assert set(params.values()) <= {'file', 'folder', 'file or folder'}, node
+
+
 @pytest.mark.dds
 def test_the_parameter_names_bringup_checks_are_those_each_node_declares(ros_context, tmp_path):
     # learnt without starting the node, they must be the running node's own

@@ -282,6 +282,9 @@ def run_demo(opts: DemoOptions, out: IO[str] | None = None) -> int:
         runs: dict[str, dict[str, Any]] = {}
         maps: dict[str, Path] = {}
         log_path = tmp / 'nodes.log'
+        # with --verbose the nodes speak on the terminal, and nodes.log holds only the headers
+        node_output = ('node output above' if not opts.quiet
+                       else f'node output in {opts.output / "nodes.log"}')
         for prior in PRIORS:
             stream.write(f'demo: replaying {opts.bag} at {opts.rate:g}x through bringup with '
                          f'the {prior} prior ...\n')
@@ -294,7 +297,7 @@ def run_demo(opts: DemoOptions, out: IO[str] | None = None) -> int:
                                  stream if not opts.quiet else log)
             if not (run_dir / 'map_probability.yaml').is_file():
                 stream.write(f'demo: the {prior} run saved no map (bringup exit code '
-                             f'{live["code"]}); node output in {opts.output / "nodes.log"}\n')
+                             f'{live["code"]}); {node_output}\n')
                 _publish_output(tmp, opts.output)
                 return 1
             runs[prior] = _score_run(prior, run_dir, truth, gt, float(gt[0, 0]), live)
@@ -321,7 +324,9 @@ def run_demo(opts: DemoOptions, out: IO[str] | None = None) -> int:
                  + (f' ({100 * rel:+.0f} %)' if rel is not None else '') + '\n')
     bad = [p for p, r in runs.items() if r['bringup_exit_code'] != 0]
     if bad:
-        stream.write(f'warning: bringup did not end cleanly for {bad}; see nodes.log\n')
-    stream.write(f'results in {opts.output}/ (maps, trajectories, demo.png, metrics.json, '
-                 f'nodes.log); wall time {time.monotonic() - began:.0f} s\n')
+        stream.write(f'warning: bringup did not end cleanly for {bad}; see '
+                     f'{"the node output above" if not opts.quiet else "nodes.log"}\n')
+    stream.write(f'results in {opts.output}/ (maps, trajectories, demo.png, metrics.json'
+                 f'{", nodes.log" if opts.quiet else ""}); wall time '
+                 f'{time.monotonic() - began:.0f} s\n')
     return 1 if bad else 0

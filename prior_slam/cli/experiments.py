@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='simulation seeds (default 0 1)')
     parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1,
                         help='parallel runs (default: the number of cores)')
-    parser.add_argument('--out', default='out/experiments', help='output folder')
+    parser.add_argument('--out', default='out/experiments', help='output folder (default out/experiments)')
     parser.add_argument('--buildings', nargs='+', help='only these buildings')
     parser.add_argument('--full', action='store_true',
                         help='more buildings and particles than the quick default')

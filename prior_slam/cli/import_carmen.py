@@ -33,7 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('log', help='CARMEN log (.clf / .log, optionally .gz)')
     parser.add_argument('-o', '--output', required=True, help='bag directory to write')
     parser.add_argument('--force', action='store_true', help='replace an existing bag')
-    parser.add_argument('--storage', choices=('sqlite3', 'mcap'), default='sqlite3')
+    parser.add_argument('--storage', choices=('sqlite3', 'mcap'), default='sqlite3',
+                        help='the bag\'s storage (default sqlite3)')
     parser.add_argument('--max-range', type=float, default=80.0,
                         help='readings at or beyond this are "no return" (+inf), m (80: '
                              "SICK LMS logs mark no return with 81.83 m)")
@@ -55,8 +56,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='the laser on the robot: m forward, m left, deg (default: the '
                              "ROBOTLASER1 lines' poses, else the log's PARAM "
                              'robot_frontlaser_offset / _side_offset / _angular_offset)')
-    parser.add_argument('--laser-frame', default='laser')
-    parser.add_argument('--quiet', action='store_true')
+    parser.add_argument('--laser-frame', default='laser',
+                        help='frame_id of the scans, the child of base_link (default laser)')
+    parser.add_argument('--quiet', action='store_true',
+                        help='no summary line and no note on the laser mounting (warnings stay)')
 
 
 def _offset(robot: tuple[float, float, float], laser: tuple[float, float, float]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 
@@ -59,4 +60,5 @@ def run(args: argparse.Namespace) -> int:
 
     ensure_localhost_discovery()
     ensure_large_data_transport()
+    sys.argv[0] = 'prior-slam play'   # the name a refusal before the node exists is printed with
     return run_node(factory, ['prior-slam-play'])

@@ -50,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help='odometry noise alpha1..alpha4 (variance form)')
     w = parser.add_argument_group('world')
     w.add_argument('--walls', choices=('as_is', 'extracted'), default='as_is',
-                   help='plan pixels that are walls: every dark pixel, or extracted walls')
+                   help='plan pixels that are walls: every dark pixel (default), or extracted walls')
     w.add_argument('--wall-height', type=float, default=2.5, help='m (2.5)')
     w.add_argument('--clutter', type=int, default=0, help='random boxes the plan does not show')
     w.add_argument('--alter', action='append', default=[],

@@ -69,7 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         'odom_max_gap of --config, else 1.0; 0: no limit)')
     parser.add_argument('--ground-truth-topic', default='/ground_truth')
     parser.add_argument('--snapshot-every', type=int, default=10, metavar='N',
-                        help='write a map snapshot every N updates (0: only the last)')
+                        help='write a map snapshot every N updates (default 10; 0: only the last)')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
     parser.add_argument('--force', action='store_true', help='write into an existing DIR')
 

@@ -1467,6 +1467,7 @@ def test_fastslam_node_follows_new_odometry_once_the_one_it_followed_has_gone_si
     finally:
         _close(ex, slam, feeder.node, other_node)
 
+
 @pytest.mark.dds
 def test_fastslam_node_does_not_resend_the_trajectory_of_a_robot_standing_still(
         ros_context, spin_until, tmp_path) -> None:

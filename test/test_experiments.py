@@ -396,3 +396,65 @@ def test_overturn_counts_the_readings_the_map_update_needs(sensor_model) -> None
     # the paper's weak pair and a pair 0.2 from it act alike; the accurate pair differs
     assert overturn(0.4, 0.75, 'weak', CLAMP_RANGE) == overturn(0.2, 0.7, 'weak')
     assert overturn(0.2, 1.0, 'accurate', CLAMP_RANGE) == {'hits': 2, 'frees': 1}
+
+
+def test_bundled_buildings_keep_their_tours_and_a_users_plan_gives_its_own(
+        tmp_path, monkeypatch) -> None:
+    from prior_slam.errors import ConfigError
+    from prior_slam.experiments import common, runner
+
+    partial = ['--walls', 'extracted', '--no-spin', '--stop-spacing', '1.5', '--stop-angle',
+               '120']
+    head = ['--tour', '--readings-per-pose', '3', '--quiet']
+    assert common.sim_args(3, False, 'arena') == head
+    assert common.sim_args(3, False, 'office') == head + [
+        '--no-spin', '--stop-spacing', '1.5', '--stop-angle', '120']
+    assert common.sim_args(3, False, 'wrs_arena') == head + [
+        '--walls', 'extracted', '--stop-spacing', '1.0']
+    assert common.sim_args(3, False, 'mlstruct_748') == head + partial + ['--duration', '90']
+    assert common.sim_args(3, True, 'mlstruct_748') == head + partial
+    assert common.sim_args(3, False, 'arena', ['--no-spin']) == head
+    assert common.sim_args(3, False, 'house', ['--no-spin']) == head + ['--no-spin']
+    (tmp_path / 'house.yaml').write_text('image: house.png\nresolution: 0.02\n'
+                                         "tour: [--no-spin, --stop-spacing, 1.0]\n")
+    (tmp_path / 'plain.yaml').write_text('image: house.png\nresolution: 0.02\n')
+    (tmp_path / 'text.yaml').write_text("image: house.png\ntour: '--stop-angle 90'\n")
+    assert common.plan_tour(tmp_path / 'house.yaml') == ['--no-spin', '--stop-spacing', '1.0']
+    assert common.plan_tour(tmp_path / 'plain.yaml') is None
+    assert common.plan_tour(tmp_path / 'text.yaml') == ['--stop-angle', '90']
+    for bad, why in (('tour: {a: 1}', 'must be a list'), ('tour: [--seed, 3]', '--seed'),
+                     ('tour: [--readings-per-pose=2]', '--readings-per-pose')):
+        (tmp_path / 'bad.yaml').write_text(f'image: house.png\n{bad}\n')
+        with pytest.raises(ConfigError, match=why):
+            common.plan_tour(tmp_path / 'bad.yaml')
+    seen = []
+    monkeypatch.setattr(runner, 'run_jobs', lambda jobs, *a, **k: seen.extend(jobs)
+                        or runner.RunReport())
+    opts = common.Options(out=tmp_path / 'out')
+    common.simulate_all(opts, {'house': tmp_path / 'house.yaml',
+                               'plain': tmp_path / 'plain.yaml'}, [1], [0])
+    assert seen[0].config['args'] == ['--tour', '--readings-per-pose', '1', '--quiet',
+                                      '--no-spin', '--stop-spacing', '1.0']
+    assert seen[1].config['args'][4:] == partial + ['--duration', '90']
+    assert opts.tours == {'house': ['--no-spin', '--stop-spacing', '1.0'],
+                          'plain': partial + ['--duration', '90']}
+
+
+def test_results_record_the_invocation_that_made_them(tmp_path, monkeypatch) -> None:
+    import json
+
+    from prior_slam.cli.experiments import buildings_in
+    from prior_slam.experiments import common
+
+    monkeypatch.chdir(tmp_path)
+    opts = common.Options(out=Path('exp'), seeds=[3], jobs=1, full=True,
+                          buildings=['bldg/house.yaml'], tours={'house': ['--no-spin']})
+    path = common.save_results(opts, 'informative', {'rows': [{'building': 'house'}]})
+    doc = json.loads(path.read_text())
+    assert doc['invocation'] == {'cwd': str(tmp_path), 'out': 'exp', 'seeds': [3], 'jobs': 1,
+                                 'full': True, 'buildings': ['bldg/house.yaml'],
+                                 'tours': {'house': ['--no-spin']}}
+    assert buildings_in(path) == {'house'}
+    assert buildings_in(tmp_path / 'none.json') == set()
+    path.write_text(json.dumps({'models': {'accurate': {'scenarios': ['arena 3pp exact']}}}))
+    assert buildings_in(path) == {'arena'}

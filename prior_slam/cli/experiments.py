@@ -5,7 +5,8 @@
         [--full] [--rerun]
 
 Simulated bags go to OUT/bags, each run's result to OUT/cache (keyed by its configuration, so
-a re-run only does what changed), each experiment's summary to OUT/NAME/results.json.
+a re-run only does what changed), each experiment's summary to OUT/NAME/results.json: the
+last invocation's buildings and seeds only (the runs of earlier ones stay cached).
 """
 from __future__ import annotations
 
@@ -30,8 +31,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', default='out/experiments', help='output folder (default out/experiments)')
     parser.add_argument('--buildings', nargs='+', help='only these buildings')
     parser.add_argument('--full', action='store_true',
-                        help='more buildings and particles than the quick default')
+                        help='also MLSTRUCT-FP floor 302, and the partially toured buildings '
+                             '(MLSTRUCT floors, your plans without a `tour:`) toured without '
+                             'the 90 s time limit')
     parser.add_argument('--rerun', action='store_true', help='ignore cached runs')
+
+
+def buildings_in(results: Path) -> set[str]:
+    """The buildings an experiment's results.json reports (none if it is not there)."""
+    try:
+        doc = json.loads(results.read_text(encoding='utf-8'))
+    except (OSError, ValueError):
+        return set()
+    if not isinstance(doc, dict):
+        return set()
+    got = {r.get('building') for r in doc.get('rows') or [] if isinstance(r, dict)}
+    for model in (doc.get('models') or {}).values():
+        got |= {str(x).split()[0] for x in model.get('scenarios', []) if str(x).split()}
+    return {str(b) for b in got if b}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -46,7 +63,14 @@ def run(args: argparse.Namespace) -> int:
     names = list(EXPERIMENTS) if args.name == 'all' else [args.name]
     failed = 0
     for name in names:
+        before = buildings_in(opts.out / name / 'results.json')
         doc = importlib.import_module(EXPERIMENTS[name]).run(opts)
+        dropped = sorted(before - buildings_in(opts.out / name / 'results.json'))
+        if dropped:
+            print(f'prior-slam experiments: {opts.out / name / "results.json"} now holds this '
+                  f'invocation\'s buildings only; it held {", ".join(dropped)} too (their runs '
+                  'stay cached: give them all to --buildings to report them together)',
+                  file=sys.stderr)
         failed += len(doc.get('failed', []))
         print(json.dumps({'experiment': name, 'wall_s': round(doc['wall_s'], 1),
                           'failed': doc.get('failed', []),

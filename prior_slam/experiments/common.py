@@ -46,8 +46,9 @@ class Options:
     seeds: list[int] = field(default_factory=lambda: [0, 1])
     jobs: int = 2
     rerun: bool = False
-    full: bool = False              # more buildings / poses than the quick default
+    full: bool = False              # MLSTRUCT floor 302 too; partial tours without a time limit
     buildings: list[str] | None = None
+    tours: dict[str, list[str]] = field(default_factory=dict)  # simulate options, as run
 
     @property
     def cache(self) -> Path:
@@ -361,6 +362,10 @@ def save_results(opts: Options, name: str, doc: dict[str, Any]) -> Path:
     path = opts.out / name / 'results.json'
     if opts.buildings:
         doc = dict(doc, buildings_given=list(opts.buildings))   # names or plan YAMLs, as run
+    # what reproduces this file: the options as given and where they were given
+    doc = dict(doc, invocation={'cwd': os.getcwd(), 'out': str(opts.out), 'seeds': opts.seeds,
+                                'jobs': opts.jobs, 'full': opts.full,
+                                'buildings': opts.buildings, 'tours': dict(opts.tours)})
     write_text_atomic(path, json.dumps(doc, indent=1, allow_nan=True))
     return path
 
@@ -378,6 +383,7 @@ def gain(informative: float, uninformative: float) -> dict[str, float]:
 # The dataset drawings carry text, dimension lines and door arcs: their simulated building is
 # built from the extracted walls (--walls extracted), as a real building has no walls where the
 # drawing has labels; the bundled drawings are clean (every dark pixel is a wall).
+# A user's plan YAML may give its own tour instead (its `tour:` key, plan_tour).
 TOUR_ARGS = {
     'arena': [],
     'office': ['--no-spin', '--stop-spacing', '1.5', '--stop-angle', '120'],
@@ -387,11 +393,50 @@ PARTIAL_TOUR = ['--walls', 'extracted', '--no-spin', '--stop-spacing', '1.5', '-
                 '120', '--duration', '90']
 
 
-def sim_args(readings: int, full: bool, building: str = 'arena') -> list[str]:
+# set by the experiments for every run; a plan's `tour:` may not give them
+EXPERIMENT_SIM_OPTIONS = ('--tour', '--readings-per-pose', '--seed', '-o', '--output', '--quiet')
+
+
+def sim_args(readings: int, full: bool, building: str = 'arena',
+             tour: list[str] | None = None) -> list[str]:
+    """The `prior-slam simulate` options of a run; ``tour``: a plan's own (its `tour:` key),
+    in place of the partial tour of a building without TOUR_ARGS."""
     extra = TOUR_ARGS.get(building, PARTIAL_TOUR)
-    if full and building not in TOUR_ARGS:
+    if tour is not None and building not in TOUR_ARGS:
+        extra = tour
+    elif full and building not in TOUR_ARGS:
         extra = extra[:-2]
     return ['--tour', '--readings-per-pose', str(readings), '--quiet', *extra]
+
+
+def plan_tour(plan: str | Path) -> list[str] | None:
+    """The plan YAML's `tour:` (`prior-slam simulate` options for its tour, a list or one
+    string), or None without one."""
+    import shlex
+
+    import yaml
+
+    try:
+        doc = yaml.safe_load(Path(plan).read_text(encoding='utf-8'))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return None             # the simulation reports what is wrong with the file
+    if not isinstance(doc, dict) or doc.get('tour') is None:
+        return None
+    tour = doc['tour']
+    if isinstance(tour, str):
+        tour = shlex.split(tour)
+    if not isinstance(tour, list) or not all(isinstance(a, (str, int, float))
+                                             and not isinstance(a, bool) for a in tour):
+        msg = (f"plan YAML {str(plan)!r}: 'tour' must be a list of `prior-slam simulate` "
+               f"options (or one string of them), got {doc['tour']!r}")
+        raise ConfigError(msg)
+    tour = [str(a) for a in tour]
+    taken = sorted({a.split('=', 1)[0] for a in tour} & set(EXPERIMENT_SIM_OPTIONS))
+    if taken:
+        msg = (f"plan YAML {str(plan)!r}: 'tour' may not give {', '.join(taken)} (the "
+               'experiments set them for every run)')
+        raise ConfigError(msg)
+    return tour
 
 
 def simulate_all(opts: Options, plans: dict[str, Path], readings: list[int],
@@ -401,12 +446,14 @@ def simulate_all(opts: Options, plans: dict[str, Path], readings: list[int],
 
     jobs = []
     for name, plan in plans.items():
+        tour = None if name in TOUR_ARGS else plan_tour(plan)
+        opts.tours[name] = sim_args(0, opts.full, name, tour)[4:]
         for n in readings:
             for seed in seeds:
                 bag = opts.bags / f'{name}_{n}pp_s{seed}'
                 jobs.append(Job('prior_slam.experiments.common:simulate',
                                 {'plan': str(plan), 'bag': str(bag.resolve()), 'seed': seed,
-                                 'args': sim_args(n, opts.full, name), 'building': name,
+                                 'args': sim_args(n, opts.full, name, tour), 'building': name,
                                  'readings': n},
                                 f'simulate {name} {n}pp seed {seed}'))
     report = run_jobs(jobs, opts.cache, opts.work, opts.jobs, opts.rerun,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -42,20 +43,82 @@ def set_jobs(n: int) -> None:
     JOBS = int(n)
 
 
-def commands(out: Path) -> list[str]:
-    """The commands that made the results found in ``out`` (seeds and buildings as run)."""
-    lines = []
-    for name in ('informative', 'wrong_priors', 'optimise', 'localisation'):
+EXPERIMENTS = ('informative', 'wrong_priors', 'optimise', 'localisation')
+DEFAULT_OUT = REPO / 'out' / 'experiments'
+DEFAULT_DOC = REPO / 'docs' / 'RESULTS.md'
+DEFAULT_REAL = REPO / 'out' / 'real_logs.txt'
+
+
+def invocation(doc: dict[str, Any] | None) -> dict[str, Any]:
+    """The options an experiment's results.json was made with (empty for older results)."""
+    inv = (doc or {}).get('invocation')
+    return inv if isinstance(inv, dict) else {}
+
+
+def _from(path: Path, cwd: Path) -> str:
+    """``path`` as a command run in ``cwd`` names it: relative when inside ``cwd``."""
+    p = Path(os.path.normpath(path if path.is_absolute() else cwd / path))
+    try:
+        return str(p.relative_to(cwd)) or '.'
+    except ValueError:
+        return str(p)
+
+
+def _same(a: Path, b: Path) -> bool:
+    return Path(os.path.normpath(a.resolve())) == Path(os.path.normpath(b.resolve()))
+
+
+def commands(out: Path, doc_path: Path = DEFAULT_DOC,
+             real_path: Path = DEFAULT_REAL) -> list[str]:
+    """The commands that reproduce this report: each experiment as its results.json says it
+    was run (buildings, seeds, --jobs, --out, --full, from the folder it was run in), then
+    this script with the --out / --doc / --real it was given."""
+    out = out.resolve()
+    runs: list[tuple[Path, str, str]] = []        # (cwd, experiment, its options)
+    old = False
+    for name in EXPERIMENTS:
         doc = load(out, name)
         if doc is None:
             continue
+        inv = invocation(doc)
+        old |= not inv
+        cwd = Path(inv.get('cwd') or REPO)
         blds = sorted({r['building'] for r in doc.get('rows', [])}) or sorted(
             {s.split()[0] for m in doc.get('models', {}).values() for s in m['scenarios']})
-        blds = doc.get('buildings_given') or blds
-        seeds = ' '.join(str(x) for x in doc['seeds'])
-        lines.append(f'.venv/bin/prior-slam experiments {name} --seeds {seeds} --jobs {JOBS} '
-                     f'--buildings {" ".join(blds)}')
-    return lines + [REAL_COMMAND, '.venv/bin/python scripts/make_results.py']
+        blds = inv.get('buildings') or doc.get('buildings_given') or blds
+        seeds = ' '.join(str(x) for x in inv.get('seeds', doc['seeds']))
+        opts = f"--seeds {seeds} --jobs {inv.get('jobs', JOBS)}"
+        given = Path(inv['out']) if inv.get('out') else out
+        if not _same(cwd / given, cwd / 'out' / 'experiments'):
+            opts += f' --out {given if inv.get("out") else _from(out, cwd)}'
+        if inv.get('full'):
+            opts += ' --full'
+        if blds:
+            opts += f' --buildings {" ".join(blds)}'
+        runs.append((cwd, name, opts))
+    base = runs[0][0] if runs else REPO
+    prior = _from(REPO / '.venv' / 'bin' / 'prior-slam', base)
+    lines = [] if _same(base, REPO) else [f'cd {base}']
+    if len(runs) == len(EXPERIMENTS) and len({(c, o) for c, _n, o in runs}) == 1:
+        runs = [(base, 'all', runs[0][2])]      # one `experiments all`
+    for cwd, name, opts in runs:
+        line = f'{prior} experiments {name} {opts}'
+        if not _same(cwd, base):
+            line = f'(cd {cwd} && {_from(REPO / ".venv" / "bin" / "prior-slam", cwd)} ' \
+                   f'experiments {name} {opts})'
+        lines.append(line)
+    lines.append(REAL_COMMAND if _same(base, REPO) else f'(cd {REPO} && {REAL_COMMAND})')
+    me = (f"{_from(REPO / '.venv' / 'bin' / 'python', base)} "
+          f"{_from(REPO / 'scripts' / 'make_results.py', base)}")
+    if not _same(out, DEFAULT_OUT):
+        me += f' --out {_from(out, base)}'
+    if not _same(Path(doc_path), DEFAULT_DOC):
+        me += f' --doc {_from(Path(doc_path).resolve(), base)}'
+    if not _same(Path(real_path), DEFAULT_REAL):
+        me += f' --real {_from(Path(real_path).resolve(), base)}'
+    if old and JOBS != 2:
+        me += f' --jobs {JOBS}'
+    return lines + [me]
 
 
 def _shown(path: Path) -> str:
@@ -75,8 +138,6 @@ def machine() -> str:
                 model = line.split(':', 1)[1].strip()
     except OSError:
         pass
-    import os
-
     load = ''
     try:
         load = ', load average at generation {:.1f} / {:.1f} / {:.1f} (1 / 5 / 15 min)'.format(
@@ -96,11 +157,32 @@ DESCRIPTIONS = {
 }
 
 
+def users(name: str) -> bool:
+    """Whether a building is a user's own plan (not bundled, not a dataset floor)."""
+    return name not in DESCRIPTIONS and not name.startswith('mlstruct_')
+
+
+def plan_given(out: Path, name: str) -> str | None:
+    """The plan YAML a user's building ``name`` was given as (--buildings), if recorded."""
+    for exp in EXPERIMENTS:
+        doc = load(out, exp)
+        for b in invocation(doc).get('buildings') or (doc or {}).get('buildings_given') or []:
+            path = Path(b)
+            if path.suffix.lower() in ('.yaml', '.yml') and name in (
+                    path.stem, f'{path.parent.name}_{path.stem}'):
+                return b
+    return None
+
+
 def buildings_text(out: Path) -> str:
-    doc = load(out, 'informative') or {}
-    names = sorted({r['building'] for r in doc.get('rows', [])})
+    names: set[str] = set()
+    for exp in EXPERIMENTS:
+        doc = load(out, exp) or {}
+        names |= {r['building'] for r in doc.get('rows', [])}
+        names |= {x.split()[0] for m in doc.get('models', {}).values()
+                  for x in m.get('scenarios', [])}
     parts = []
-    for n in names:
+    for n in sorted(names):
         if n in DESCRIPTIONS:
             parts.append(DESCRIPTIONS[n])
         elif n.startswith('mlstruct_'):
@@ -109,8 +191,30 @@ def buildings_text(out: Path) -> str:
                          '0]; built from the extracted walls; a 90 s partial tour, scored on '
                          'the region it explored)')
         else:
-            parts.append(n)
+            given = plan_given(out, n)
+            parts.append(f'{n} (your floor plan{f" {given}" if given else ""}, simulated from '
+                         'its drawing)')
     return 'Buildings: ' + '; '.join(parts) + '.' if parts else 'Buildings: none run yet.'
+
+
+def tours_text(out: Path) -> str:
+    """The `prior-slam simulate` tour options each building had, as the runs recorded."""
+    tours: dict[str, list[str]] = {}
+    for exp in EXPERIMENTS:
+        tours.update(invocation(load(out, exp)).get('tours') or {})
+    head = ('Each is simulated with `prior-slam simulate --tour --readings-per-pose {1,3} '
+            '--seed S`')
+    if not tours:
+        return (head + ' (the options per building are TOUR_ARGS in '
+                'prior_slam/experiments/common.py)')
+    each = '; '.join(f"{b}: `{' '.join(a)}`" if a else f'{b}: the whole tour (no more options)'
+                     for b, a in sorted(tours.items()))
+    text = head + f' and these tour options: {each}'
+    if any(users(b) for b in tours):
+        text += (' (a plan of your own without a `tour:` key gets the partial tour of a large '
+                 'floor, `--duration 90` with stops 1.5 m apart; give the plan YAML '
+                 '`tour: [...]`, `prior-slam simulate` options, for its own)')
+    return text
 
 
 def run_times(out: Path) -> dict[str, tuple[int, float]]:
@@ -160,7 +264,11 @@ def wall_times(out: Path) -> str:
                         f"{len(doc.get('failed') or [])} |")
         elif name == 'simulate' and n:
             rows.append(f'| simulate (the bags, `prior-slam simulate`) | | | {n} | {t:.0f} | |')
-    return (f'Wall time of each experiment, `--jobs {JOBS}` (a run\'s wall time was measured '
+    jobs = {invocation(load(out, n)).get('jobs', JOBS) for n in EXPERIMENTS
+            if load(out, n) is not None} or {JOBS}
+    how = (f'`--jobs {jobs.pop()}`' if len(jobs) == 1 else
+           '`--jobs` as in the commands below')
+    return (f'Wall time of each experiment, {how} (a run\'s wall time was measured '
             'when it '
             'ran; cached runs are not re-timed, so the last invocation\'s wall time can be '
             'short):\n\n' + '\n'.join(rows))
@@ -169,6 +277,34 @@ def wall_times(out: Path) -> str:
 def load(out: Path, name: str) -> dict[str, Any] | None:
     p = out / name / 'results.json'
     return json.loads(p.read_text(encoding='utf-8')) if p.is_file() else None
+
+
+TITLES = {'informative': '1. Informative vs uninformative prior (thesis Figs 5.14, 5.18, 5.21)',
+          'wrong_priors': '2. Wrong priors (thesis Fig 5.10)',
+          'localisation': '3. Localisation: extracted walls, as-is drawing, no prior (thesis '
+                          'Ch. 6)',
+          'optimise': '4. Choosing (p_wall, p_space) (METHOD section 8)'}
+
+
+def succeeded(doc: dict[str, Any]) -> bool:
+    """Whether an experiment's last invocation has any successful run to report."""
+    return bool(doc.get('models') if doc.get('experiment') == 'optimise' or 'models' in doc
+                else doc.get('rows'))
+
+
+def nothing_succeeded(out: Path, name: str, doc: dict[str, Any]) -> str:
+    """One line: the experiment has no successful run, why, and what to run."""
+    failed = doc.get('failed') or []
+    why = f"{len(failed)} failed, the first: {failed[0].removeprefix('FAILED  ')}" if failed \
+        else 'no runs'
+    inv = invocation(doc)
+    blds = inv.get('buildings') or doc.get('buildings_given') or []
+    seeds = ' '.join(str(x) for x in inv.get('seeds', doc.get('seeds', [])))
+    where = f" in {inv['cwd']}" if inv.get('cwd') else ''
+    return (f'{name}: no successful run in {out / name / "results.json"} ({why}); fix that and '
+            f'run `prior-slam experiments {name}' + (f' --seeds {seeds}' if seeds else '')
+            + (f' --buildings {" ".join(blds)}' if blds else '')
+            + f' --out {inv.get("out") or out}`{where} again')
 
 
 def savefig(fig: Any, name: str) -> str:
@@ -393,6 +529,7 @@ def section_informative(doc: dict[str, Any]) -> str:
                          'its own wall cells behind a seen face are never observed and stay '
                          'false positives), while the exact drawing gains '
                          f'{ge:+.0f}% because it is the truth. ')
+    text[-1] += own_target(rows)
     fine = [r for r in rows if r['resolution'] == 0.05]
     wins = sum(r['final_misregistered'] > r['final_uninformative'] for r in fine)
     wins_m = sum(r['mean_misregistered'] > r['mean_uninformative'] for r in fine)
@@ -479,12 +616,43 @@ def section_informative(doc: dict[str, Any]) -> str:
                      'building (clutter, glass, a sparse 20-row strip). The gain comes mostly '
                      'from the wall cells no scan ever observes (the far faces and insides of '
                      f'walls: {100 * np.mean(unseen):.0f}% of the arena\'s wall cells at 1 '
-                     'reading per pose, see the table above), which only a prior supplies. '
-                     'On the MLSTRUCT floor the 90 s partial tour takes few scans and sees a '
-                     'few dozen wall cells of the region it explores, so the uninformative map '
-                     'stays near 0 and the relative gains there are large and say little; the '
-                     'office and the WRS arena, toured whole, sit between.')
+                     'reading per pose, see the table above), which only a prior supplies.')
+        present = {r['building'] for r in rows}
+        if any(b.startswith('mlstruct_') for b in present):
+            text[-1] += (' On the MLSTRUCT floor the 90 s partial tour takes few scans and sees '
+                         'a few dozen wall cells of the region it explores, so the '
+                         'uninformative map stays near 0 and the relative gains there are '
+                         'large and say little.')
+        whole = [n for b, n in (('office', 'the office'), ('wrs_arena', 'the WRS arena'))
+                 if b in present]
+        if whole:
+            text[-1] += (f" {' and '.join(whole).capitalize()}, toured whole, "
+                         f"sit{'s' if len(whole) == 1 else ''} between.")
     return '\n'.join(text) + '\n' + failures(doc)
+
+
+def own_target(rows: list[dict[str, Any]]) -> str:
+    """The thesis's target (>20% final-F2 gain, 1 reading per pose, 0.05 m) on each of the
+    user's own buildings, in its own figures."""
+    text = ''
+    for (b,), rs in group([r for r in rows if users(r['building']) and r['readings'] == 1
+                           and r['resolution'] == 0.05], 'building').items():
+        def rel(key: str) -> float:
+            return float(np.mean([r[key]['relative'] for r in rs]) * 100)
+
+        def pts(key: str) -> float:
+            return float(np.mean([r[key]['points'] for r in rs]))
+
+        gr, g = rel('gain_final_registered'), rel('gain_final_misregistered')
+        text += (f'{b} (your building), 1 reading per pose, 0.05 m, {len(rs)} seed(s): the '
+                 f'registered drawing gains {gr:+.0f}% ({pts("gain_final_registered"):+.3f} '
+                 f'points) on the final F2 and {rel("gain_mean_registered"):+.0f}% on the '
+                 f"time-averaged F2, {'above' if gr > 20 else 'not above'} the thesis's 20%; "
+                 f'the drawing placed by eye {g:+.0f}% ({pts("gain_final_misregistered"):+.3f}'
+                 f"), {'above' if g > 20 else 'not above'} 20%; the exact drawing "
+                 f"{rel('gain_final'):+.0f}%, but that prior is the truth itself (the building "
+                 'is simulated from its drawing). ')
+    return text
 
 
 def section_wrong(doc: dict[str, Any]) -> str:
@@ -564,15 +732,25 @@ def section_localisation(doc: dict[str, Any]) -> str:
     if total:
         text[-1] += (f' Over the {total} building x proposal cases: the extracted prior beats the '
                      f'as-is drawing in {ext_vs_asis}, a prior beats no prior in {any_vs_none}, '
-                     f'and the extracted prior beats raw odometry (aligned) in {beats_odo}. '
-                     'The bundled drawings are clean (the as-is and extracted priors are nearly '
-                     'the same grid), so there their difference is run-to-run noise; the '
-                     "thesis's effect can only show on the dataset drawings, whose labels, "
-                     'dimension lines and door arcs the as-is prior turns into walls the '
-                     'simulated building (built from the extracted walls) does not have. The '
-                     'simulated odometry is nearly exact over a short tour, so the filter has '
-                     'little to correct; the unaligned ATE is the figure a user sees, since the '
-                     'prior fixes the map frame.')
+                     f'and the extracted prior beats raw odometry (aligned) in {beats_odo}. ')
+        present = {r['building'] for r in rows}
+        clean = [b for b in ('arena', 'office') if b in present]
+        if clean:
+            text[-1] += (f"The bundled drawings ({', '.join(clean)}) are clean (the as-is and "
+                         'extracted priors are nearly the same grid), so there their '
+                         "difference is run-to-run noise; the thesis's effect can only show on "
+                         'a drawing whose labels, dimension lines and door arcs the as-is prior '
+                         'turns into walls the simulated building (built from the extracted '
+                         'walls) does not have. ')
+        own = sorted(b for b in present if users(b))
+        if own:
+            text[-1] += (f"On your building{'s' if len(own) > 1 else ''} ({', '.join(own)}) "
+                         'the as-is and extracted priors differ only where the wall extraction '
+                         'drops ink of the drawing (text, dimension lines, door arcs); on a '
+                         'clean drawing their difference is run-to-run noise. ')
+        text[-1] += ('The simulated odometry is nearly exact over a short tour, so the filter '
+                     'has little to correct; the unaligned ATE is the figure a user sees, since '
+                     'the prior fixes the map frame.')
     starved = group([r for r in rows if r['updates'] * 4 < r['scans']], 'building')
     for (b,), rs in starved.items():
         kinds: dict[str, int] = {}
@@ -1072,18 +1250,23 @@ def main(argv: list[str] | None = None) -> int:
              f'Machine: {machine()}. Timings were taken while other work shared the two cores, '
              'so they are noisy.', '', wall_times(out), '',
              buildings_text(out), '',
-             'Each is simulated with `prior-slam simulate --tour --readings-per-pose {1,3} '
-             '--seed S` (the options per building are TOUR_ARGS in '
-             'prior_slam/experiments/common.py); bags stay in ' f'{_shown(out / "bags")}.', '',
+             tours_text(out) + f'; bags stay in {_shown(out / "bags")}.', '',
+             'Each section reports the last invocation of its experiment on this --out (its '
+             'buildings and seeds; the runs of earlier invocations stay cached, so giving '
+             'them all to `--buildings` reports them together).', '',
              'Regenerate (runs are cached per configuration and per source '
              'file they depend on, so a re-run only does what changed):', '', '```sh',
-             *commands(out), '```', '']
+             *commands(out, Path(args.doc), real_path), '```', '']
     sections = (('informative', section_informative), ('wrong_priors', section_wrong),
                 ('localisation', section_localisation), ('optimise', section_optimise))
     for name, fn in sections:
         doc = load(out, name)
         if doc is None:
             parts.append(f'## {name}\n\nNot run yet: `prior-slam experiments {name}`.\n')
+        elif not succeeded(doc):
+            line = nothing_succeeded(out, name, doc)
+            print(f'make_results: {line}', file=sys.stderr)
+            parts.append(f'## {TITLES[name]}\n\n{line}\n' + failures(doc))
         else:
             parts.append(fn(doc))
     previous = Path(args.doc).read_text(encoding='utf-8') if Path(args.doc).is_file() else ''

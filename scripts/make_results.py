@@ -207,13 +207,21 @@ def tours_text(out: Path) -> str:
     if not tours:
         return (head + ' (the options per building are TOUR_ARGS in '
                 'prior_slam/experiments/common.py)')
-    each = '; '.join(f"{b}: `{' '.join(a)}`" if a else f'{b}: the whole tour (no more options)'
-                     for b, a in sorted(tours.items()))
-    text = head + f' and these tour options: {each}'
+    from prior_slam.experiments.common import PARTIAL_TOUR
+
+    def of(b: str, a: list[str]) -> str:
+        shown = f"`{' '.join(a)}`" if a else 'the whole tour (no more options)'
+        if users(b):
+            shown += (' (the partial tour of a plan without `tour:`)'
+                      if a in (PARTIAL_TOUR, PARTIAL_TOUR[:-2]) else " (its plan's `tour:`)")
+        return f'{b}: {shown}'
+
+    text = head + ' and these tour options: ' + '; '.join(of(b, a)
+                                                          for b, a in sorted(tours.items()))
     if any(users(b) for b in tours):
-        text += (' (a plan of your own without a `tour:` key gets the partial tour of a large '
-                 'floor, `--duration 90` with stops 1.5 m apart; give the plan YAML '
-                 '`tour: [...]`, `prior-slam simulate` options, for its own)')
+        text += ('. A plan of your own without a `tour:` key gets the partial tour of a large '
+                 'floor (`--duration 90`, stops 1.5 m apart); its YAML\'s `tour: [...]` '
+                 '(`prior-slam simulate` options) gives its own')
     return text
 
 
@@ -626,7 +634,8 @@ def section_informative(doc: dict[str, Any]) -> str:
         whole = [n for b, n in (('office', 'the office'), ('wrs_arena', 'the WRS arena'))
                  if b in present]
         if whole:
-            text[-1] += (f" {' and '.join(whole).capitalize()}, toured whole, "
+            both = ' and '.join(whole)
+            text[-1] += (f" {both[0].upper() + both[1:]}, toured whole, "
                          f"sit{'s' if len(whole) == 1 else ''} between.")
     return '\n'.join(text) + '\n' + failures(doc)
 
@@ -739,7 +748,10 @@ def section_localisation(doc: dict[str, Any]) -> str:
             text[-1] += (f"The bundled drawings ({', '.join(clean)}) are clean (the as-is and "
                          'extracted priors are nearly the same grid), so there their '
                          "difference is run-to-run noise; the thesis's effect can only show on "
-                         'a drawing whose labels, dimension lines and door arcs the as-is prior '
+                         + ('the dataset drawings, whose' if any(
+                             b == 'wrs_arena' or b.startswith('mlstruct_') for b in present)
+                            else 'a drawing whose')
+                         + ' labels, dimension lines and door arcs the as-is prior '
                          'turns into walls the simulated building (built from the extracted '
                          'walls) does not have. ')
         own = sorted(b for b in present if users(b))

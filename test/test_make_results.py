@@ -119,6 +119,6 @@ def test_report_names_each_buildings_tour_and_the_users_plan(tmp_path, mr) -> No
             tmp_path, buildings=['arena', 'bldg/house.yaml'],
             tours={'arena': [], 'house': ['--no-spin', '--stop-spacing', '1.0']})})
     tours = mr.tours_text(out)
-    assert 'house: `--no-spin --stop-spacing 1.0`' in tours
+    assert "house: `--no-spin --stop-spacing 1.0` (its plan's `tour:`)" in tours
     assert 'arena: the whole tour' in tours and '`tour:`' in tours
     assert 'house (your floor plan bldg/house.yaml' in mr.buildings_text(out)

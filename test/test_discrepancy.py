@@ -265,6 +265,10 @@ def test_analyse_raises_naming_the_mismatched_shapes() -> None:
 def test_discrepancy_config_raises_on_out_of_range_and_unknown_fields() -> None:
     with pytest.raises(ConfigError, match="'evidence_threshold'"):
         DiscrepancyConfig(evidence_threshold=-1.0)
+    # The error says what is valid, not only that this is not.
+    with pytest.raises(ConfigError,
+                       match=r"'tolerance' out of range, got -1.0 \(valid: a number >= 0"):
+        DiscrepancyConfig(tolerance=-1.0)
     with pytest.raises(ConfigError, match="'min_area'"):
         DiscrepancyConfig.from_mapping({'min_area': 1.0})
     cfg = DiscrepancyConfig.from_mapping({'min_observations': '4', 'tolerance': 0.2})

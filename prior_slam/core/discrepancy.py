@@ -80,16 +80,17 @@ class DiscrepancyConfig:
     min_region_area: float = 0.01    # m^2: smaller regions are dropped (4 cells at 5 cm)
 
     def __post_init__(self) -> None:
-        checks = (('min_observations', self.min_observations >= 1),
-                  ('evidence_threshold', self.evidence_threshold > 0),
-                  ('prior_margin', self.prior_margin >= 0),
-                  ('tolerance', self.tolerance >= 0),
-                  ('merge_distance', self.merge_distance >= 0),
-                  ('min_region_area', self.min_region_area >= 0))
-        for name, ok in checks:
+        checks = (('min_observations', self.min_observations >= 1, 'an integer >= 1'),
+                  ('evidence_threshold', self.evidence_threshold > 0, 'a number > 0'),
+                  ('prior_margin', self.prior_margin >= 0, 'a number >= 0'),
+                  ('tolerance', self.tolerance >= 0, 'a number >= 0'),
+                  ('merge_distance', self.merge_distance >= 0, 'a number >= 0'),
+                  ('min_region_area', self.min_region_area >= 0, 'a number >= 0'))
+        for name, ok, valid in checks:
             value = getattr(self, name)
             if not ok or not math.isfinite(float(value)):
-                msg = f'discrepancy parameter {name!r} out of range, got {value!r}'
+                msg = (f'discrepancy parameter {name!r} out of range, got {value!r} '
+                       f'(valid: {valid}, finite)')
                 raise ConfigError(msg)
 
     @classmethod

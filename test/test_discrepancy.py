@@ -438,3 +438,88 @@ def test_analyse_judges_thin_walls_beside_a_large_solid_block() -> None:
     d = analyse(l0, post, counts, spec)
     assert [r.kind for r in d.regions] == ['missing']
     assert d.regions[0].centroid[0] == pytest.approx(1.5, abs=0.1)
+
+
+def test_discrepancy_cli_reports_how_much_was_observed_and_warns_when_little(tmp_path,
+                                                                           capsys) -> None:
+    """Nothing seen is not the building matching: the observed share of the drawn building
+    is printed and recorded, and a map that observed little of it is warned about."""
+    from prior_slam.cli import main
+    from prior_slam.io.mapio import load_map_state, save_map_state
+
+    run = _run_dir(tmp_path)
+    assert main(['discrepancy', str(run)]) == 0
+    out = capsys.readouterr()
+    doc = json.loads((run / 'discrepancy.json').read_text())
+    assert doc['observed']['building'] > 0.8 and doc['warnings'] == []
+    assert f'observed {doc["observed"]["building"]:.0%} of the drawn building' in out.out
+    assert 'warning' not in out.err
+    state = load_map_state(run / 'map_state.npz')
+    blind = tmp_path / 'blind'
+    blind.mkdir()
+    save_map_state(blind / 'map_state.npz', state.l0, state.l0, np.zeros_like(state.counts),
+                   state.spec)
+    assert main(['discrepancy', str(blind)]) == 0
+    out = capsys.readouterr()
+    assert '0 missing and 0 obstruction regions; observed 0% of the drawn building' in out.out
+    assert 'warning: only 0% of the building' in out.err
+    doc = json.loads((blind / 'discrepancy.json').read_text())
+    assert doc['observed'] == {'walls': 0.0, 'building': 0.0} and len(doc['warnings']) == 1
+
+
+def test_discrepancy_cli_repeats_the_warnings_the_slam_run_recorded(tmp_path, capsys) -> None:
+    from prior_slam.cli import main
+
+    run = _run_dir(tmp_path)
+    (run / 'metrics.json').write_text(json.dumps({'warnings': ['the drawing is far off']}))
+    assert main(['discrepancy', str(run)]) == 0
+    err = capsys.readouterr().err
+    assert 'warning: the drawing is far off (recorded by the run in' in err
+    doc = json.loads((run / 'discrepancy.json').read_text())
+    assert doc['warnings'][0].startswith('the drawing is far off')
+
+
+@pytest.fixture(scope='module')
+def arena_bag(tmp_path_factory):
+    """A simulated bag of the unaltered arena (Kinect depth, stop-and-read frames) and the
+    arena's prior."""
+    from pathlib import Path
+
+    from prior_slam.cli import main
+
+    tmp = tmp_path_factory.mktemp('arena')
+    plan = Path(__file__).resolve().parents[1] / 'config' / 'plans' / 'arena.yaml'
+    waypoints = tmp / 'waypoints.yaml'
+    # In room A, facing the east wall, then the south wall near its east end.
+    waypoints.write_text('[[2.0, 1.0, 0.0], [2.0, 1.0, -1.57]]\n')
+    bag = tmp / 'arena'
+    assert main(['simulate', str(plan), '-o', str(bag), '--waypoints', str(waypoints),
+                 '--readings-per-pose', '3', '--quiet']) == 0
+    assert main(['prior', str(plan), '-o', str(tmp / 'prior' / 'arena')]) == 0
+    return bag, tmp / 'prior' / 'arena.yaml', plan
+
+
+@pytest.mark.parametrize('origin', ['[0.0, -0.2, 0.0]', '[-0.2, -0.2, 0.0524]'])
+def test_discrepancy_at_known_poses_warns_of_a_misplaced_drawing(tmp_path, capsys, arena_bag,
+                                                                 origin: str) -> None:
+    """A drawing placed 0.2 m or 3 deg off makes false regions at known poses: the analysis
+    says the drawing does not fit the scans and points at `prior-slam register`; the drawing
+    placed right gets no such warning."""
+    from prior_slam.cli import main
+
+    bag, prior, plan = arena_bag
+    assert main(['discrepancy', str(tmp_path / 'right'), '--known-poses', str(bag),
+                 '--prior', str(prior)]) == 0
+    assert 'register' not in capsys.readouterr().err
+    off = tmp_path / 'off.yaml'
+    off.write_text(f'image: {plan.parent / "arena.png"}\nresolution: 0.01\norigin: {origin}\n')
+    assert main(['prior', str(off), '-o', str(tmp_path / 'prior_off')]) == 0
+    capsys.readouterr()
+    run = tmp_path / 'off'
+    assert main(['discrepancy', str(run), '--known-poses', str(bag),
+                 '--prior', str(tmp_path / 'prior_off.yaml')]) == 0
+    err = capsys.readouterr().err
+    assert 'warning: only ' in err and '`prior-slam register PRIOR BAG`' in err
+    assert 'misplaced, not where the building changed' in err
+    doc = json.loads((run / 'discrepancy.json').read_text())
+    assert any('prior-slam register' in w for w in doc['warnings'])

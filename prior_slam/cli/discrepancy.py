@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,11 @@ from prior_slam.io.atomic import atomic_path, refuse_existing, write_text_atomic
 from prior_slam.io.mapio import load_map_state, save_map_state
 
 _DEFAULTS = DiscrepancyConfig()
+# At known poses, a share of the first scans' end points within the tolerance of a drawn wall
+# below this is reported as a misplaced drawing. An exact drawing puts 80-100 % there, one
+# whose building changed in view of the first scans about half; a drawing 0.2 m or 3 deg off,
+# or another building's, 4-22 %.
+KNOWN_POSE_FIT_WARNING = 0.35
 # Grey levels (1 = white) of cells observed fewer than min_observations times.
 UNOBSERVED_SHADE = 0.85
 UNOBSERVED_WALL_SHADE = 0.6
@@ -123,8 +129,17 @@ def render_png(path: Path, disc: Discrepancy, logodds: np.ndarray, l0: np.ndarra
 
 def map_bag_at_known_poses(bag: Path, prior_yaml: Path, state_path: Path,
                            pose_topic: str = '/ground_truth', scan_topic: str = '/scan',
-                           sensor_model: str = 'accurate') -> Path:
-    """Map ``bag`` onto the prior at the poses of ``pose_topic``; write ``state_path``."""
+                           sensor_model: str = 'accurate',
+                           tolerance: float = _DEFAULTS.tolerance) -> list[str]:
+    """Map ``bag`` onto the prior at the poses of ``pose_topic``; write ``state_path``.
+
+    Returns the warnings about the prior's fit to the scans: the check ``prior-slam slam``
+    makes (core.registration.prior_fit_warning), and as the poses are known a tighter one:
+    under ``KNOWN_POSE_FIT_WARNING`` of the first scans' end points within ``tolerance`` of a
+    drawn wall face. A drawing that misses them is misplaced (or of another building), and
+    the regions found would mark that, not a change of the building."""
+    from prior_slam.core.registration import (PRIOR_FIT_SCANS, RegistrationConfig, placed_fit,
+                                              prior_fit_warning)
     from prior_slam.experiments.data import read_run
     from prior_slam.io.prior_file import load_prior
 
@@ -133,9 +148,45 @@ def map_bag_at_known_poses(bag: Path, prior_yaml: Path, state_path: Path,
     if run.truth is None:
         msg = f'bag {str(bag)!r} has no poses on {pose_topic!r} (--pose-topic)'
         raise BagError(msg)
-    grid = known_pose_map(prior.p_occ, prior.spec, run.scans, run.sensor_poses(), sensor_model)
+    poses = run.sensor_poses()
+    warnings = []
+    if prior.walls is not None and prior.walls.any():
+        fit = prior_fit_warning(prior, run.scans, poses)
+        if fit is None:
+            # At known poses the drawing's walls should lie within the tolerance of the end
+            # points, not only within the SLAM check's generous distance.
+            distance = max(tolerance, prior.spec.resolution)
+            share, n = placed_fit(prior, run.scans, poses,
+                                  RegistrationConfig(scans=PRIOR_FIT_SCANS,
+                                                     inlier_distance=distance))
+            if n >= 100 and share < KNOWN_POSE_FIT_WARNING:
+                k = min(len(run.scans), PRIOR_FIT_SCANS)
+                fit = (f'only {share:.0%} of the {n} end points of the first {k} scans lie '
+                       f'within {distance:g} m (the tolerance) of the prior\'s walls at the '
+                       f'known poses: the drawing looks misplaced (shifted, turned, at the '
+                       f'wrong scale) or of another building; `prior-slam register PRIOR BAG` '
+                       f'checks and corrects the placement')
+        if fit is not None:
+            warnings.append(f'{fit}; the regions found then mark where the drawing is '
+                            f'misplaced, not where the building changed')
+    grid = known_pose_map(prior.p_occ, prior.spec, run.scans, poses, sensor_model)
     state_path.parent.mkdir(parents=True, exist_ok=True)
-    return save_map_state(state_path, grid.logodds, grid.l0, grid.counts, grid.spec)
+    save_map_state(state_path, grid.logodds, grid.l0, grid.counts, grid.spec)
+    return warnings
+
+
+def recorded_warnings(run_dir: Path) -> list[str]:
+    """The warnings a ``prior-slam slam`` run recorded in RUN_DIR/metrics.json (a misplaced
+    drawing, an unplaced sensor frame...): they hold for its map, so for its discrepancy."""
+    path = run_dir / 'metrics.json'
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return []
+    found = doc.get('warnings') if isinstance(doc, dict) else None
+    if not isinstance(found, list):
+        return []
+    return [f'{w} (recorded by the run in {path})' for w in found if isinstance(w, str)]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -152,14 +203,17 @@ def run(args: argparse.Namespace) -> int:
         state_path = refuse_existing(run_dir / 'map_state.npz', args.force)
         for name in ('discrepancy.png', 'discrepancy.json'):
             refuse_existing(out_dir / name, args.force)
-        map_bag_at_known_poses(args.known_poses, args.prior, state_path, args.pose_topic,
-                               args.scan_topic, args.sensor_model)
+        warnings = map_bag_at_known_poses(args.known_poses, args.prior, state_path,
+                                          args.pose_topic, args.scan_topic, args.sensor_model,
+                                          config.tolerance)
     elif args.prior is not None:
         raise ConfigError('--prior is used with --known-poses BAG only (a run directory '
                           'holds its own prior in map_state.npz)')
     elif not run_dir.is_dir():
         msg = f'run directory {str(run_dir)!r} does not exist'
         raise MapFileError(msg)
+    else:
+        warnings = recorded_warnings(run_dir)
     state = load_map_state(run_dir / 'map_state.npz')
     if not (np.abs(state.l0) > config.prior_margin).any():
         msg = (f'map state {str(run_dir / "map_state.npz")!r} has no prior (l0 is uninformative '
@@ -170,12 +224,19 @@ def run(args: argparse.Namespace) -> int:
     disc = analyse(state.l0, state.logodds, state.counts, state.spec, config)
     doc: dict[str, Any] = disc.to_dict()
     doc['grid_values'] = {CLASS_NAMES[c]: v for c, v in GRID_VALUES.items()}
+    coverage = disc.coverage_warning()
+    if coverage is not None:
+        warnings.append(coverage)
+    doc['warnings'] = warnings
     write_text_atomic(js, json.dumps(doc, indent=2) + '\n')
     render_png(png, disc, state.logodds, state.l0)
     s = disc.summary()
     print(f'{s["missing_regions"]} missing and {s["obstruction_regions"]} obstruction regions; '
-          f'wrote {png} and {js}')
+          f'observed {disc.observed["building"]:.0%} of the drawn building '
+          f'({disc.observed["walls"]:.0%} of its walls); wrote {png} and {js}')
     for r in disc.regions:
         print(f'  #{r.id} {r.kind:<11} {r.area:6.2f} m^2 at ({r.centroid[0]:.2f}, '
               f'{r.centroid[1]:.2f}) confidence {r.confidence:.2f}')
+    for warning in warnings:
+        print(f'warning: {warning}', file=sys.stderr)
     return 0

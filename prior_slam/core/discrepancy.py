@@ -142,6 +142,20 @@ class Discrepancy:
     labels: np.ndarray             # int32 (H, W): region id, 0 = none
     regions: list[Region] = field(default_factory=list)
     config: DiscrepancyConfig = field(default_factory=DiscrepancyConfig)
+    # Share of the cells the drawing makes a claim about that were observed at least
+    # min_observations times: 'walls' (drawn wall) and 'building' (drawn wall or free).
+    observed: dict[str, float] = field(default_factory=dict)
+
+    def coverage_warning(self) -> str | None:
+        """A warning when less than ``LOW_COVERAGE`` of the drawn building was observed: few
+        regions then say little about whether the building matches its drawing."""
+        share = self.observed.get('building')
+        if share is None or share >= LOW_COVERAGE:
+            return None
+        return (f'only {share:.0%} of the building the drawing covers was observed '
+                f'({self.observed.get("walls", 0.0):.0%} of its walls): the rest is not '
+                f'judged, so few or no regions do not mean it matches the drawing '
+                f'(unobserved cells are grey in discrepancy.png)')
 
     def grid_values(self) -> np.ndarray:
         """int8 OccupancyGrid data of the classes (coding in the module docstring)."""
@@ -160,8 +174,13 @@ class Discrepancy:
         s = self.spec
         return {'resolution': s.resolution, 'width': s.width, 'height': s.height,
                 'origin': [s.origin_x, s.origin_y, 0.0], 'config': asdict(self.config),
-                'cells': self.summary(), 'regions': [r.to_dict() for r in self.regions]}
+                'cells': self.summary(), 'observed': dict(self.observed),
+                'regions': [r.to_dict() for r in self.regions]}
 
+
+# Below this share of the drawn building observed, the analysis warns that it judged little
+# (a full tour of a building observes 75-95 % of it; most of the walls' far faces are hidden).
+LOW_COVERAGE = 0.5
 
 # Cells: the largest averaging window (Gaussian sigma) of the wall-normal estimate.
 _NORMAL_WINDOW_MAX = 4.0
@@ -348,8 +367,11 @@ def analyse(l0: np.ndarray, logodds: np.ndarray, counts: np.ndarray, spec: GridS
             confidence=float(np.mean(p_state)))
         labels[cells] = region.id
         regions.append(region)
+    drawn = drawn_wall | (np.asarray(l0) < -cfg.prior_margin)
+    shares = {'walls': float(observed[drawn_wall].mean()) if drawn_wall.any() else 0.0,
+              'building': float(observed[drawn].mean()) if drawn.any() else 0.0}
     return Discrepancy(spec=spec, classes=classes, evidence=evidence, labels=labels,
-                       regions=regions, config=cfg)
+                       regions=regions, config=cfg, observed=shares)
 
 
 def prior_logodds(p_occ: np.ndarray) -> np.ndarray:

@@ -523,3 +523,45 @@ def test_discrepancy_at_known_poses_warns_of_a_misplaced_drawing(tmp_path, capsy
     assert 'misplaced, not where the building changed' in err
     doc = json.loads((run / 'discrepancy.json').read_text())
     assert any('prior-slam register' in w for w in doc['warnings'])
+
+
+def test_region_ids_stay_with_their_place_over_updates() -> None:
+    """analyse numbers regions largest first, so a new larger change renumbers the others;
+    RegionIds keeps each place's id over a run, gives new places new ids and never gives an
+    id to another place."""
+    from prior_slam.core.discrepancy import RegionIds
+
+    spec = GridSpec(0.05, 80, 60, origin_x=-1.0, origin_y=-1.0)
+    l0 = _room(spec)
+    free = l0 < 0
+    small, large, other = (np.zeros(spec.shape, bool) for _ in range(3))
+    small[10:14, 10:15] = True
+    large[30:40, 40:55] = True
+    other[45:50, 15:20] = True
+
+    def update(*boxes):
+        hit = np.zeros(spec.shape, bool)
+        for b in boxes:
+            hit |= b
+        post, counts = _observe(l0, {'free': (free & ~hit, 4), 'hit': (hit, 4)})
+        return ids.assign(analyse(l0, post, counts, spec))
+
+    def id_at(disc, box):
+        found = {int(v) for v in np.unique(disc.labels[box]) if v}
+        assert len(found) == 1, found
+        return found.pop()
+
+    ids = RegionIds()
+    d1 = update(small)
+    assert [r.id for r in d1.regions] == [1] and id_at(d1, small) == 1
+    d2 = update(small, large)
+    assert analyse(l0, *_observe(l0, {'free': (free & ~(small | large), 4),
+                                       'hit': (small | large, 4)}), spec).regions[0].cells \
+        == int(large.sum())                    # analyse alone would number the new one 1
+    assert id_at(d2, small) == 1 and id_at(d2, large) == 2
+    assert [r.id for r in d2.regions] == [2, 1]         # still largest first
+    d3 = update(large)                                   # the small one is not seen now
+    assert [r.id for r in d3.regions] == [2]
+    d4 = update(small, large, other)
+    assert id_at(d4, small) == 1 and id_at(d4, large) == 2 and id_at(d4, other) == 3
+    assert {r.id: r.centroid for r in d4.regions}[1] == d1.regions[0].centroid

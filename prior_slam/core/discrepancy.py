@@ -38,7 +38,7 @@ components, 8-neighbour, bridging gaps up to ``merge_distance``); regions smalle
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from collections.abc import Iterable
 from typing import Any
 
@@ -115,7 +115,7 @@ class DiscrepancyConfig:
 class Region:
     """A connected group of changed cells."""
 
-    id: int                                # 1-based, largest first
+    id: int                                # 1-based, largest first (RegionIds: stable)
     kind: str                              # 'missing' | 'obstruction'
     cells: int
     area: float                            # m^2
@@ -372,6 +372,62 @@ def analyse(l0: np.ndarray, logodds: np.ndarray, counts: np.ndarray, spec: GridS
               'building': float(observed[drawn].mean()) if drawn.any() else 0.0}
     return Discrepancy(spec=spec, classes=classes, evidence=evidence, labels=labels,
                        regions=regions, config=cfg, observed=shares)
+
+
+class RegionIds:
+    """Region ids that stay with their place over a run of analyses (a live map's updates).
+
+    :func:`analyse` numbers the regions of one map largest first, so a new or grown region
+    renumbers the others. :meth:`assign` gives each region of a new analysis the id of the
+    region of the same kind it overlaps most (bounding boxes grown by ``margin`` metres,
+    nearest centroid on a tie) among every region seen so far, each id to one region only;
+    the others get ids never used before. An id that was given once is never given to a region
+    somewhere else, and a region that vanishes for a while gets its id back if it returns.
+    """
+
+    def __init__(self, margin: float = 0.1) -> None:
+        self.margin = float(margin)
+        self.known: dict[int, Region] = {}     # id -> the region's latest extent
+        self.next_id = 1
+
+    def _score(self, new: Region, old: Region) -> tuple[float, float] | None:
+        m = self.margin
+        ax0, ay0, ax1, ay1 = new.bbox
+        bx0, by0, bx1, by1 = old.bbox
+        w = min(ax1, bx1 + m) - max(ax0, bx0 - m)
+        h = min(ay1, by1 + m) - max(ay0, by0 - m)
+        if new.kind != old.kind or w <= 0 or h <= 0:
+            return None
+        dist = math.hypot(new.centroid[0] - old.centroid[0], new.centroid[1] - old.centroid[1])
+        return w * h, -dist
+
+    def assign(self, disc: Discrepancy) -> Discrepancy:
+        """``disc`` with its regions' ids (and ``labels``) made stable; the regions keep
+        their order (largest first)."""
+        pairs = []
+        for i, r in enumerate(disc.regions):
+            for rid, old in self.known.items():
+                score = self._score(r, old)
+                if score is not None:
+                    pairs.append((score, i, rid))
+        pairs.sort(key=lambda p: p[0], reverse=True)
+        ids: dict[int, int] = {}
+        taken: set[int] = set()
+        for _score, i, rid in pairs:
+            if i not in ids and rid not in taken:
+                ids[i] = rid
+                taken.add(rid)
+        for i in range(len(disc.regions)):
+            if i not in ids:
+                ids[i] = self.next_id
+                self.next_id += 1
+        lut = np.zeros(max((r.id for r in disc.regions), default=0) + 1, dtype=np.int32)
+        regions = []
+        for i, r in enumerate(disc.regions):
+            lut[r.id] = ids[i]
+            regions.append(replace(r, id=ids[i]))
+            self.known[ids[i]] = regions[-1]
+        return replace(disc, regions=regions, labels=lut[disc.labels])
 
 
 def prior_logodds(p_occ: np.ndarray) -> np.ndarray:

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 
 from prior_slam.conversions.pose import is_base_frame
-from prior_slam.core.discrepancy import KIND_COLOURS, DiscrepancyConfig, analyse_map
+from prior_slam.core.discrepancy import (KIND_COLOURS, DiscrepancyConfig, RegionIds,
+                                         analyse_map)
 from prior_slam.core.grid import GridSpec, occupancy_values, trinary_values
 from prior_slam.core.rowlog import RowLog
 from prior_slam.errors import ConfigError, OdomGapError, PoseError, PriorSlamError
@@ -385,6 +386,8 @@ def _make_node_class() -> type:
             self.prior: Any = None
             self._fit_scans: list[Any] | None = []   # the first scans, to check the prior by
             self.prior_fit: str | None = None          # 'fits', or the warning it gave
+            # region ids that stay with their place over the run's discrepancy updates
+            self.region_ids = RegionIds()
             # scans waiting for the odometry to cover their stamps (a laggy base or EKF);
             # bounded, and a scan pushed out is reported (see _on_scan)
             self.pending: deque[tuple[Any, int]] = deque()    # (scan, node time it came)
@@ -1107,7 +1110,7 @@ def _make_node_class() -> type:
             if (self.prior is not None or self.resume is not None) \
                     and joined & {self.pub_disc, self.pub_regions}:
                 try:
-                    disc = analyse_map(grid, self.discrepancy_config)
+                    disc = self.region_ids.assign(analyse_map(grid, self.discrepancy_config))
                 except PriorSlamError as err:
                     self.faults.report('discrepancy', f'discrepancy not computed: {err}')
                     return

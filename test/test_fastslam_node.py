@@ -486,6 +486,40 @@ def test_fastslam_node_picks_up_a_transient_local_prior_and_publishes_its_discre
 
 
 @pytest.mark.dds
+def test_fastslam_node_publishes_no_discrepancy_with_an_uninformative_prior(
+        ros_context, spin_until, tmp_path) -> None:
+    """A prior that draws nothing has nothing to differ from: the map is published, the
+    discrepancy grid (every cell 'no prior') and its regions are not."""
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.node import Node
+    from visualization_msgs.msg import MarkerArray
+
+    spec, occ = _room()
+    prior_node = Node('prior_pub', context=ros_context)
+    pub = prior_node.create_publisher(OccupancyGrid, 'prior_map', _latched())
+    pub.publish(grid_to_msg(np.full(spec.shape, -1, np.int8), spec, 'map'))
+    slam = _slam_node(ros_context, tmp_path, wait_for_prior=True)
+    feeder = Feeder(ros_context)
+    got: dict[str, list] = {'map': [], 'disc': [], 'regions': []}
+    feeder.node.create_subscription(OccupancyGrid, 'map', got['map'].append, _latched())
+    feeder.node.create_subscription(OccupancyGrid, 'prior_discrepancy', got['disc'].append,
+                                    _latched())
+    feeder.node.create_subscription(MarkerArray, 'prior_discrepancy_regions',
+                                    got['regions'].append, _latched())
+    ex = _executor(ros_context, slam, feeder.node, prior_node)
+    try:
+        assert spin_until(ex, lambda: slam.prior is not None)
+        assert spin_until(ex, lambda: feeder.scan.get_subscription_count() > 0
+                          and feeder.odom.get_subscription_count() > 0)
+        _feed(ex, spin_until, feeder, slam, 8, spec, occ)
+        assert spin_until(ex, lambda: len(got['map']) >= 2)
+        assert got['disc'] == [] and got['regions'] == []
+        assert slam._said_no_discrepancy              # and it said why, once
+    finally:
+        _close(ex, slam, feeder.node, prior_node)
+
+
+@pytest.mark.dds
 def test_fastslam_node_warns_when_the_first_scans_miss_the_priors_walls(
         ros_context, spin_until, tmp_path) -> None:
     from nav_msgs.msg import OccupancyGrid

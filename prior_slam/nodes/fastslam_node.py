@@ -3,8 +3,8 @@
 Subscribes ``scan`` (best effort, keep last 50), ``odom`` (nav_msgs/Odometry), ``prior_map``
 (transient_local) and ``initialpose`` (RViz's 2D Pose Estimate). Publishes ``map`` (trinary,
 transient_local), ``map_probability`` (graded), ``pose``, ``particles``, ``trajectory``,
-``map_to_odom`` (and /tf when tf2_ros is importable), and with a prior ``prior_discrepancy`` +
-``prior_discrepancy_regions``. Service ``save_map`` (std_srvs/Trigger); the same files are
+``map_to_odom`` (and /tf when tf2_ros is importable), and with a prior that draws something
+``prior_discrepancy`` + ``prior_discrepancy_regions``. Service ``save_map`` (std_srvs/Trigger); the same files are
 written on shutdown; ``resume_from`` maps on from such a saved run (prior_slam.io.resume).
 The filter is prior_slam.core.fastslam; this module only wires it.
 """
@@ -388,6 +388,7 @@ def _make_node_class() -> type:
             self.prior_fit: str | None = None          # 'fits', or the warning it gave
             # region ids that stay with their place over the run's discrepancy updates
             self.region_ids = RegionIds()
+            self._said_no_discrepancy = False   # logged once: a prior that draws nothing
             # scans waiting for the odometry to cover their stamps (a laggy base or EKF);
             # bounded, and a scan pushed out is reported (see _on_scan)
             self.pending: deque[tuple[Any, int]] = deque()    # (scan, node time it came)
@@ -1109,6 +1110,15 @@ def _make_node_class() -> type:
                                                   frame, stamp))
             if (self.prior is not None or self.resume is not None) \
                     and joined & {self.pub_disc, self.pub_regions}:
+                if not (np.abs(grid.l0) > self.discrepancy_config.prior_margin).any():
+                    # An uninformative prior draws nothing to differ from: every cell would be
+                    # 'no prior'. Publish no discrepancy, and say so once.
+                    if not self._said_no_discrepancy:
+                        self._said_no_discrepancy = True
+                        self.get_logger().info(
+                            'the prior draws no wall or free space (uninformative): '
+                            'prior_discrepancy and prior_discrepancy_regions are not published')
+                    return
                 try:
                     disc = self.region_ids.assign(analyse_map(grid, self.discrepancy_config))
                 except PriorSlamError as err:

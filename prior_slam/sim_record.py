@@ -38,7 +38,8 @@ from prior_slam.core.scan import Scan
 from prior_slam.core.sim_sensors import (DepthRenderer, KinectModel, Mount, OdometrySimulator,
                                          kinect_measure)
 from prior_slam.core.sim_trajectory import (Drive, DriveConfig, PlanningGrid, build_drive,
-                                            load_waypoints, order_tour, room_points)
+                                            building_outline, load_waypoints, order_tour,
+                                            room_points)
 from prior_slam.core.sim_world import Alteration, PlanFrame, build_world, random_clutter
 from prior_slam.core.walls import extract_walls
 from prior_slam.errors import ConfigError, TrajectoryError
@@ -151,6 +152,7 @@ class Scenario:
     truth: np.ndarray
     truth_spec: Any
     frame: PlanFrame
+    warnings: list[str] = field(default_factory=list)
 
 
 def prepare(plan_path: str | os.PathLike[str], cfg: SimConfig) -> Scenario:
@@ -163,6 +165,7 @@ def prepare(plan_path: str | os.PathLike[str], cfg: SimConfig) -> Scenario:
     seeds = np.random.SeedSequence(cfg.seed).spawn(4)
     clutter_rng = np.random.default_rng(seeds[2])
     grid = PlanningGrid.from_world(world.occupied, world.spec, cfg.drive)
+    warnings: list[str] = []
     if cfg.waypoints is not None:
         goals = load_waypoints(cfg.waypoints)
         spin = False
@@ -177,6 +180,11 @@ def prepare(plan_path: str | os.PathLike[str], cfg: SimConfig) -> Scenario:
             start = (first[0], first[1], yaw)
     else:
         spin = True
+        grid, why = _tour_grid(grid, world, cfg)
+        if why is not None:
+            warnings.append(f'{why}: the tour may leave the building (it visits the clearest '
+                            'free space of the whole drawing); give --waypoints to choose '
+                            'where the robot drives')
         if cfg.start is not None:
             start = cfg.start
             r0 = grid.nearest_free(start[0], start[1], what='start')
@@ -206,7 +214,32 @@ def prepare(plan_path: str | os.PathLike[str], cfg: SimConfig) -> Scenario:
     built = _built_mask(drawn, frame, cfg.alterations)
     spec = plan_grid_spec(plan, cfg.truth_resolution)
     truth = rasterise_mask(built, plan, spec, 0.0)
-    return Scenario(world, with_clutter, drive, truth, spec, frame)
+    return Scenario(world, with_clutter, drive, truth, spec, frame, warnings)
+
+
+def _tour_grid(grid: PlanningGrid, world: Any, cfg: SimConfig
+               ) -> tuple[PlanningGrid, str | None]:
+    """The planning grid of a tour: the free space inside the building's outline, so the
+    visit points and the paths between them stay in the building (not on the paper around a
+    drawing, nor in the empty corners of a rotated one). The whole grid, and why, when the
+    outline is not found or leaks, when a given start is outside it, or when it holds no room
+    for a tour."""
+    inside, why = building_outline(world.walls, world.spec, cfg.drive)
+    if inside is None:
+        return grid, why
+    within = grid.within(inside)
+    if cfg.start is not None:
+        x, y = cfg.start[0], cfg.start[1]
+        try:
+            within.nearest_free(x, y, what='start')
+        except TrajectoryError:
+            return grid, f'the start ({x:.2f}, {y:.2f}) is outside the building outline'
+    try:
+        room_points(within, cfg.drive)
+    except TrajectoryError:
+        return grid, (f'the building outline holds no room with '
+                      f'{cfg.drive.min_room_clearance} m of clearance')
+    return within, None
 
 
 def _built_mask(drawn: np.ndarray, frame: PlanFrame, alterations: list[Alteration]
@@ -243,14 +276,19 @@ def image_times(drive: Drive, cfg: SimConfig, end: float) -> list[float]:
 
 
 def simulate(plan_path: str | os.PathLike[str], bag_path: str | os.PathLike[str],
-             cfg: SimConfig, force: bool = False, progress: Any = None) -> dict[str, Any]:
-    """Record the bag and its true grid; returns a summary (counts, duration, files)."""
+             cfg: SimConfig, force: bool = False, progress: Any = None,
+             warn: Any = None) -> dict[str, Any]:
+    """Record the bag and its true grid; returns a summary (counts, duration, files).
+    ``warn`` (a callable taking a message) hears what the user should know about the drive."""
     bag = Path(bag_path)
     outputs = [bag, *truth_paths(bag)]
     for p in outputs:
         refuse_existing(p, force, what='output')
     refuse_existing_bag(bag, force, what='output')
     scn = prepare(plan_path, cfg)
+    if warn is not None:
+        for message in scn.warnings:
+            warn(message)
     end = scn.drive.duration if cfg.duration is None else min(cfg.duration, scn.drive.duration)
     seeds = np.random.SeedSequence(cfg.seed).spawn(4)
     depth_rng = np.random.default_rng(seeds[0])

@@ -46,6 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument('--stop-angle', type=float, default=60.0,
                    help='degrees of turning between stops in stop-and-read (60)')
     g.add_argument('--no-spin', action='store_true', help='do not turn a circle in each room')
+    g.add_argument('--max-door-width', type=float, default=1.5,
+                   help='m, openings of the building outline a tour bridges: the tour keeps '
+                        'inside the outline (1.5, as the prior)')
     g.add_argument('--alphas', default='0.02,0.002,0.02,0.002',
                    help='odometry noise alpha1..alpha4 (variance form)')
     w = parser.add_argument_group('world')
@@ -94,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         drive=DriveConfig(max_speed=args.max_speed, max_turn_rate=args.max_turn_rate,
                           stop_spacing=args.stop_spacing,
                           stop_angle=math.radians(args.stop_angle),
-                          room_spin=not args.no_spin))
+                          room_spin=not args.no_spin, max_door_width=args.max_door_width))
 
     live = sys.stderr.isatty()   # a terminal redraws one line; a log gets a line a tenth
 
@@ -107,7 +110,11 @@ def run(args: argparse.Namespace) -> int:
         elif not live and (done == total or done % max(1, total // 10) == 0):
             print(f'rendered {done}/{total} depth images', file=sys.stderr, flush=True)
 
-    summary = simulate(args.plan, args.output, cfg, force=args.force, progress=progress)
+    def warn(message: str) -> None:
+        print(f'prior-slam simulate: warning: {message}', file=sys.stderr, flush=True)
+
+    summary = simulate(args.plan, args.output, cfg, force=args.force, progress=progress,
+                       warn=warn)
     if not args.quiet:
         if live:
             print(file=sys.stderr)

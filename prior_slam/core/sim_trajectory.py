@@ -1,6 +1,9 @@
 """Where the simulated robot drives: waypoints or a tour of the rooms, as a timed drive.
 
-- Free space is the world's floor eroded by the robot's radius (a TurtleBot is 0.18 m).
+- Free space is the world's floor eroded by the robot's radius (a TurtleBot is 0.18 m). A tour
+  keeps to the building: the free space inside its outline (the prior's outline, doorways up to
+  ``max_door_width`` bridged), not the paper around a drawing or the empty corners of a rotated
+  one (:func:`building_outline`).
 - Rooms: peaks of the distance transform of free space, taken greedily (the largest clearance
   first) and suppressing a disk around each, so every room, and long corridors every few
   metres, get one visit point.
@@ -42,11 +45,12 @@ class DriveConfig:
     room_spin: bool = True           # turn a full circle at each room of a tour
     room_separation: float = 1.6     # m, minimum distance between two visit points of a tour
     min_room_clearance: float = 0.45  # m, clearance a visit point needs (smaller: passage)
+    max_door_width: float = 1.5      # m, openings the building outline of a tour bridges
 
     def __post_init__(self) -> None:
         for name in ('max_speed', 'max_turn_rate', 'accel', 'turn_accel', 'robot_radius',
                      'plan_resolution', 'stop_spacing', 'stop_angle', 'room_separation',
-                     'min_room_clearance'):
+                     'min_room_clearance', 'max_door_width'):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v > 0.0):
                 msg = f'drive field {name!r} must be > 0, got {v!r}'
@@ -228,6 +232,41 @@ def clearance_map(occupied: np.ndarray, resolution: float) -> np.ndarray:
     return cv2.distanceTransform(free, cv2.DIST_L2, 5)[1:-1, 1:-1] * resolution
 
 
+def _coarsen(fine: np.ndarray, spec: GridSpec, cfg: DriveConfig, how: str
+             ) -> tuple[np.ndarray, GridSpec]:
+    """``fine`` (``spec``'s shape) on the planning grid: each coarse cell the 'min' or 'max' of
+    its fine cells (the last partial row and column of cells are dropped)."""
+    factor = max(1, round(cfg.plan_resolution / spec.resolution))
+    h, w = spec.height // factor, spec.width // factor
+    if h < 1 or w < 1:
+        msg = f'the world is smaller than one planning cell of {cfg.plan_resolution} m'
+        raise ConfigError(msg)
+    blocks = fine[:h * factor, :w * factor].reshape(h, factor, w, factor)
+    coarse = blocks.min(axis=(1, 3)) if how == 'min' else blocks.max(axis=(1, 3))
+    return coarse, GridSpec(spec.resolution * factor, w, h, spec.origin_x, spec.origin_y)
+
+
+def building_outline(walls: np.ndarray, spec: GridSpec, cfg: DriveConfig
+                     ) -> tuple[np.ndarray | None, str | None]:
+    """The planning grid's cells inside the building outline of ``walls`` (bool, ``spec``'s
+    shape, bottom row first), with doorways up to ``cfg.max_door_width`` bridged: the outline
+    the prior draws (:func:`prior_slam.core.prior.build_prior`). (None, why) when there is no
+    outline to keep a tour in: no wall, or an outline that leaks."""
+    from prior_slam.core.outline import LOW_ENCLOSURE, enclosed_share
+    from prior_slam.core.prior import _inside_outline
+
+    coarse, cspec = _coarsen(walls, spec, cfg, 'max')
+    if not coarse.any():
+        return None, 'the plan has no wall, so no building outline'
+    inside = _inside_outline(coarse, cspec, cfg.max_door_width)
+    share = enclosed_share(coarse, inside)
+    if share < LOW_ENCLOSURE:
+        return None, (f'the building outline encloses only {share:.0%} of the floor its walls '
+                      f'span: an opening wider than --max-door-width ({cfg.max_door_width:g} m) '
+                      'probably lets the outside in (raise it to the opening\'s width)')
+    return inside, None
+
+
 @dataclass
 class PlanningGrid:
     """A coarse grid of cells the robot's centre may occupy (clearance above its radius)."""
@@ -239,16 +278,13 @@ class PlanningGrid:
     @classmethod
     def from_world(cls, occupied: np.ndarray, spec: GridSpec, cfg: DriveConfig) -> PlanningGrid:
         clear = clearance_map(occupied, spec.resolution)
-        factor = max(1, round(cfg.plan_resolution / spec.resolution))
-        h, w = spec.height // factor, spec.width // factor
-        if h < 1 or w < 1:
-            msg = f'the world is smaller than one planning cell of {cfg.plan_resolution} m'
-            raise ConfigError(msg)
-        crop = clear[:h * factor, :w * factor]
         # A coarse cell is as clear as its least clear fine cell.
-        coarse = crop.reshape(h, factor, w, factor).min(axis=(1, 3))
-        cspec = GridSpec(spec.resolution * factor, w, h, spec.origin_x, spec.origin_y)
+        coarse, cspec = _coarsen(clear, spec, cfg, 'min')
         return cls(cspec, coarse > cfg.robot_radius + cfg.clearance, coarse)
+
+    def within(self, inside: np.ndarray) -> PlanningGrid:
+        """The same grid with only the free cells in ``inside`` (bool, this grid's shape)."""
+        return PlanningGrid(self.spec, self.free & inside, self.clearance)
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
         r, c = self.spec.world_to_cell(x, y)

@@ -1087,6 +1087,42 @@ def test_fastslam_node_maps_on_when_a_replay_restarts_and_time_jumps_back(
         _close(ex, slam, feeder.node)
 
 
+
+@pytest.mark.dds
+def test_fastslam_node_maps_the_last_scans_of_a_replay_after_the_next_ones_odometry_came(
+        ros_context, spin_until, tmp_path) -> None:
+    # A node behind its scans when a replay restarts: the new pass's odometry arrives before
+    # the last scans of the old pass are processed. It emptied the odometry buffer, and those
+    # scans were dropped as ahead of the odometry; a scan still waiting for odometry that never
+    # came (its pass ended) was dropped unseen when the new pass's scans arrived.
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    try:
+        _feed(ex, spin_until, feeder, slam, 40, spec, occ)      # 8 s: past the 5 s buffer
+        for k in range(40, 45):                                 # the old pass's last odometry
+            feeder.odom.publish(_odom_msg(_path(60)[k], T0 + k * DT))
+        for k in range(5):                                      # the new pass's first
+            feeder.odom.publish(_odom_msg(_path(60)[k], T0 + k * DT))
+        assert not spin_until(ex, lambda: False, 1.0)           # all taken by the node
+        for k in range(40, 46):                                 # 45: past its odometry
+            feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], T0 + k * DT)))
+        assert spin_until(ex, lambda: len(slam.trajectory) == 45 and len(slam.pending) == 1,
+                          10.0), (len(slam.trajectory), slam.faults.counts)
+        for k in range(10):
+            if k >= 5:
+                feeder.odom.publish(_odom_msg(_path(60)[k], T0 + k * DT))
+            feeder.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], T0 + k * DT)))
+            assert spin_until(ex, lambda n=k + 1: slam.faults.counts.get('time_jump', 0) == 1
+                              and len(slam.trajectory) == n, 10.0), \
+                (k, len(slam.trajectory), slam.faults.counts)
+        assert len(slam.earlier_timelines) == 1 and len(slam.earlier_timelines[0]) == 45
+        assert slam.faults.counts.get('scan_future', 0) == 0, slam.faults.counts
+        assert slam.faults.counts.get('scan_time_jump', 0) == 1, slam.faults.counts
+        assert all(_off_path(row, k) < 0.1 for k, row in enumerate(slam.trajectory))
+    finally:
+        _close(ex, slam, feeder.node)
+
+
 def _queue_scans(slam, feeder, ex, spin_until, spec, occ, steps) -> None:
     """Publish the scans of path steps ``steps`` one by one, each kept waiting (pending)."""
     for i, k in enumerate(steps):

@@ -119,6 +119,9 @@ class OdomBuffer:
     robot moved is not a jump), is reported and absorbed: the buffer keeps an offset so the
     poses it hands out move continuously (a reset odometry does not teleport the robot);
     ``raw`` poses (for map -> odom) are unaffected.
+
+    A buffer that ``holds`` (the next timeline's odometry, kept aside until the scans reach
+    it) keeps its oldest messages beyond the span, up to ODOM_QUEUE of them.
     """
 
     def __init__(self, span_s: float = 5.0, max_jump: float = 1.0,
@@ -137,6 +140,23 @@ class OdomBuffer:
         self._raw: deque[tuple[float, float, float]] = deque()
         self._offset = (0.0, 0.0, 0.0)   # corrected = offset (+) raw
         self.restarts = 0
+        self.holds = False
+
+    def next_timeline(self) -> 'OdomBuffer':
+        """An empty buffer like this one, holding, for the odometry of a timeline that
+        restarted (it keeps this one's offset, so the corrected poses stay continuous)."""
+        new = OdomBuffer(max_jump=self.max_jump, max_jump_yaw=self.max_jump_yaw,
+                         max_speed=self.max_speed, max_turn_rate=self.max_turn_rate)
+        new.span_ns, new.max_gap_ns = self.span_ns, self.max_gap_ns
+        new._offset = self._offset
+        new.restarts = self.restarts + 1
+        new.holds = True
+        return new
+
+    def restarted_by(self, stamp_ns: int) -> bool:
+        """True when a message stamped ``stamp_ns`` starts the buffer again: time jumped back
+        by more than its span."""
+        return bool(self._t) and self._t[-1] - stamp_ns > self.span_ns
 
     def __len__(self) -> int:
         return len(self._t)
@@ -185,7 +205,8 @@ class OdomBuffer:
                     raise PoseError(msg)
         self._t.append(stamp_ns)
         self._raw.append(raw)
-        while len(self._t) > 2 and self._t[-1] - self._t[1] > self.span_ns:
+        while len(self._t) > 2 and (len(self._t) > ODOM_QUEUE if self.holds
+                                    else self._t[-1] - self._t[1] > self.span_ns):
             self._t.popleft()
             self._raw.popleft()
 
@@ -382,6 +403,10 @@ def _make_node_class() -> type:
             self.odom = OdomBuffer(p['odom_buffer_duration'], p['odom_max_jump'],
                                    max_speed=p['odom_max_speed'],
                                    max_gap_s=p['odom_max_gap'])
+            # The odometry of a replay that restarted, while scans of the old pass may still
+            # come (a node behind its scans): kept aside, and followed once a scan jumps back
+            # too (see _add_odom and _time_jumped_back).
+            self.odom_next: OdomBuffer | None = None
             self.slam: Any = None
             self.prior: Any = None
             self._fit_scans: list[Any] | None = []   # the first scans, to check the prior by
@@ -644,6 +669,8 @@ def _make_node_class() -> type:
             reaches ``stamp_ns`` (the rest waits, as it did, for the executor or a later scan:
             the buffer does not run ahead of the scans)."""
             for _ in range(ODOM_QUEUE):
+                if self.odom_next is not None:
+                    return            # the next timeline's: the scans of this one come first
                 newest = self.odom.newest_ns
                 if newest is not None and newest >= stamp_ns:
                     return
@@ -660,10 +687,16 @@ def _make_node_class() -> type:
                 if not self._from_odom_source(msg, stamp, info):
                     return
                 self._note_odom_frame(msg)
-                self.odom.add(stamp, pose)
-                if self.odom.gap_ns:
+                if (self.odom_next is None and self.odom.restarted_by(stamp)
+                        and (self.last_scan_ns is not None or self.pending)):
+                    # A replay restarted: its scans may still be behind the old pass's last
+                    # ones, which need the old pass's odometry.
+                    self.odom_next = self.odom.next_timeline()
+                buffer = self.odom if self.odom_next is None else self.odom_next
+                buffer.add(stamp, pose)
+                if buffer.gap_ns:
                     self.faults.report(
-                        'odom_gap', f'odometry came back after a {self.odom.gap_ns * 1e-9:.1f} s '
+                        'odom_gap', f'odometry came back after a {buffer.gap_ns * 1e-9:.1f} s '
                         f'gap; the scans inside it are dropped (odom_max_gap '
                         f'{self.params["odom_max_gap"]} s), mapping goes on from the next one',
                         'warn')
@@ -817,7 +850,18 @@ def _make_node_class() -> type:
         def _time_jumped_back(self, stamp_ns: int) -> None:
             """A scan far older than the last one: the replay restarted or looped (or the
             simulator was reset). The map is kept; the robot is put where the estimate had it
-            at that stamp (the start, for a stamp before the run) and mapping goes on."""
+            at that stamp (the start, for a stamp before the run) and mapping goes on. The old
+            pass's scans still waiting are mapped with the odometry still queued; those past
+            its last odometry are dropped and counted."""
+            self._drain_pending()
+            newest = self.odom.newest_ns
+            for scan, _came in self.pending:
+                self.faults.report(
+                    'scan_time_jump', f'scan dropped: stamp {scan.stamp_ns * 1e-9:.3f} s is past '
+                    f'the odometry of its pass'
+                    f'{f" (newest {newest * 1e-9:.3f} s)" if newest is not None else ""}, which '
+                    f'will not come now that time jumped back', 'warn')
+            self.pending.clear()
             traj = self.trajectory_array()
             if len(traj):
                 self.earlier_timelines.append(traj)
@@ -849,10 +893,11 @@ def _make_node_class() -> type:
             else:                          # a resumed run replayed from an earlier stamp
                 self.initial_pose, self.start_odom, self.initial_cov = pose, None, None
                 self.start_scan_ns = None
-            newest = self.odom.newest_ns
-            if newest is not None and newest - stamp_ns > self.odom.span_ns:
+            if self.odom_next is not None:    # the new pass's odometry, kept aside
+                self.odom, self.odom_next = self.odom_next, None
+                self.odom.holds = False
+            elif self.odom.restarted_by(stamp_ns):
                 self.odom.clear()          # still the old timeline's: wait for the new one
-            self.pending.clear()
             self.trajectory.clear()
             self.anchors.clear()
             if self.resume is not None:       # its trajectory is of an earlier timeline too

@@ -1504,6 +1504,64 @@ def test_fastslam_node_ignores_a_bag_replaying_odometry_while_the_robot_runs(
     finally:
         _close(ex, slam, feeder.node, bag_node)
 
+
+@pytest.mark.dds
+def test_fastslam_node_takes_a_replay_played_again_after_the_old_player_died(
+        ros_context, spin_until, tmp_path) -> None:
+    # A player killed (kill -9) leaves its endpoint on odom until its lease runs out: the new
+    # player's first messages, stamped back in time, were dropped as a bag replayed while the
+    # robot runs, though the old one sends nothing; its first scans lost their odometry.
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path, odom_max_gap=0.5)
+    again = Feeder(ros_context, 'player_again')     # feeder stays, silent: a dead endpoint
+    ex.add_node(again.node)
+    try:
+        _feed(ex, spin_until, feeder, slam, 40, spec, occ)      # 8 s: past the 5 s buffer
+        assert spin_until(ex, lambda: again.odom.get_subscription_count() > 0
+                          and again.scan.get_subscription_count() > 0)
+        assert not spin_until(ex, lambda: False, 0.7)           # the old one is silent
+        for k in range(5):
+            again.odom.publish(_odom_msg(_path(60)[k], T0 + k * DT))
+        assert spin_until(ex, lambda: (slam.odom_next or slam.odom).newest_ns == T0 + 4 * DT
+                          or slam.faults.counts.get('odom_source', 0) > 0)
+        for k in range(10):
+            if k >= 5:
+                again.odom.publish(_odom_msg(_path(60)[k], T0 + k * DT))
+            again.scan.publish(scan_to_msg(_scan(spec, occ, _path(60)[k], T0 + k * DT)))
+            assert spin_until(ex, lambda n=k + 1: len(slam.trajectory) == n
+                              and slam.faults.counts.get('time_jump', 0) == 1, 10.0), \
+                (k, len(slam.trajectory), slam.faults.counts)
+        assert slam.faults.counts.get('odom_source', 0) == 0, slam.faults.counts
+    finally:
+        _close(ex, slam, feeder.node, again.node)
+
+
+@pytest.mark.dds
+def test_fastslam_node_warns_of_a_second_odometry_publisher_each_time_one_joins(
+        ros_context, spin_until, tmp_path, capfd) -> None:
+    # The warning was given once per run: a second publisher joining after the first had gone
+    # was not named.
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    first_node, first = _second_odometry(ros_context, 'stray_one')
+    ex.add_node(first_node)
+    second_node = None
+    try:
+        assert spin_until(ex, lambda: 'stray_one' in capfd.readouterr().err
+                          or slam.odom_publishers_warned)
+        ex.remove_node(first_node)
+        first_node.destroy_node()
+        assert spin_until(ex, lambda: slam.count_publishers('/odom') == 1
+                          and not slam.odom_publishers_warned)
+        capfd.readouterr()
+        second_node, second = _second_odometry(ros_context, 'stray_two')
+        ex.add_node(second_node)
+        assert spin_until(ex, lambda: slam.odom_publishers_warned)
+        err = capfd.readouterr().err
+        assert '2 publishers on /odom (from /feeder, /stray_two)' in err, err
+    finally:
+        _close(ex, slam, feeder.node, *([second_node] if second_node else []))
+
+
 @pytest.mark.dds
 def test_fastslam_node_follows_new_odometry_once_the_one_it_followed_has_gone_silent(
         ros_context, spin_until, tmp_path, capfd) -> None:

@@ -141,6 +141,7 @@ class OdomBuffer:
         self._offset = (0.0, 0.0, 0.0)   # corrected = offset (+) raw
         self.restarts = 0
         self.holds = False
+        self.arrival_ns = 0              # when its newest message arrived (wall ns)
 
     def next_timeline(self) -> 'OdomBuffer':
         """An empty buffer like this one, holding, for the odometry of a timeline that
@@ -152,6 +153,10 @@ class OdomBuffer:
         new.restarts = self.restarts + 1
         new.holds = True
         return new
+
+    def distance_ns(self, stamp_ns: int) -> float:
+        """How far ``stamp_ns`` lies from the newest message (inf when empty)."""
+        return abs(stamp_ns - self._t[-1]) if self._t else math.inf
 
     def restarted_by(self, stamp_ns: int) -> bool:
         """True when a message stamped ``stamp_ns`` starts the buffer again: time jumped back
@@ -613,7 +618,9 @@ def _make_node_class() -> type:
             from rclpy.event_handler import SubscriptionEventCallbacks
 
             def matched(info: Any) -> None:
-                if info.current_count > 1 and not self.odom_publishers_warned:
+                if info.current_count <= 1:
+                    self.odom_publishers_warned = False     # warn of the next one again
+                elif not self.odom_publishers_warned:
                     self.odom_publishers_warned = True
                     self.get_logger().warning(
                         f'{info.current_count} publishers on {self.odom_sub.topic_name}'
@@ -684,7 +691,8 @@ def _make_node_class() -> type:
 
             try:
                 stamp, pose = odometry_from_msg(msg)
-                if not self._from_odom_source(msg, stamp, info):
+                arrival = int((info or {}).get('received_timestamp') or 0) or time.time_ns()
+                if not self._from_odom_source(msg, stamp, arrival):
                     return
                 self._note_odom_frame(msg)
                 if (self.odom_next is None and self.odom.restarted_by(stamp)
@@ -692,7 +700,14 @@ def _make_node_class() -> type:
                     # A replay restarted: its scans may still be behind the old pass's last
                     # ones, which need the old pass's odometry.
                     self.odom_next = self.odom.next_timeline()
-                buffer = self.odom if self.odom_next is None else self.odom_next
+                # each message to the timeline its stamp is nearest (a message of the old pass
+                # may still come after the new pass's first)
+                buffer = self.odom
+                if self.odom_next is not None and (
+                        not len(self.odom_next)
+                        or self.odom_next.distance_ns(stamp) <= self.odom.distance_ns(stamp)):
+                    buffer = self.odom_next
+                buffer.arrival_ns = arrival
                 buffer.add(stamp, pose)
                 if buffer.gap_ns:
                     self.faults.report(
@@ -703,7 +718,7 @@ def _make_node_class() -> type:
             except PriorSlamError as err:
                 self.faults.report('odom', f'odometry dropped: {err}', 'warn')
 
-        def _from_odom_source(self, msg: Any, stamp_ns: int, info: Any) -> bool:
+        def _from_odom_source(self, msg: Any, stamp_ns: int, arrival: int) -> bool:
             """True for a message of the odometry the node follows; a message of another source
             is reported (odom_source) and False.
 
@@ -711,15 +726,16 @@ def _make_node_class() -> type:
             or of the first in odom_frame (the frame map -> odom is published for) when the
             first was not. A message in other frames is another publisher's. So is one in the
             same frames but further back in time than the buffer's span while the topic has
-            several publishers (a bag replayed while the robot runs; alone, that is a replay
-            restarting, and the buffer starts again). When the source followed has sent nothing for odom_max_gap
-            (by arrival time, so a node busy with a long update does not count as silence),
-            the new one is followed instead: a driver restarted with other frames.
+            several publishers and the odometry followed still sends (a bag replayed while the
+            robot runs; alone, or after a player was killed and its endpoint lingers, that is a
+            replay restarting, and the buffer starts again). When the source followed has sent
+            nothing for odom_max_gap (by arrival time, so a node busy with a long update does
+            not count as silence), the new one is followed instead: a driver restarted with
+            other frames.
             """
             topic = self.odom_sub.topic_name
             source = (str(msg.header.frame_id or '').lstrip('/'),
                       str(msg.child_frame_id or '').lstrip('/'))
-            arrival = int((info or {}).get('received_timestamp') or 0) or time.time_ns()
             if self.odom_source is None:
                 self.odom_source = source
             if source != self.odom_source:
@@ -744,8 +760,10 @@ def _make_node_class() -> type:
                 self.odom_source = source
             else:
                 newest = self.odom.newest_ns
+                still_sends = ((arrival - self.odom.arrival_ns) * 1e-9
+                               <= float(self.params['odom_max_gap']))
                 if (newest is not None and newest - stamp_ns > self.odom.span_ns
-                        and self.count_publishers(topic) > 1):
+                        and still_sends and self.count_publishers(topic) > 1):
                     self.faults.report(
                         'odom_source', f'odometry dropped: a message on {topic} stamped '
                         f'{(newest - stamp_ns) * 1e-9:.1f} s before the newest while '

@@ -252,6 +252,23 @@ def test_odom_buffer_keeps_only_its_span() -> None:
         buf.lookup(0)
 
 
+def test_odom_buffer_of_the_next_timeline_keeps_what_came_before_the_scans_reach_it() -> None:
+    # The new pass's odometry waits aside while the old pass's last scans are mapped: its first
+    # messages must still be there when the scans jump back, however long that took.
+    buf = OdomBuffer(span_s=1.0)
+    with pytest.raises(PoseError):                 # absorbed: the buffer gets an offset
+        for k, x in enumerate((0.0, 5.0)):
+            buf.add(100 * 10**9 + k * 10**8, (x, 0.0, 0.0))
+    assert buf.restarted_by(90 * 10**9) and not buf.restarted_by(100 * 10**9 - 5 * 10**8)
+    nxt = buf.next_timeline()
+    for k in range(50):                            # 5 s of it, past the 1 s span
+        nxt.add(10 * 10**9 + k * 10**8, (k * 0.01, 0.0, 0.0))
+    assert nxt.oldest_ns == 10 * 10**9 and nxt.restarts == 1
+    assert nxt.lookup(10 * 10**9)[1] == pytest.approx((-5.0, 0.0, 0.0))   # buf's offset kept
+    nxt.holds = False                              # followed: its span again
+    nxt.add(15 * 10**9, (0.5, 0.0, 0.0))
+    assert nxt.oldest_ns >= 14 * 10**9 - 10**8
+
 def test_path_msg_thins_a_long_path_evenly_along_it_and_keeps_both_ends() -> None:
     from prior_slam.conversions.slam_msgs import path_msg
 

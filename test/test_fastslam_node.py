@@ -1140,6 +1140,23 @@ def test_fastslam_node_maps_the_last_scans_of_a_replay_after_the_next_ones_odome
         _close(ex, slam, feeder.node)
 
 
+
+@pytest.mark.dds
+def test_fastslam_node_counts_the_scans_still_waiting_for_odometry_when_it_stops(
+        ros_context, spin_until, tmp_path) -> None:
+    # The last scans of a bag often come after its last odometry: they wait, and were missing
+    # from the run's summary of what was not mapped.
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    try:
+        _feed(ex, spin_until, feeder, slam, 3, spec, occ)
+        _queue_scans(slam, feeder, ex, spin_until, spec, occ, range(3, 5))
+        slam.on_shutdown()
+        assert slam.faults.counts.get('scan_waiting_at_exit') == 2, slam.faults.counts
+        assert len(slam.trajectory) == 3
+    finally:
+        _close(ex, slam, feeder.node)
+
 def _queue_scans(slam, feeder, ex, spin_until, spec, occ, steps) -> None:
     """Publish the scans of path steps ``steps`` one by one, each kept waiting (pending)."""
     for i, k in enumerate(steps):

@@ -1312,6 +1312,8 @@ def _make_node_class() -> type:
             return response
 
         def on_shutdown(self) -> None:
+            if self.pending:        # in the summary of the run: never mapped, though received
+                self.faults.counts['scan_waiting_at_exit'] = len(self.pending)
             if self.slam is None or not self.trajectory:
                 # rclpy's context may be gone already: not through the ROS logger
                 print(f'{NAME}: shutting down; no map to save', file=sys.stderr)

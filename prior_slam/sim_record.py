@@ -57,6 +57,9 @@ TF_STATIC_TOPIC = '/tf_static'
 OPTICAL_FRAME = 'camera_depth_optical_frame'
 LASER_FRAME = 'laser'
 SCAN_MODES = ('none', 'ideal')
+# Below this share of the building's free space reachable from the start, a tour warns that
+# rooms are closed off (a blocked door): the rest of the building is never seen.
+MIN_REACHABLE_SHARE = 0.75
 # Odometry covariance advertised on /odom (x, y, z, roll, pitch, yaw): what a TurtleBot's
 # driver reports; unobservable axes get a huge variance.
 _ODOM_COV = np.diag([1e-3, 1e-3, 1e6, 1e6, 1e6, 3e-2])
@@ -196,6 +199,17 @@ def prepare(plan_path: str | os.PathLike[str], cfg: SimConfig) -> Scenario:
             points = points[1:]
         ordered = order_tour(grid, points, start[:2])
         goals = [(x, y, None) for x, y in ordered]
+        share = grid.reachable_share(grid.nearest_free(start[0], start[1], what='start'),
+                                     cfg.drive.min_room_clearance)
+        if why is None and share < MIN_REACHABLE_SHARE:
+            # a door blocked by an alteration, or one narrower than the robot, closes rooms
+            # off: the tour visits only the part it starts in, and the rest is never seen
+            cause = ('; an --alter change or a door narrower than the robot closes the rest '
+                     'off' if cfg.alterations else '; a door narrower than the robot, or a '
+                     'closed-off part of the drawing, keeps it out of reach')
+            warnings.append(f'the tour reaches {share:.0%} of the building\'s free space from '
+                            f'its start ({start[0]:.2f}, {start[1]:.2f}){cause}: the rest is '
+                            'never seen; give --start in the part to map, or --waypoints')
     grid.nearest_free(start[0], start[1], what='start')
     r, c = world.spec.world_to_cell(start[0], start[1])
     if world.spec.contains(np.array(r), np.array(c)) and world.occupied[int(r), int(c)]:
@@ -394,4 +408,5 @@ def simulate(plan_path: str | os.PathLike[str], bag_path: str | os.PathLike[str]
     return {'bag': str(bag), 'duration_s': end, 'counts': counts,
             'truth': [str(p) for p in truth_paths(bag)],
             'clutter': len(scn.world_with_clutter.clutter),
-            'stops': len(scn.drive.stops())}
+            'stops': len(scn.drive.stops()),
+            'start': [round(float(v), 4) for v in scn.drive.state(0.0)[:3]]}

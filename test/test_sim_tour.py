@@ -120,3 +120,34 @@ def test_waypoints_outside_the_building_are_driven(tmp_path: Path) -> None:
     assert scn.warnings == []
     end = scn.drive.state(scn.drive.duration)[:2]
     assert end == pytest.approx((-1.5, 5.0), abs=0.06)
+
+
+def test_a_tour_warns_when_an_alteration_closes_rooms_off(tmp_path: Path) -> None:
+    # The door between the two rooms is blocked in the building (not in its drawing): the tour
+    # visits only the room it starts in, and says so, with where it starts.
+    from prior_slam.core.sim_world import parse_alterations
+
+    plan = _house(tmp_path, 0.1)
+    xy, warnings, _ = _poses(plan, SimConfig(readings_per_pose=1))
+    assert warnings == []
+    block = parse_alterations('block_door:2.95,1.4,3.25,2.5')
+    xy, warnings, _ = _poses(plan, SimConfig(readings_per_pose=1, alterations=block))
+    u, _v = _house_frame(xy, 0.1, 0.0)
+    assert (u < 2.9).all() or (u > 3.2).all()          # one room only
+    (warning,) = warnings
+    assert 'the tour reaches' in warning and '--alter' in warning and '--start' in warning
+    assert f'({xy[0, 0]:.2f}, {xy[0, 1]:.2f})' in warning
+
+
+def test_the_summary_gives_the_start_pose(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                          ) -> None:
+    # A tour picks its own start; the user needs it for --initial-pose when mapping the bag.
+    import json
+
+    plan = _house(tmp_path, 0.1)
+    assert cli_main(['simulate', str(plan), '-o', str(tmp_path / 'bag'), '--tour',
+                     '--readings-per-pose', '1', '--duration', '2']) == 0
+    summary = json.loads(capsys.readouterr().out)
+    xy, _warnings, _ = _poses(plan, SimConfig(readings_per_pose=1))
+    x, y, yaw = summary['start']
+    assert (x, y) == pytest.approx(tuple(xy[0]), abs=1e-3) and math.isfinite(yaw)

@@ -290,6 +290,22 @@ class PlanningGrid:
         r, c = self.spec.world_to_cell(x, y)
         return int(r), int(c)
 
+    def reachable_share(self, cell: tuple[int, int], room_clearance: float) -> float:
+        """Share of the free space the robot can drive to from ``cell`` (8-connected), counted
+        over the parts that hold a room (somewhere ``room_clearance`` clear): the inside of a
+        table or a column drawn as an outline is free but no room, and is left out."""
+        import cv2
+
+        if not self.free[cell]:
+            return 0.0
+        n, labels = cv2.connectedComponents(self.free.astype(np.uint8), connectivity=8)
+        best = np.zeros(n)
+        np.maximum.at(best, labels[self.free], self.clearance[self.free])
+        sizes = np.bincount(labels[self.free], minlength=n).astype(float)
+        rooms = best >= room_clearance
+        rooms[labels[cell]] = True
+        return float(sizes[labels[cell]] / sizes[rooms].sum())
+
     def nearest_free(self, x: float, y: float, what: str) -> tuple[int, int]:
         r, c = self.cell(x, y)
         if self.spec.contains(np.array(r), np.array(c)) and self.free[r, c]:

@@ -89,3 +89,43 @@ def test_a_ctrl_c_while_the_nodes_import_stops_them_without_a_traceback(tmp_path
     for name in pids:   # one line per node at most
         assert sum(line.startswith(f'[{name}]') for line in run.lines) <= 1, run.text
     assert not any(alive(p) for p in pids.values())
+
+
+def _has_loaded(pid: int, library: str) -> bool:
+    try:
+        return library in Path(f'/proc/{pid}/maps').read_text()
+    except OSError:
+        return False
+
+
+@pytest.mark.dds
+@pytest.mark.parametrize('node', ['prior_map_node', 'fastslam_node'])
+def test_a_node_started_by_hand_ends_cleanly_on_a_ctrl_c_while_it_imports(tmp_path, node):
+    # `ros2 run prior_slam NODE` (the console script) and a Ctrl-C while the node still imports
+    # numpy and rclpy: it raised KeyboardInterrupt in the middle of an import (a traceback,
+    # exit code 1). The signal is sent once numpy is loaded, so the import is under way.
+    import time
+
+    script = str(Path(sys.executable).with_name(node))
+    args = {'prior_map_node': ['-p', f'plan:={Path(__file__).parents[1]}/config/plans/arena.yaml'],
+            'fastslam_node': ['-p', f'output_dir:={tmp_path / "out"}']}[node]
+    proc = subprocess.Popen([script, '--ros-args', *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, stdin=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 30.0
+        while not _has_loaded(proc.pid, 'numpy') and proc.poll() is None:
+            assert time.monotonic() < deadline, 'the node never loaded numpy'
+            time.sleep(0.002)      # polling the condition, not waiting in its place
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out
+    assert 'Traceback' not in out and 'KeyboardInterrupt' not in out, out
+
+
+def test_every_node_has_a_console_entry_that_holds_ctrl_c() -> None:
+    from prior_slam.nodes import NODES, entry
+
+    assert all(callable(getattr(entry, node, None)) for node in NODES)

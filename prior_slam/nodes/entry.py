@@ -66,3 +66,22 @@ def run(name: str, module: str, argv: Sequence[str] | None = None) -> int:
     if not module.startswith('prior_slam.nodes.') and held_sigint() is not None:
         signal.signal(signal.SIGINT, signal.default_int_handler)
     return int(main(argv) or 0)
+
+
+# The console scripts (setup.py; `ros2 run prior_slam NODE`) start here too, so a Ctrl-C while
+# a node started by hand still imports numpy and rclpy ends it without a traceback, as under
+# bringup (there SIGINT is blocked from exec; here the window left is the interpreter's start).
+def prior_map_node() -> int:
+    return run('prior_map_node', 'prior_slam.nodes.prior_map_node')
+
+
+def depth_to_scan_node() -> int:
+    return run('depth_to_scan_node', 'prior_slam.nodes.depth_to_scan_node')
+
+
+def fastslam_node() -> int:
+    return run('fastslam_node', 'prior_slam.nodes.fastslam_node')
+
+
+def bag_player_node() -> int:
+    return run('bag_player_node', 'prior_slam.nodes.bag_player_node')

@@ -66,7 +66,7 @@
     # Robot and start
     sensor_pose: [0.0, 0.0, 0.0]      # scan frame in base_frame [x, y, yaw] (tf2 wins if present)
     sensor_upside_down: false         # scanner mounted upside down (tf2 wins if present)
-    initial_pose: [0.0, 0.0, 0.0]     # robot in the map frame at the first scan [x, y, yaw]
+    initial_pose: [0.0, 0.0, 0.0]     # robot in the map frame at the first odometry or scan
     # Prior
     prior_file: ''                    # a prior YAML from `prior-slam prior`; '' = prior_map topic
     wait_for_prior: false

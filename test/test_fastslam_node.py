@@ -647,6 +647,28 @@ def test_fastslam_node_anchors_initial_pose_at_the_first_scan_even_when_it_was_d
 
 
 @pytest.mark.dds
+def test_fastslam_node_anchors_initial_pose_at_the_first_odometry_when_it_comes_before_a_scan(
+        ros_context, spin_until, tmp_path) -> None:
+    # initial_pose is the robot's pose when the node first hears of it. The odometry runs for
+    # 1 m before any scan comes (the first scans lost on the way, or a camera that comes up
+    # after the base): the filter must start where the odometry has taken the robot since its
+    # first message, not at initial_pose at the first scan (further than scan matching reaches).
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    try:
+        for k in range(10):
+            stamp = T0 + k * DT
+            feeder.odom.publish(_odom_msg(_path(60)[k], stamp))
+            assert spin_until(ex, lambda: slam.odom.newest_ns == stamp)
+        assert slam.slam is None and not slam.trajectory
+        _feed(ex, spin_until, feeder, slam, 5, spec, occ, start=10)
+        assert _off_path(slam.trajectory[0], 10) < 0.1, slam.trajectory[0]
+        assert _off_path(slam.trajectory[-1], 14) < 0.1, slam.trajectory[-1]
+    finally:
+        _close(ex, slam, feeder.node)
+
+
+@pytest.mark.dds
 def test_fastslam_node_gives_a_late_volatile_subscriber_the_map_of_a_robot_standing_still(
         ros_context, spin_until, tmp_path) -> None:
     # The map is sent when it changes; a subscriber that is not transient_local and joins

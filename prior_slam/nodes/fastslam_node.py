@@ -434,9 +434,10 @@ def _make_node_class() -> type:
             self.trajectory_published = 0
             self.trajectory_key: tuple[Any, ...] | None = None   # _trajectory_key when published
             self.initial_pose = tuple(float(v) for v in p['initial_pose'])
-            # odometry at the first scan the node received: initial_pose is the robot's pose
-            # there, even when the filter can only start at a later scan (that scan dropped
-            # for want of odometry, the prior or the sensor's transform)
+            # odometry at the first odometry message or scan the node received, whichever came
+            # first: initial_pose is the robot's pose there, even when the filter can only start
+            # at a later scan (that scan dropped for want of odometry, the prior or the sensor's
+            # transform, or lost on the way)
             self.start_odom: tuple[float, float, float] | None = None
             self.start_scan_ns: int | None = None   # that scan's stamp, until start_odom is known
             self.initial_cov: np.ndarray | None = None
@@ -709,6 +710,12 @@ def _make_node_class() -> type:
                     buffer = self.odom_next
                 buffer.arrival_ns = arrival
                 buffer.add(stamp, pose)
+                if (buffer is self.odom and self.slam is None and self.start_odom is None
+                        and self.start_scan_ns is None):
+                    # initial_pose is the robot's pose when the node first hears of it: here,
+                    # odometry before any scan (a first scan lost on the way, or a camera
+                    # that comes up after the base, must not move the start to a later pose)
+                    self.start_odom = pose
                 if buffer.gap_ns:
                     self.faults.report(
                         'odom_gap', f'odometry came back after a {buffer.gap_ns * 1e-9:.1f} s '
@@ -828,7 +835,7 @@ def _make_node_class() -> type:
                 return
             if self.slam is None:
                 self.initial_pose, self.initial_cov = pose, cov
-                self.start_odom = None          # the pose is the robot's now, at the next scan
+                self.start_odom = None  # the robot's pose now: at the next odometry or scan
                 self.start_scan_ns = None
             else:
                 self.slam.reset_pose(*pose, covariance=cov)

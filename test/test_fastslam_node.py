@@ -529,7 +529,15 @@ def test_fastslam_node_publishes_no_discrepancy_with_an_uninformative_prior(
         assert spin_until(ex, lambda: feeder.scan.get_subscription_count() > 0
                           and feeder.odom.get_subscription_count() > 0)
         _feed(ex, spin_until, feeder, slam, 8, spec, occ)
-        assert spin_until(ex, lambda: len(got['map']) >= 2)
+        # Two maps heard, at two publish periods: the discrepancy would have come with them.
+        # A latched reader keeps the last map only, so under load two publications in a row
+        # can arrive as one: the robot drives on until a second one is heard.
+        k = 8
+        while len(got['map']) < 2 and k < 30:
+            _feed(ex, spin_until, feeder, slam, 1, spec, occ, start=k)
+            spin_until(ex, lambda: len(got['map']) >= 2, 1.0)
+            k += 1
+        assert len(got['map']) >= 2
         assert got['disc'] == [] and got['regions'] == []
         assert slam._said_no_discrepancy              # and it said why, once
     finally:

@@ -296,3 +296,8 @@ def test_the_node_counts_every_dropped_image_when_it_stops(ros_context) -> None:
     assert code == 0, node.text
     assert any('messages dropped or waited on during the run, by kind: depth_image'
                in line for line in node.lines), node.text
+    # and the line of what came and went: images the player sent and the node never heard
+    # (lost on the way) show as a shortfall here
+    counts = [line for line in node.lines if 'depth images received,' in line]
+    assert len(counts) == 1 and counts[0].rstrip().endswith(' 0 scans published'), node.text
+    assert int(counts[0].split('depth_to_scan_node: ')[1].split()[0]) >= 1, node.text

@@ -4,6 +4,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -810,6 +811,9 @@ def test_fastslam_node_saves_the_map_on_sigint(ros_context, spin_until, tmp_path
         _, err = proc.communicate(timeout=30)
         assert proc.returncode == 0, err
         assert 'map saved' in err
+        # every scan that came counts, the resent ones (dropped as repeats) too
+        found = re.search(r'\(8 poses from (\d+) scans received\)', err)
+        assert found and int(found.group(1)) >= 8, err
         m = load_map(out / 'map.yaml')
         assert (m.data == 100).any() and (m.data == 0).any()
         assert len(read_tum(out / 'trajectory.tum')) == 8

@@ -240,6 +240,9 @@ def run_node(factory: Callable[[], Any], args: Sequence[str] | None = None) -> i
                         print(f'{node.get_name()}: error during shutdown: {err}',
                               file=sys.stderr)
                         code = code or 1
+                summary = getattr(node, 'run_summary', lambda: '')()
+                if summary:
+                    print(f'{node.get_name()}: {summary}', flush=True)
                 faults = getattr(node, 'faults', None)
                 if isinstance(faults, FaultLog) and faults.summary():
                     print(f'{node.get_name()}: messages dropped or waited on during the run, '

@@ -100,6 +100,7 @@ class DepthToScanNode(Node):
         self._depth_topic = ('depth/image_raw/compressedDepth'
                              if self.get_parameter('use_compressed').value else 'depth/image_raw')
         self.subscribed = False          # the inputs are subscribed
+        self.images_received = 0         # depth images that came (converted or not)
         self.scans_published = 0
         lazy = bool(self.get_parameter('wait_for_subscriber').value)
         events = PublisherEventCallbacks(matched=self._on_matched) if lazy else None
@@ -172,6 +173,7 @@ class DepthToScanNode(Node):
             self._converter = None
 
     def _on_image(self, msg: Any) -> None:
+        self.images_received += 1
         try:
             depth = depth_raw_from_image_msg(msg)
         except PriorSlamError as err:
@@ -180,6 +182,7 @@ class DepthToScanNode(Node):
         self._publish(depth, msg.header)
 
     def _on_compressed(self, msg: Any) -> None:
+        self.images_received += 1
         try:
             depth = depth_raw_from_compressed_msg(msg)
         except PriorSlamError as err:
@@ -199,6 +202,15 @@ class DepthToScanNode(Node):
         self._pub.publish(scan_to_msg(scan, RCLPY,
                                       scan_time=float(self.get_parameter('scan_time').value)))
         self.scans_published += 1
+
+    def run_summary(self) -> str:
+        """The line printed when the node stops: what came and what went out (a replay that
+        played N images and a node that heard fewer lost some on the way); none before the
+        inputs were subscribed."""
+        if not self.subscribed:
+            return ''
+        return (f'{self.images_received} depth images received, '
+                f'{self.scans_published} scans published')
 
     def _converter_for(self, width: int, height: int) -> DepthToScan | None:
         conv = self._converter

@@ -440,6 +440,7 @@ def _make_node_class() -> type:
             # transform, or lost on the way)
             self.start_odom: tuple[float, float, float] | None = None
             self.start_scan_ns: int | None = None   # that scan's stamp, until start_odom is known
+            self.scans_received = 0                 # every scan that came, used or not
             self.initial_cov: np.ndarray | None = None
             self.sensor_pose: tuple[float, float, float] | None = None
             self.sensor_upside_down = False
@@ -845,6 +846,7 @@ def _make_node_class() -> type:
         def _on_scan(self, msg: Any) -> None:
             from prior_slam.conversions.scan import scan_from_msg
 
+            self.scans_received += 1
             try:
                 # A scan with no usable range goes on to the filter all the same: it refuses
                 # the scan but follows its odometry (see FastSlam.process).
@@ -1308,7 +1310,8 @@ def _make_node_class() -> type:
             before = (f'; {len(self.earlier_timelines)} earlier timeline(s) in '
                       f'{", ".join(earlier_timeline_name(e) for e in self.earlier_timelines)}'
                       if self.earlier_timelines else '')
-            return f'map saved to {out} ({len(traj)} poses{before})'
+            return (f'map saved to {out} ({len(traj)} poses from {self.scans_received} scans '
+                    f'received{before})')
 
         def _on_save_map(self, request: Any, response: Any) -> Any:
             try:

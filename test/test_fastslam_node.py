@@ -678,6 +678,49 @@ def test_fastslam_node_anchors_initial_pose_at_the_first_odometry_when_it_comes_
 
 
 @pytest.mark.dds
+def test_fastslam_node_anchors_the_start_in_the_odometry_as_it_absorbed_a_jump(
+        ros_context, spin_until, tmp_path) -> None:
+    # The odometry jumps (a base driver restarted elsewhere) and the node absorbs the jump:
+    # scans look their poses up in the corrected odometry. An initial pose set after it (RViz,
+    # before the first scan) is anchored on the next message: in the corrected odometry too,
+    # or the start lands as far off as the jump.
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from prior_slam.core.fastslam import compose, inverse
+
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    jump = (6.0, -4.0, 2.0)
+
+    def raw(k: int) -> tuple[float, float, float]:      # the same drive, seen from the jump
+        return tuple(compose(jump, compose(inverse(_path(60)[0]), _path(60)[k])))
+
+    try:
+        pub = feeder.node.create_publisher(PoseWithCovarianceStamped, 'initialpose', 10)
+        assert spin_until(ex, lambda: pub.get_subscription_count() > 0)
+        feeder.odom.publish(_odom_msg(_path(60)[0], T0 - 2 * DT))
+        assert spin_until(ex, lambda: slam.odom.newest_ns == T0 - 2 * DT)
+        feeder.odom.publish(_odom_msg(jump, T0 - DT))
+        assert spin_until(ex, lambda: slam.odom.newest_ns == T0 - DT)
+        msg = PoseWithCovarianceStamped()
+        msg.header.frame_id = 'map'
+        fill_pose(msg.pose.pose, *_path(60)[0])
+        pub.publish(msg)
+        assert spin_until(ex, lambda: slam.start_odom is None)
+        for k in range(10):
+            stamp = T0 + k * DT
+            feeder.odom.publish(_odom_msg(raw(k), stamp))
+            assert spin_until(ex, lambda: slam.odom.newest_ns == stamp)
+        for k in range(10, 15):
+            want = len(slam.trajectory) + 1
+            feeder.send(spec, occ, _path(60)[k], T0 + k * DT, odom_pose=raw(k))
+            assert spin_until(ex, lambda: len(slam.trajectory) >= want, 10.0), k
+        assert _off_path(slam.trajectory[0], 10) < 0.1, slam.trajectory[0]
+    finally:
+        _close(ex, slam, feeder.node)
+
+
+@pytest.mark.dds
 def test_fastslam_node_gives_a_late_volatile_subscriber_the_map_of_a_robot_standing_still(
         ros_context, spin_until, tmp_path) -> None:
     # The map is sent when it changes; a subscriber that is not transient_local and joins

@@ -715,8 +715,10 @@ def _make_node_class() -> type:
                         and self.start_scan_ns is None):
                     # initial_pose is the robot's pose when the node first hears of it: here,
                     # odometry before any scan (a first scan lost on the way, or a camera
-                    # that comes up after the base, must not move the start to a later pose)
-                    self.start_odom = pose
+                    # that comes up after the base, must not move the start to a later pose).
+                    # The buffer's pose, as scans look theirs up: a jump it absorbed moved it
+                    # off the message's own.
+                    self.start_odom = buffer.nearest(stamp)[1]
                 if buffer.gap_ns:
                     self.faults.report(
                         'odom_gap', f'odometry came back after a {buffer.gap_ns * 1e-9:.1f} s '

@@ -38,10 +38,18 @@ def demo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     return out, json.loads((out / 'metrics.json').read_text())
 
 
+def _what_came(out: Path) -> str:
+    """The nodes' lines on what was played, received and dropped: what a failure report needs
+    to tell a message lost on the way from a filter that went wrong."""
+    keys = ('[bag_player_node]', 'received', 'dropped', 'mapping started', 'WARN')
+    return '\n'.join(line for line in (out / 'nodes.log').read_text().splitlines()
+                     if any(k in line for k in keys) and 'tf2_msgs' not in line)
+
+
 def test_pipeline_maps_the_short_bag_well_with_the_informative_prior(demo_run):
-    _out, metrics = demo_run
+    out, metrics = demo_run
     inf = metrics['runs']['informative']
-    assert inf['f2'] >= 0.5
+    assert inf['f2'] >= 0.5, _what_came(out)
     assert inf['poses'] >= 5  # the filter updated at the stops, not only the prior was scored
 
 
@@ -54,8 +62,8 @@ def test_pipeline_informative_prior_beats_the_uninformative_one(demo_run):
 
 
 def test_pipeline_pose_follows_ground_truth_with_the_informative_prior(demo_run):
-    _out, metrics = demo_run
-    assert metrics['runs']['informative']['ate_map_frame_m'] <= 0.4
+    out, metrics = demo_run
+    assert metrics['runs']['informative']['ate_map_frame_m'] <= 0.4, _what_came(out)
 
 
 def test_pipeline_scores_maps_received_over_dds_during_the_run(demo_run):

@@ -1183,6 +1183,34 @@ def test_fastslam_node_maps_on_when_a_replay_restarts_and_time_jumps_back(
 
 
 @pytest.mark.dds
+def test_fastslam_node_saves_each_pass_of_a_looped_replay_in_a_file_of_its_own(
+        ros_context, spin_until, tmp_path) -> None:
+    # Every pass of a loop starts at the same stamp: named by it alone, the passes' files
+    # were one file, rewritten by each pass (13 of 34 poses kept over four passes).
+    from prior_slam.io.trajectory import read_tum
+
+    spec, occ = _room()
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    try:
+        for passes, scans in enumerate((30, 30, 5)):                # 6 s, past the 5 s buffer
+            for k in range(scans):
+                feeder.send(spec, occ, _path(60)[k], T0 + k * DT)
+                assert spin_until(ex, lambda: len(slam.trajectory) == k + 1
+                                  and slam.faults.counts.get('time_jump', 0) == passes,
+                                  10.0), (passes, k)
+        said = slam.save()
+    finally:
+        _close(ex, slam, feeder.node)
+    out = tmp_path / 'out'
+    names = sorted(f.name for f in out.glob('trajectory_from_*.tum'))
+    assert names == [f'trajectory_from_{T0 * 1e-9:.3f}.tum',
+                     f'trajectory_from_{T0 * 1e-9:.3f}_2.tum'], names
+    assert [len(read_tum(out / n)) for n in names] == [30, 30]
+    assert len(read_tum(out / 'trajectory.tum')) == 5
+    assert ', '.join(names) in said
+
+
+@pytest.mark.dds
 def test_fastslam_node_maps_the_last_scans_of_a_replay_after_the_next_ones_odometry_came(
         ros_context, spin_until, tmp_path) -> None:
     # A node behind its scans when a replay restarts: the new pass's odometry arrives before
@@ -1408,6 +1436,48 @@ def test_a_resumed_run_replayed_from_its_start_writes_a_trajectory_that_reads_ba
     (kept,) = out.glob('trajectory_from_*.tum')
     first = read_tum(kept)
     assert len(first) == 35 and first[0, 0] == pytest.approx(T0 * 1e-9)
+
+
+@pytest.mark.dds
+def test_a_run_resumed_again_into_its_folder_keeps_every_earlier_timeline(
+        ros_context, spin_until, tmp_path) -> None:
+    # Each resume of the same bag into the same folder ends a timeline that starts at the
+    # same stamp: named by that stamp alone, the second one overwrote the first run's poses.
+    from prior_slam.io.trajectory import read_tum
+
+    spec, occ = _room()
+    out = tmp_path / 'out'
+    slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
+    nodes = [slam]
+
+    def resume_and_replay(scans: int):
+        node = _slam_node(ros_context, tmp_path, resume_from=str(out), initial_pose=[0., 0., 0.])
+        nodes.append(node)
+        ex.add_node(node)
+        for k in range(scans):                                      # from the start again
+            feeder.send(spec, occ, _path(60)[k], T0 + k * DT)
+            assert spin_until(ex, lambda: len(node.trajectory) == k + 1, 10.0), f'scan {k}'
+        return node
+
+    def stop(node) -> None:
+        node.save()
+        ex.remove_node(node)
+        node.destroy_node()
+
+    try:
+        _feed(ex, spin_until, feeder, slam, 35, spec, occ)          # 7 s
+        stop(slam)
+        stop(resume_and_replay(35))
+        first = (out / f'trajectory_from_{T0 * 1e-9:.3f}.tum').read_bytes()
+        stop(resume_and_replay(5))
+    finally:
+        _close(ex, feeder.node)
+    kept = sorted(out.glob('trajectory_from_*.tum'))
+    assert [f.name for f in kept] == [f'trajectory_from_{T0 * 1e-9:.3f}.tum',
+                                      f'trajectory_from_{T0 * 1e-9:.3f}_2.tum']
+    assert kept[0].read_bytes() == first                    # the first run's, untouched
+    assert [len(read_tum(f)) for f in kept] == [35, 35]
+    assert len(read_tum(out / 'trajectory.tum')) == 5
 
 
 def _odom_between_scans(j: int, per_scan: int):

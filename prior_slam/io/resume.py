@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,12 +31,19 @@ TRAJECTORY = 'trajectory.tum'
 Pose = tuple[float, float, float]
 
 
-def earlier_timeline_name(trajectory: np.ndarray) -> str:
+def earlier_timeline_name(trajectory: np.ndarray, taken: Collection[str] = ()) -> str:
     """File name of a timeline a jump back in time ended (a replay restarted, or a resumed run
     played from an earlier stamp): ``trajectory_from_T.tum``, T its first stamp in seconds.
     trajectory.tum holds the newest timeline; a TUM file must not go back in time, so each
-    earlier one is a file of its own, and saving the same timeline again rewrites only it."""
-    return f'trajectory_from_{float(trajectory[0, 0]):.3f}.tum'
+    earlier one is a file of its own. A name in ``taken`` (another pass of a looped replay,
+    which starts at the same stamp, or a file an earlier run left in the folder resumed into)
+    is not reused: ``trajectory_from_T_2.tum``, ``_3``, ... The caller names a timeline once,
+    so saving it again rewrites only its own file."""
+    base = f'trajectory_from_{float(trajectory[0, 0]):.3f}'
+    name, k = f'{base}.tum', 2
+    while name in taken:
+        name, k = f'{base}_{k}.tum', k + 1
+    return name
 
 
 def last_pose_text(pose: Sequence[float], odom: Sequence[float] | None, map_frame: str,

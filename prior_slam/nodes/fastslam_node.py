@@ -463,6 +463,7 @@ def _make_node_class() -> type:
             # every earlier timeline's poses (a replay restarted, or a resumed run played from
             # an earlier stamp): saved beside trajectory.tum, so no pose is lost
             self.earlier_timelines: list[np.ndarray] = []
+            self.earlier_names: list[str] = []           # their files, one each
             if p['resume_from']:
                 self._load_resume()
             same_dir = (self.resume is not None
@@ -893,6 +894,12 @@ def _make_node_class() -> type:
             self.pending.clear()
             traj = self.trajectory_array()
             if len(traj):
+                # named now, once: clear of this run's other timelines and of the files an
+                # earlier run left in the folder (a run resumed into it again)
+                old = self.output_dir.glob('trajectory_from_*.tum') \
+                    if self.output_dir.is_dir() else ()
+                self.earlier_names.append(earlier_timeline_name(
+                    traj, {*self.earlier_names, *(f.name for f in old)}))
                 self.earlier_timelines.append(traj)
             # Where the robot was at that stamp: by the first pass's estimate, so a loop played
             # again and again does not compound each pass's error into the next start.
@@ -1303,14 +1310,14 @@ def _make_node_class() -> type:
                      unknown=unknown)
             traj = self.trajectory_array()
             write_tum(out / 'trajectory.tum', traj)
-            for earlier in self.earlier_timelines:   # named by its first stamp: one file each
-                write_tum(out / earlier_timeline_name(earlier), earlier)
+            for name, earlier in zip(self.earlier_names, self.earlier_timelines, strict=True):
+                write_tum(out / name, earlier)
             save_map_state(out / 'map_state.npz', grid.logodds, grid.l0, grid.counts, grid.spec)
             write_text_atomic(out / 'last_pose.yaml',
                               last_pose_text(traj[-1][1:], self.last_raw_odom,
                                              self.params['map_frame'], self.params['odom_frame']))
             before = (f'; {len(self.earlier_timelines)} earlier timeline(s) in '
-                      f'{", ".join(earlier_timeline_name(e) for e in self.earlier_timelines)}'
+                      f'{", ".join(self.earlier_names)}'
                       if self.earlier_timelines else '')
             return (f'map saved to {out} ({len(traj)} poses from {self.scans_received} scans '
                     f'received{before})')

@@ -82,6 +82,35 @@ def ground_truth(bag: Path, topic: str = '/ground_truth') -> np.ndarray:
     return np.asarray(rows, dtype=np.float64)
 
 
+# Where fastslam_node anchors initial_pose: the first of these it hears (odometry, or a scan
+# or the depth image it is made from).
+START_TOPICS = ('/odom', '/scan', '/camera/depth/image_raw',
+                '/camera/depth/image_raw/compressedDepth')
+
+
+def start_pose(bag: Path, gt: np.ndarray) -> np.ndarray:
+    """The true pose (x, y, yaw) at the header stamp of the bag's first odometry or sensor
+    message, which is where fastslam_node takes initial_pose to hold: ground truth (motion
+    capture) often starts before the base driver, and the robot may move meanwhile."""
+    from prior_slam.conversions.time import stamp_to_ns
+    from prior_slam.io.bag import BagReader
+    from prior_slam.offline import interpolate_odometry
+
+    first = None
+    with BagReader(bag) as reader:
+        topics = [t for t in START_TOPICS if t in reader.topics]
+        for _topic, _t, msg in reader.messages(topics):
+            first = stamp_to_ns(msg.header.stamp)
+            break
+    if first is None:
+        return gt[0, 1:]
+    rows = np.column_stack([np.round(gt[:, 0] * 1e9), gt[:, 1:]])
+    pose = interpolate_odometry(rows, first, tolerance_ns=0)
+    if pose is None:                      # the truth starts after it (or ends before it)
+        return gt[0, 1:] if first < rows[0, 0] else gt[-1, 1:]
+    return np.asarray(pose, dtype=np.float64)
+
+
 class MapScorer:
     """An rclpy node in its own context: scores every ``map_probability`` it receives."""
 
@@ -276,6 +305,7 @@ def run_demo(opts: DemoOptions, out: IO[str] | None = None) -> int:
     began = time.monotonic()
     truth = load_truth(truth_path(opts.bag))
     gt = ground_truth(opts.bag)
+    start = start_pose(opts.bag, gt)
     tmp = _prepare_output(opts.output, opts.force)
     try:
         write_tum(tmp / 'ground_truth.tum', gt)
@@ -293,7 +323,7 @@ def run_demo(opts: DemoOptions, out: IO[str] | None = None) -> int:
             with open(log_path, 'a', encoding='utf-8') as log:
                 log.write(f'===== {prior} prior =====\n')
                 log.flush()
-                live = run_prior(prior, opts, run_dir, truth, gt[0, 1:],
+                live = run_prior(prior, opts, run_dir, truth, start,
                                  stream if not opts.quiet else log)
             if not (run_dir / 'map_probability.yaml').is_file():
                 stream.write(f'demo: the {prior} run saved no map (bringup exit code '

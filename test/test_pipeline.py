@@ -16,6 +16,7 @@ the chain (no scans, wrong frame, prior not received, a lost map) falls far belo
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -85,3 +86,38 @@ def test_pipeline_leaves_maps_trajectories_and_the_figure(demo_run):
     for name in ('ground_truth.tum', 'demo.png', 'metrics.json', 'nodes.log', '.prior_slam_demo'):
         assert (out / name).is_file(), name
     assert not list(out.parent.glob('.demo.*'))  # the temporary folder was renamed into place
+
+
+def _odometry(t_ns: int, frame: str, x: float, yaw: float):
+    from prior_slam.conversions.family import ROSBAGS, header
+    from prior_slam.conversions.pose import fill_pose
+
+    msg = ROSBAGS.new('nav_msgs/msg/Odometry', header=header(ROSBAGS, t_ns, frame),
+                      child_frame_id='base_link')
+    fill_pose(msg.pose.pose, x, 1.0, yaw)
+    return msg
+
+
+@pytest.mark.parametrize('odom_from_s, want_x', [(10.0, 2.0), (0.0, 1.0)])
+def test_the_demo_starts_the_robot_at_the_truth_of_the_first_odometry(tmp_path, odom_from_s,
+                                                                      want_x):
+    # Ground truth (motion capture) from 0 s, the base driver from 10 s, the robot driving at
+    # 0.1 m/s meanwhile: fastslam_node takes initial_pose at the first odometry it hears, so
+    # the demo must give the truth there (it gave the truth at 0 s, 1 m and 90 degrees off).
+    from prior_slam.demo import ground_truth, start_pose
+    from prior_slam.io.bag import BagWriter
+
+    t0 = 1_700_000_000_000_000_000
+    bag = tmp_path / 'bag'
+    with BagWriter(bag) as w:
+        w.add_topic('/ground_truth', 'nav_msgs/msg/Odometry')
+        w.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        for k in range(201):                                        # 20 s at 10 Hz
+            t = t0 + k * 100_000_000
+            s = k * 0.1
+            w.write('/ground_truth', t, _odometry(t, 'map', 1.0 + 0.1 * s, math.radians(9) * s))
+            if s >= odom_from_s:
+                w.write('/odom', t, _odometry(t, 'odom', 0.1 * (s - odom_from_s), 0.0))
+    x, y, yaw = start_pose(bag, ground_truth(bag))
+    assert (x, y) == (pytest.approx(want_x), pytest.approx(1.0))
+    assert yaw == pytest.approx(math.radians(9) * odom_from_s)

@@ -82,26 +82,22 @@ def ground_truth(bag: Path, topic: str = '/ground_truth') -> np.ndarray:
     return np.asarray(rows, dtype=np.float64)
 
 
-# Where fastslam_node anchors initial_pose: the first of these it hears (odometry, or a scan
-# or the depth image it is made from).
-START_TOPICS = ('/odom', '/scan', '/camera/depth/image_raw',
-                '/camera/depth/image_raw/compressedDepth')
-
-
-def start_pose(bag: Path, gt: np.ndarray) -> np.ndarray:
-    """The true pose (x, y, yaw) at the header stamp of the bag's first odometry or sensor
-    message, which is where fastslam_node takes initial_pose to hold: ground truth (motion
-    capture) often starts before the base driver, and the robot may move meanwhile."""
+def start_pose(bag: Path, gt: np.ndarray, odom_topic: str = '/odom') -> np.ndarray:
+    """The true pose (x, y, yaw) at the header stamp of the bag's first odometry message, which
+    is where fastslam_node takes initial_pose to hold (a scan before any odometry is placed by
+    the odometry's first message too); ground truth from motion capture often starts before
+    the base driver, and the robot may move meanwhile. The first true pose for a bag without
+    odometry."""
     from prior_slam.conversions.time import stamp_to_ns
     from prior_slam.io.bag import BagReader
     from prior_slam.offline import interpolate_odometry
 
     first = None
     with BagReader(bag) as reader:
-        topics = [t for t in START_TOPICS if t in reader.topics]
-        for _topic, _t, msg in reader.messages(topics):
-            first = stamp_to_ns(msg.header.stamp)
-            break
+        if odom_topic in reader.topics:
+            for _topic, _t, msg in reader.messages([odom_topic]):
+                first = stamp_to_ns(msg.header.stamp)
+                break
     if first is None:
         return gt[0, 1:]
     rows = np.column_stack([np.round(gt[:, 0] * 1e9), gt[:, 1:]])

@@ -19,7 +19,10 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from prior_slam.conversions.family import ROSBAGS, header
 
 REPO = Path(__file__).resolve().parents[1]
 BAG = REPO / 'bags' / 'arena_short'
@@ -89,7 +92,6 @@ def test_pipeline_leaves_maps_trajectories_and_the_figure(demo_run):
 
 
 def _odometry(t_ns: int, frame: str, x: float, yaw: float):
-    from prior_slam.conversions.family import ROSBAGS, header
     from prior_slam.conversions.pose import fill_pose
 
     msg = ROSBAGS.new('nav_msgs/msg/Odometry', header=header(ROSBAGS, t_ns, frame),
@@ -112,12 +114,18 @@ def test_the_demo_starts_the_robot_at_the_truth_of_the_first_odometry(tmp_path, 
     with BagWriter(bag) as w:
         w.add_topic('/ground_truth', 'nav_msgs/msg/Odometry')
         w.add_topic('/odom', 'nav_msgs/msg/Odometry')
+        w.add_topic('/scan', 'sensor_msgs/msg/LaserScan')
         for k in range(201):                                        # 20 s at 10 Hz
             t = t0 + k * 100_000_000
             s = k * 0.1
             w.write('/ground_truth', t, _odometry(t, 'map', 1.0 + 0.1 * s, math.radians(9) * s))
             if s >= odom_from_s:
                 w.write('/odom', t, _odometry(t, 'odom', 0.1 * (s - odom_from_s), 0.0))
+            if k % 5 == 0:     # scans from 0 s: those before the odometry are placed by its first
+                w.write('/scan', t, ROSBAGS.new('sensor_msgs/msg/LaserScan',
+                                                header=header(ROSBAGS, t, 'laser'),
+                                                angle_increment=0.1, range_max=5.0,
+                                                ranges=np.ones(8, np.float32)))
     x, y, yaw = start_pose(bag, ground_truth(bag))
     assert (x, y) == (pytest.approx(want_x), pytest.approx(1.0))
     assert yaw == pytest.approx(math.radians(9) * odom_from_s)

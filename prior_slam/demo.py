@@ -67,46 +67,6 @@ def truth_path(bag: Path) -> Path:
     return bag.parent / f'{bag.name}_truth.yaml'
 
 
-def ground_truth(bag: Path, topic: str = '/ground_truth') -> np.ndarray:
-    """(n, 4) t, x, y, yaw of the bag's true poses (t in seconds of header stamp)."""
-    from prior_slam.conversions.pose import pose2d_from_pose
-    from prior_slam.conversions.time import stamp_to_ns
-    from prior_slam.io.bag import BagReader
-
-    rows = []
-    with BagReader(bag) as reader:
-        reader.require_topics([topic])
-        for _topic, _t, msg in reader.messages([topic]):
-            x, y, yaw = pose2d_from_pose(msg.pose.pose)
-            rows.append((stamp_to_ns(msg.header.stamp) * 1e-9, x, y, yaw))
-    return np.asarray(rows, dtype=np.float64)
-
-
-def start_pose(bag: Path, gt: np.ndarray, odom_topic: str = '/odom') -> np.ndarray:
-    """The true pose (x, y, yaw) at the header stamp of the bag's first odometry message, which
-    is where fastslam_node takes initial_pose to hold (a scan before any odometry is placed by
-    the odometry's first message too); ground truth from motion capture often starts before
-    the base driver, and the robot may move meanwhile. The first true pose for a bag without
-    odometry."""
-    from prior_slam.conversions.time import stamp_to_ns
-    from prior_slam.io.bag import BagReader
-    from prior_slam.offline import interpolate_odometry
-
-    first = None
-    with BagReader(bag) as reader:
-        if odom_topic in reader.topics:
-            for _topic, _t, msg in reader.messages([odom_topic]):
-                first = stamp_to_ns(msg.header.stamp)
-                break
-    if first is None:
-        return gt[0, 1:]
-    rows = np.column_stack([np.round(gt[:, 0] * 1e9), gt[:, 1:]])
-    pose = interpolate_odometry(rows, first, tolerance_ns=0)
-    if pose is None:                      # the truth starts after it (or ends before it)
-        return gt[0, 1:] if first < rows[0, 0] else gt[-1, 1:]
-    return np.asarray(pose, dtype=np.float64)
-
-
 class MapScorer:
     """An rclpy node in its own context: scores every ``map_probability`` it receives."""
 
@@ -290,6 +250,7 @@ def _publish_output(tmp: Path, output: Path) -> None:
 def run_demo(opts: DemoOptions, out: IO[str] | None = None) -> int:
     from prior_slam.evaluation import load_truth
     from prior_slam.io.trajectory import write_tum
+    from prior_slam.offline import pose_at_first_odometry, read_ground_truth
     from prior_slam.rosenv import claim_domain_id, ensure_localhost_discovery
 
     stream = out if out is not None else sys.stdout
@@ -300,8 +261,8 @@ def run_demo(opts: DemoOptions, out: IO[str] | None = None) -> int:
         os.environ['ROS_DOMAIN_ID'] = str(claim_domain_id())
     began = time.monotonic()
     truth = load_truth(truth_path(opts.bag))
-    gt = ground_truth(opts.bag)
-    start = start_pose(opts.bag, gt)
+    gt = read_ground_truth(opts.bag)
+    start = pose_at_first_odometry(opts.bag, gt)
     tmp = _prepare_output(opts.output, opts.force)
     try:
         write_tum(tmp / 'ground_truth.tum', gt)

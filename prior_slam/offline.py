@@ -615,6 +615,52 @@ def tf_odometry(reader: BagReader, topics: list[str] | None = None, frame: str =
     return (*key, pairs[key], len(bad), bad[0] if bad else '')
 
 
+def read_ground_truth(bag: str | Path, topic: str = GROUND_TRUTH_TOPIC) -> np.ndarray:
+    """(n, 4) t, x, y, yaw of the bag's true poses (t in seconds of header stamp)."""
+    from prior_slam.conversions.pose import pose2d_from_pose
+
+    rows = []
+    with BagReader(bag) as reader:
+        reader.require_topics([topic])
+        for _topic, _t, msg in reader.messages([topic]):
+            x, y, yaw = pose2d_from_pose(msg.pose.pose)
+            rows.append((stamp_to_ns(msg.header.stamp) * 1e-9, x, y, yaw))
+    return np.asarray(rows, dtype=np.float64)
+
+
+def pose_at_first_odometry(bag: str | Path, rows: np.ndarray,
+                           odom_topic: str = ODOM_TOPIC) -> np.ndarray:
+    """(x, y, yaw) of ``rows`` (t s, x, y, yaw: a ground truth) at the header stamp of the bag's
+    first odometry message: the pose initial_pose is given at, by fastslam_node and by
+    `prior-slam slam` (ground truth from motion capture often starts before the base driver,
+    and the robot may move meanwhile). The first row for a bag without odometry, or whose
+    truth starts after it."""
+    first = None
+    with BagReader(bag) as reader:
+        if odom_topic in reader.topics:
+            for _topic, _t, msg in reader.messages([odom_topic]):
+                first = stamp_to_ns(msg.header.stamp)
+                break
+    if first is None:
+        return rows[0, 1:]
+    ns = np.column_stack([np.round(rows[:, 0] * 1e9), rows[:, 1:]])
+    pose = interpolate_odometry(ns, first, tolerance_ns=0)
+    if pose is None:
+        return rows[0, 1:] if first < ns[0, 0] else rows[-1, 1:]
+    return np.asarray(pose, dtype=np.float64)
+
+
+def start_odometry(odom: np.ndarray, first_scan: tuple[float, float, float]
+                   ) -> tuple[float, float, float]:
+    """The odometry pose initial_pose is given at: the bag's first odometry message, where
+    fastslam_node anchors it too (a camera that starts after the base, or first images lost
+    in the recording, must not move the start to a later pose); the first scan's when the
+    odometry is empty."""
+    if not len(odom):
+        return first_scan
+    return (float(odom[0, 1]), float(odom[0, 2]), float(odom[0, 3]))
+
+
 def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, float],
                      scan_topic: str = SCAN_TOPIC, odom_topic: str = ODOM_TOPIC,
                      depth_topic: str = DEPTH_TOPIC, camera_info_topic: str | None = None,
@@ -624,7 +670,8 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
                      ) -> tuple[list[Any], list[tuple[float, float, float]]]:
     """The first ``count`` scans of a bag that hold a hit (made from depth images when it has
     no scan topic, as `prior-slam slam` does) and the sensor's map-frame pose at each: the
-    odometry moved so that the first scan's robot pose is ``initial_pose``.
+    odometry moved so that its first message's robot pose is ``initial_pose`` (as
+    fastslam_node and `prior-slam slam` take it).
 
     ``warnings`` and ``notes``, when given, receive what `prior-slam slam` would say of the
     same bag: a scan frame the transforms do not place (:func:`unplaced_frame_warning`), and
@@ -658,7 +705,7 @@ def read_first_scans(bag: str, count: int, initial_pose: tuple[float, float, flo
             if pose is None:
                 continue
             if first_odom is None:
-                first_odom = pose
+                first_odom = start_odometry(odom, pose)
                 if mount is None:
                     found = (mount_chain(static, scan.frame_id, bag_scans.base_frame)
                              if scan.frame_id else None)
@@ -788,8 +835,11 @@ def run_slam(bag: str | os.PathLike[str], out_dir: str | os.PathLike[str],
                     if mirrored:
                         warnings.append(f'sensor frame {scan.frame_id!r} is mounted upside '
                                         f'down: its scans are turned over')
+                # initial_pose is the robot's at the bag's first odometry: the filter starts
+                # where the odometry has taken it since (the camera may start later)
+                start = compose(initial_pose, compose(inverse(start_odometry(odom, pose)), pose))
                 slam = FastSlam(config, np.random.default_rng(config.seed), prior=prior,
-                                initial_pose=initial_pose, sensor_pose=sp or (0.0, 0.0, 0.0))
+                                initial_pose=start, sensor_pose=sp or (0.0, 0.0, 0.0))
             if mirrored:        # from the first scan on: the mounting is known from it
                 scan = scan.mirrored()
             c0 = time.perf_counter()

@@ -27,9 +27,11 @@ def room() -> np.ndarray:
     return occ
 
 
-def write_bag(path, n: int = 16, stamp_shift: dict[tuple[str, int], int] | None = None) -> None:
+def write_bag(path, n: int = 16, stamp_shift: dict[tuple[str, int], int] | None = None,
+              scans_from: int = 0) -> None:
     """``stamp_shift``: (topic, message index) -> ns added to that message's header stamp
-    (not to its bag time)."""
+    (not to its bag time). ``scans_from``: the first step with a scan (the odometry and the
+    truth run from step 0)."""
     shift = stamp_shift or {}
     occ = room()
     angles = np.radians(np.arange(-90, 90, 2.0))
@@ -53,7 +55,8 @@ def write_bag(path, n: int = 16, stamp_shift: dict[tuple[str, int], int] | None 
                                                'odom'))
                 fill_pose(od.pose.pose, *pose)
                 bag.write(topic, t - 1000, od)
-            bag.write('/scan', t, scan)
+            if k >= scans_from:
+                bag.write('/scan', t, scan)
 
 
 @pytest.fixture
@@ -86,6 +89,24 @@ def test_slam_cli_writes_every_output_and_is_deterministic(small_bag, tmp_path, 
     assert set(np.unique(m.data)) <= {-1, 0, 100} and (m.data == 100).any()
     assert (a / 'trajectory.tum').read_bytes() == (outs[1] / 'trajectory.tum').read_bytes()
     assert 'scans' in capsys.readouterr().out
+
+
+def test_slam_and_register_take_the_start_pose_at_the_bags_first_odometry(tmp_path) -> None:
+    # The scanner starts 1.2 m into the drive (a camera that comes up after the base, or
+    # first images lost in the recording): the start pose given is the robot's at the bag's
+    # first odometry, as fastslam_node takes it, and the first scan is placed where the
+    # odometry has taken the robot since (it was placed at the start pose, 1.2 m off).
+    from prior_slam.offline import read_first_scans, run_slam
+
+    bag = tmp_path / 'bag'
+    write_bag(bag, scans_from=6)
+    run_slam(bag, tmp_path / 'out', initial_pose=(-1.5, 0.0, 0.0))
+    traj = read_tum(tmp_path / 'out' / 'trajectory.tum')
+    truth = (-1.5 + 0.2 * 6, 0.1 * math.sin(2.0), 0.12)
+    assert len(traj) == 10
+    assert math.hypot(traj[0, 1] - truth[0], traj[0, 2] - truth[1]) < 0.1, traj[0]
+    _scans, poses = read_first_scans(str(bag), 3, (-1.5, 0.0, 0.0))
+    assert math.hypot(poses[0][0] - truth[0], poses[0][1] - truth[1]) < 0.1, poses[0]
 
 
 def test_slam_cli_refuses_an_existing_directory_without_force(small_bag, tmp_path, capsys) -> None:

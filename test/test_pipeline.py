@@ -106,7 +106,7 @@ def test_the_demo_starts_the_robot_at_the_truth_of_the_first_odometry(tmp_path, 
     # Ground truth (motion capture) from 0 s, the base driver from 10 s, the robot driving at
     # 0.1 m/s meanwhile: fastslam_node takes initial_pose at the first odometry it hears, so
     # the demo must give the truth there (it gave the truth at 0 s, 1 m and 90 degrees off).
-    from prior_slam.demo import ground_truth, start_pose
+    from prior_slam.offline import pose_at_first_odometry, read_ground_truth
     from prior_slam.io.bag import BagWriter
 
     t0 = 1_700_000_000_000_000_000
@@ -126,6 +126,6 @@ def test_the_demo_starts_the_robot_at_the_truth_of_the_first_odometry(tmp_path, 
                                                 header=header(ROSBAGS, t, 'laser'),
                                                 angle_increment=0.1, range_max=5.0,
                                                 ranges=np.ones(8, np.float32)))
-    x, y, yaw = start_pose(bag, ground_truth(bag))
+    x, y, yaw = pose_at_first_odometry(bag, read_ground_truth(bag))
     assert (x, y) == (pytest.approx(want_x), pytest.approx(1.0))
     assert yaw == pytest.approx(math.radians(9) * odom_from_s)

@@ -45,7 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'rebuild the prior from with `prior-slam prior`')
     parser.add_argument('--initial-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
                         default=(0.0, 0.0, 0.0),
-                        help='start pose in the map frame (m, m, rad), as for `prior-slam slam`')
+                        help='the robot\'s pose in the map frame at the bag\'s first odometry '
+                        'message (m, m, rad), as for `prior-slam slam`')
     add_bag_arguments(parser)
     parser.add_argument('--min-inlier-fraction', type=float, default=d.min_inlier_fraction,
                         help='refuse the result when fewer end points end on a prior wall '

@@ -55,8 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='output directory (refused if it exists, unless --force)')
     parser.add_argument('--prior', metavar='YAML', help='prior made by `prior-slam prior`')
     parser.add_argument('--initial-pose', nargs=3, type=float, metavar=('X', 'Y', 'YAW'),
-                        default=None, help='start pose in the map frame (m, m, rad; default '
-                        '0 0 0, which with --prior is the prior\'s origin)')
+                        default=None, help='the robot\'s pose in the map frame at the bag\'s first '
+                        'odometry message, as fastslam_node takes initial_pose (m, m, rad; '
+                        'default 0 0 0, which with --prior is the prior\'s origin)')
     parser.add_argument('--config', metavar='YAML',
                         help='fastslam parameter file (fastslam_node: ros__parameters: ...)')
     parser.add_argument('--particles', type=int, help='number of particles')
@@ -122,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     line = (f'{m["scans"]} scans, {m["updates"]} updates, {m["particles"]} particles, '
             f'{m["run_seconds"]:.1f} s -> {result.out_dir}')
     if 'ate' in m:
-        line += f' (ATE {m["ate"]["rmse"]:.3f} m)'
+        line += f' (ATE {m["ate"]["rmse"]:.3f} m after SE(2) alignment)'
     print(line)
     if m.get('skipped'):
         print('skipped: ' + json.dumps(m['skipped']), file=sys.stderr)

@@ -35,7 +35,8 @@ def slam_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     from prior_slam.core.fastslam import FastSlamConfig
     from prior_slam.core.trajectory_metrics import absolute_trajectory_error
     from prior_slam.experiments.data import read_run
-    from prior_slam.offline import load_config_file, run_slam
+    from prior_slam.offline import (load_config_file, pose_at_first_odometry, read_ground_truth,
+                                    run_slam)
 
     run = read_run(config['bag'])
     if run.truth is None:
@@ -49,8 +50,10 @@ def slam_job(config: dict[str, Any], workdir: Path) -> dict[str, Any]:
     if config['prior'] != 'none':
         prior = common.prior_grid(config['plan'], cfg.resolution, extraction=config['prior'])
     t0 = time.perf_counter()
+    # the true pose where `prior-slam slam` takes initial_pose: at the bag's first odometry
+    start = pose_at_first_odometry(config['bag'], read_ground_truth(config['bag']))
     result = run_slam(config['bag'], workdir / 'slam', config=cfg, prior=prior,
-                      initial_pose=tuple(float(v) for v in run.truth[0]), force=True,
+                      initial_pose=tuple(float(v) for v in start), force=True,
                       snapshot_every=0)
     wall = time.perf_counter() - t0
     est = result.trajectory

@@ -150,6 +150,15 @@ def _feed(ex, spin_until, feeder, slam, steps, spec, occ, start=0) -> None:
         assert spin_until(ex, lambda: len(slam.trajectory) >= want, 10.0), f'scan {k} not used'
 
 
+def _drive_odometry_only(ex, spin_until, feeder, slam, steps, pose_of=None) -> None:
+    """Odometry along _path (or ``pose_of(k)``) for ``steps`` steps and no scan, each message
+    taken by the node before the next."""
+    for k in range(steps):
+        stamp = T0 + k * DT
+        feeder.odom.publish(_odom_msg(pose_of(k) if pose_of else _path(60)[k], stamp))
+        assert spin_until(ex, lambda: slam.odom.newest_ns == stamp)
+
+
 # -- pure parts ------------------------------------------------------------------------------
 
 def test_fault_log_throttles_and_counts_every_kind_for_the_end_of_the_run() -> None:
@@ -665,10 +674,7 @@ def test_fastslam_node_anchors_initial_pose_at_the_first_odometry_when_it_comes_
     spec, occ = _room()
     slam, feeder, ex = _connected(ros_context, spin_until, tmp_path)
     try:
-        for k in range(10):
-            stamp = T0 + k * DT
-            feeder.odom.publish(_odom_msg(_path(60)[k], stamp))
-            assert spin_until(ex, lambda: slam.odom.newest_ns == stamp)
+        _drive_odometry_only(ex, spin_until, feeder, slam, 10)
         assert slam.slam is None and not slam.trajectory
         _feed(ex, spin_until, feeder, slam, 5, spec, occ, start=10)
         assert _off_path(slam.trajectory[0], 10) < 0.1, slam.trajectory[0]
@@ -707,10 +713,7 @@ def test_fastslam_node_anchors_the_start_in_the_odometry_as_it_absorbed_a_jump(
         fill_pose(msg.pose.pose, *_path(60)[0])
         pub.publish(msg)
         assert spin_until(ex, lambda: slam.start_odom is None)
-        for k in range(10):
-            stamp = T0 + k * DT
-            feeder.odom.publish(_odom_msg(raw(k), stamp))
-            assert spin_until(ex, lambda: slam.odom.newest_ns == stamp)
+        _drive_odometry_only(ex, spin_until, feeder, slam, 10, raw)
         for k in range(10, 15):
             want = len(slam.trajectory) + 1
             feeder.send(spec, occ, _path(60)[k], T0 + k * DT, odom_pose=raw(k))
